@@ -54,6 +54,30 @@ def test_each_status_map_entry_is_a_project_status(name, word):
         assert status is Status.ITERATION_LIMIT
 
 
+def test_status_maps_have_one_home_and_are_reexported():
+    """The maps checked above through the backend modules are the very objects of flexopt.status."""
+    import flexopt.status as st
+
+    assert inv_backends.CVXPY_STATUS is st.CVXPY_STATUS and direct_backends.CVXPY_STATUS is st.CVXPY_STATUS
+    assert inv_backends.IPOPT_STATUS is st.IPOPT_STATUS and direct_backends.IPOPT_STATUS is st.IPOPT_STATUS
+    assert direct_backends.HIGHS_STATUS is st.HIGHS_STATUS
+    assert st.IPOPT_STATUS["Restoration_Failed"] is Status.SOLVER_ERROR  # the MPC overrides it, see status.py
+    from flexopt import mpc
+
+    assert mpc.IPOPT_STATUS["Restoration_Failed"] is Status.INFEASIBLE
+
+
+def test_backend_results_share_the_solve_result_fields():
+    import dataclasses
+
+    from flexopt.status import SolveResult
+
+    common = ["status", "backend", "backend_status", "solve_time_s", "info"]
+    for cls, sol in [(direct_backends.ProgramResult, "x"), (inv_backends.BackendResult, "c")]:
+        assert issubclass(cls, SolveResult)
+        assert [f.name for f in dataclasses.fields(cls)] == common + [sol]
+
+
 # --------------------------------------------------------------------------- completeness
 def _cvxpy_words():
     from cvxpy import settings as s

@@ -8,36 +8,21 @@ Standard form (dense numpy, already scaled to O(1))::
 ``H = None`` makes it an LP. Each backend maps its own status onto :class:`flexopt.status.Status`
 here: ``cvxpy`` (HiGHS for LPs, Clarabel for QPs; :data:`CVXPY_STATUS`), ``casadi`` (CasADi's
 ``conic`` interface to HiGHS; :data:`HIGHS_STATUS`) and ``ipopt`` (CasADi ``nlpsol``;
-:data:`IPOPT_STATUS`).
+:data:`IPOPT_STATUS`). The maps live in :mod:`flexopt.status` and are re-exported here.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from flexopt.errors import InvalidInputError, SolverError
-from flexopt.inversion.backends import CVXPY_STATUS, IPOPT_STATUS
-from flexopt.status import Status
+from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status
 
 __all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "CVXPY_STATUS", "HIGHS_STATUS",
            "IPOPT_STATUS"]
-
-#: HiGHS model status (as CasADi's conic interface reports it) -> project status
-HIGHS_STATUS = {
-    "Optimal": Status.OPTIMAL,
-    "Infeasible": Status.INFEASIBLE,
-    "Primal infeasible or unbounded": Status.INFEASIBLE,
-    "Unbounded": Status.SOLVER_ERROR,
-    "Time limit reached": Status.ITERATION_LIMIT,
-    "Iteration limit reached": Status.ITERATION_LIMIT,
-    "Objective bound": Status.INACCURATE,
-    "Objective target": Status.INACCURATE,
-    "Solution limit reached": Status.ITERATION_LIMIT,
-    "Unknown": Status.SOLVER_ERROR,
-}
 
 
 @dataclass(frozen=True)
@@ -69,15 +54,10 @@ class ConicProgram:
 
 
 @dataclass(frozen=True)
-class ProgramResult:
-    """Solution of one program: ``x`` (None unless the status is ok), statuses and timing."""
+class ProgramResult(SolveResult):
+    """Solution of one program: ``x`` (None unless the status is ok), statuses and timing (:class:`SolveResult`)."""
 
     x: np.ndarray | None
-    status: Status
-    backend: str
-    backend_status: str
-    solve_time_s: float
-    info: dict = field(default_factory=dict)
 
 
 def _cvxpy(prog: ConicProgram, options: dict) -> ProgramResult:
@@ -120,7 +100,8 @@ def _cvxpy(prog: ConicProgram, options: dict) -> ProgramResult:
     dt = time.perf_counter() - t0
     status = CVXPY_STATUS.get(problem.status, Status.SOLVER_ERROR)
     value = None if (not status.ok or x.value is None) else np.asarray(x.value, float)
-    return ProgramResult(value, status, f"cvxpy[{solver}]", str(problem.status), dt)
+    return ProgramResult(value, status=status, backend=f"cvxpy[{solver}]", backend_status=str(problem.status),
+                         solve_time_s=dt)
 
 
 def _casadi(prog: ConicProgram, options: dict) -> ProgramResult:
@@ -147,7 +128,7 @@ def _casadi(prog: ConicProgram, options: dict) -> ProgramResult:
     if status is Status.OPTIMAL and not st.get("success", False):
         status = Status.INACCURATE
     value = np.asarray(sol["x"], float).ravel() if status.ok else None
-    return ProgramResult(value, status, "casadi[highs]", word, dt)
+    return ProgramResult(value, status=status, backend="casadi[highs]", backend_status=word, solve_time_s=dt)
 
 
 def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
@@ -169,7 +150,7 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
     word = str(solver.stats().get("return_status", "unknown"))
     status = IPOPT_STATUS.get(word, Status.SOLVER_ERROR)
     value = np.asarray(sol["x"], float).ravel() if status.ok else None
-    return ProgramResult(value, status, "casadi[ipopt]", word, dt,
+    return ProgramResult(value, status=status, backend="casadi[ipopt]", backend_status=word, solve_time_s=dt,
                          info={"iterations": solver.stats().get("iter_count")})
 
 
@@ -186,6 +167,6 @@ def solve_program(prog: ConicProgram, method: str = "cvxpy", options: dict | Non
         raise InvalidInputError("direct.method", f"must be one of {', '.join(BACKENDS)}, got {method!r}")
     res = BACKENDS[method](prog, dict(options or {}))
     if res.x is not None and not np.all(np.isfinite(res.x)):
-        return ProgramResult(None, Status.SOLVER_ERROR, res.backend, res.backend_status + " (non-finite x)",
-                             res.solve_time_s)
+        return ProgramResult(None, status=Status.SOLVER_ERROR, backend=res.backend,
+                             backend_status=res.backend_status + " (non-finite x)", solve_time_s=res.solve_time_s)
     return res

@@ -5,19 +5,20 @@ The program (built by :class:`~flexopt.inversion.program.InversionProgram`) is::
     minimise ||R c + r||^2   subject to   A c = b
 
 Backends are registered by name and import their libraries lazily. Each maps its own status
-codes onto :class:`flexopt.status.Status` at this boundary.
+codes onto :class:`flexopt.status.Status` at this boundary (the maps :data:`CVXPY_STATUS` and
+:data:`IPOPT_STATUS` live in :mod:`flexopt.status` and are re-exported here).
 """
 
 from __future__ import annotations
 
 import importlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
-from flexopt.status import Status
+from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status
 
 __all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "CVXPY_STATUS", "IPOPT_STATUS"]
 
@@ -37,15 +38,13 @@ class EqualityQP:
 
 
 @dataclass(frozen=True)
-class BackendResult:
-    """Solution ``c`` with the project status, the backend's own status and timings."""
+class BackendResult(SolveResult):
+    """Solution ``c`` with the project status, the backend's own status and timings (:class:`SolveResult`).
+
+    ``c`` is all NaN when the status is not ok.
+    """
 
     c: np.ndarray
-    status: Status
-    backend: str
-    backend_status: str
-    solve_time_s: float
-    info: dict = field(default_factory=dict)
 
 
 def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
@@ -91,19 +90,6 @@ INACCURATE_CONDITION = 1e12
 #: ... and above which the system is treated as singular (no solution is returned)
 SINGULAR_CONDITION = 1e15
 
-#: CVXPY status -> project status
-CVXPY_STATUS = {
-    "optimal": Status.OPTIMAL,
-    "optimal_inaccurate": Status.INACCURATE,
-    "infeasible": Status.INFEASIBLE,
-    "infeasible_inaccurate": Status.INFEASIBLE,
-    "infeasible_or_unbounded": Status.INFEASIBLE,
-    "unbounded": Status.SOLVER_ERROR,
-    "unbounded_inaccurate": Status.SOLVER_ERROR,
-    "user_limit": Status.ITERATION_LIMIT,
-    "solver_error": Status.SOLVER_ERROR,
-}
-
 
 def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
     import cvxpy as cp
@@ -140,22 +126,6 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
     return BackendResult(c=np.asarray(c.value, float), status=status, backend=f"cvxpy[{solver}]",
                          backend_status=str(prob.status), solve_time_s=dt,
                          info={"solver_time_s": prob.solver_stats.solve_time})
-
-
-#: IPOPT return_status -> project status
-IPOPT_STATUS = {
-    "Solve_Succeeded": Status.OPTIMAL,
-    "Solved_To_Acceptable_Level": Status.INACCURATE,
-    "Infeasible_Problem_Detected": Status.INFEASIBLE,
-    "Maximum_Iterations_Exceeded": Status.ITERATION_LIMIT,
-    "Maximum_CpuTime_Exceeded": Status.ITERATION_LIMIT,
-    "Maximum_WallTime_Exceeded": Status.ITERATION_LIMIT,
-    "Restoration_Failed": Status.SOLVER_ERROR,
-    "Error_In_Step_Computation": Status.SOLVER_ERROR,
-    "Not_Enough_Degrees_Of_Freedom": Status.SOLVER_ERROR,
-    "Invalid_Number_Detected": Status.SOLVER_ERROR,
-    "Search_Direction_Becomes_Too_Small": Status.INACCURATE,
-}
 
 
 def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
