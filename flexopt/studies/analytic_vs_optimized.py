@@ -14,6 +14,7 @@ import numpy as np
 
 from flexopt.limits import Limits
 from flexopt.studies.min_time import PRINTED, TASK
+from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["analytic_vs_optimized", "write_analytic_vs_optimized"]
 
@@ -56,22 +57,17 @@ def analytic_vs_optimized(fast: bool = False) -> tuple[list[dict], dict]:
 
 
 def write_analytic_vs_optimized(rows, plans, directory) -> list[Path]:
-    import csv
-
     from flexopt.plotting import figure, save
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    with open(directory / "analytic_vs_optimized.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    lines = ["| problem | method | tf [s] | p | peak [mN m] | energy [N² m² s] | max abs(tau − tau_ref) [N m] | solve [s] |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['problem']} | {r['method']} | {r['tf_s']:.4f} | {r['p']} | {r['peak_torque'] * 1e3:.4f} | "
-                     f"{r['energy']:.5g} | {r['max_diff_to_analytic']:.2g} | {r['solve_time_s']:.4f} |")
-    (directory / "analytic_vs_optimized.md").write_text("\n".join(lines) + "\n")
+    write_rows(rows, directory / "analytic_vs_optimized.csv")
+    table = markdown_table(
+        ["problem", "method", "tf [s]", "p", "peak [mN m]", "energy [N² m² s]", "max abs(tau − tau_ref) [N m]",
+         "solve [s]"],
+        ([r["problem"], r["method"], f"{r['tf_s']:.4f}", r["p"], f"{r['peak_torque'] * 1e3:.4f}", f"{r['energy']:.5g}",
+          f"{r['max_diff_to_analytic']:.2g}", f"{r['solve_time_s']:.4f}"] for r in rows))
+    (directory / "analytic_vs_optimized.md").write_text(table + "\n")
     fig, ax = figure()
     for name, res in plans.items():
         t = np.linspace(0, res.tf * 1.05, 3000)

@@ -92,25 +92,20 @@ def min_time_table(fast: bool = False, progress=None) -> list[dict]:
 
 
 def write_table(rows: list[dict], directory: Path, name: str = "min_time_table") -> tuple[Path, Path]:
-    """Write ``name.csv`` and ``name.md`` (residuals in µm)."""
-    import csv
+    """Write ``name.csv`` (NaN as an empty cell) and ``name.md`` (residuals in µm, NaN as "–")."""
     import math
+
+    from flexopt.studies.tables import markdown_table, write_rows
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    csv_path, md_path = directory / f"{name}.csv", directory / f"{name}.md"
-    keys = list(rows[0])
-    with open(csv_path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()})
+    csv_path = write_rows(rows, directory / f"{name}.csv", nan="")
+    md_path = directory / f"{name}.md"
     fmt = lambda v: "–" if math.isnan(v) else f"{v * 1e6:.3g}"  # noqa: E731
-    lines = ["| design | designed on | tf [s] | peak [mN m] | residual [µm] nominal | EI −5% | EI +5% | "
-             "ρA −5% | ρA +5% | solve [s] | note |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        res = " | ".join(fmt(r[f"residual_{k}"]) for k in CASES)
-        lines.append(f"| {r['design']} | {r['designed_on']} | {r['tf_s']:.4f} | {r['peak_torque'] * 1e3:.4f} | {res} "
-                     f"| {r['solve_time_s']:.3f} | {r['note']} |")
-    md_path.write_text("\n".join(lines) + "\n")
+    table = markdown_table(
+        ["design", "designed on", "tf [s]", "peak [mN m]", "residual [µm] nominal", "EI −5%", "EI +5%", "ρA −5%",
+         "ρA +5%", "solve [s]", "note"],
+        ([r["design"], r["designed_on"], f"{r['tf_s']:.4f}", f"{r['peak_torque'] * 1e3:.4f}",
+          *(fmt(r[f"residual_{k}"]) for k in CASES), f"{r['solve_time_s']:.3f}", r["note"]] for r in rows))
+    md_path.write_text(table + "\n")
     return csv_path, md_path

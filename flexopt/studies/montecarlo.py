@@ -46,7 +46,6 @@ Example
 
 from __future__ import annotations
 
-import csv
 import math
 import time
 from dataclasses import dataclass, field
@@ -56,6 +55,7 @@ import numpy as np
 
 from flexopt.arm import IST_ARM, FlexibleArm
 from flexopt.errors import InvalidInputError
+from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = [
     "UniformMismatch",
@@ -472,18 +472,18 @@ class MonteCarloResult:
             f"- run: {self.backend}, designs {self.design_time_s:.1f} s, simulations {self.run_time_s:.1f} s wall "
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
             "",
-            "| controller | metric | nominal | median | p5 | p25 | p75 | p95 | max |",
-            "|---|---|---|---|---|---|---|---|---|",
         ]
         units = {"residual_vibration": (1e6, "µm"), "final_error": (1e6, "µm"), "peak_torque": (1e3, "mN m")}
+        stats = ("nominal", "median", "p5", "p25", "p75", "p95", "max")
         s = self.summary()
+        body = []
         for ctrl in c.controllers:
             for m in METRICS:
                 k, u = units[m]
                 d = s[ctrl][m]
-                f = lambda key: "–" if d.get(key) is None else f"{d[key] * k:.3g}"  # noqa: E731
-                lines.append(f"| {LABELS[ctrl]} | {m.replace('_', ' ')} [{u}] | {f('nominal')} | {f('median')} | "
-                             f"{f('p5')} | {f('p25')} | {f('p75')} | {f('p95')} | {f('max')} |")
+                body.append([LABELS[ctrl], f"{m.replace('_', ' ')} [{u}]",
+                             *("–" if d.get(key) is None else f"{d[key] * k:.3g}" for key in stats)])
+        lines.append(markdown_table(["controller", "metric", *stats], body))
         fb = self.table["fallbacks"][self.table["controller"] == "mpc"]
         if fb.size:
             lines += ["", f"MPC steps that fell back to the shifted plan: median {np.median(fb):g}, max {fb.max()} "
@@ -491,15 +491,8 @@ class MonteCarloResult:
         return "\n".join(lines) + "\n"
 
     def write_csv(self, path) -> Path:
-        """All rows; floats with 17 significant digits (exact round trip)."""
-        path = Path(path)
-        names = self.table.dtype.names
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            for r in self.rows():
-                w.writerow([repr(r[k]) if isinstance(r[k], float) else r[k] for k in names])
-        return path
+        """All rows (columns: the table's fields, in order); floats as their shortest exact round-trip text."""
+        return write_rows(self.rows(), path, self.table.dtype.names)
 
     def plot(self, path) -> Path:
         """See :func:`plot_montecarlo`."""

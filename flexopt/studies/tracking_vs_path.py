@@ -67,19 +67,16 @@ def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, 
 
 def write_comparison(rows: list[dict], directory, name: str = "tracking_vs_path"):
     """CSV and a markdown table (errors in µm)."""
-    import csv
     from pathlib import Path
+
+    from flexopt.studies.tables import markdown_table, write_rows
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    with open(directory / f"{name}.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    lines = ["| case | method | final error [µm] | residual vibration, last 1 s [µm] | peak torque [mN m] |",
-             "|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['case']} | {r['method']} | {r['final_error'] * 1e6:.3g} | "
-                     f"{r['residual_vibration'] * 1e6:.3g} | {r['peak_torque'] * 1e3:.3g} |")
-    (directory / f"{name}.md").write_text("\n".join(lines) + "\n")
+    write_rows(rows, directory / f"{name}.csv")
+    table = markdown_table(
+        ["case", "method", "final error [µm]", "residual vibration, last 1 s [µm]", "peak torque [mN m]"],
+        ([r["case"], r["method"], f"{r['final_error'] * 1e6:.3g}", f"{r['residual_vibration'] * 1e6:.3g}",
+          f"{r['peak_torque'] * 1e3:.3g}"] for r in rows))
+    (directory / f"{name}.md").write_text(table + "\n")
     return directory / f"{name}.csv", directory / f"{name}.md"
