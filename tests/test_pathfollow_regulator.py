@@ -251,3 +251,70 @@ def test_scheduled_gain_derivative_matches_finite_differences(plant, exo):
         fd = (solve_regulator(plant, exo, v + h).feedforward_gain(EQ30_GAIN)
               - solve_regulator(plant, exo, v - h).feedforward_gain(EQ30_GAIN)) / (2 * h)
         np.testing.assert_allclose(L.derivative(v), fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+
+
+# ------------------------------------------------------------------ rational schedule
+def _implicit_derivatives(plant, exo, v):
+    """``X, X', X'', X'''`` of ``[Pi; Gamma]`` by differentiating the Kronecker system ``(v M1 + M0) x = b``:
+    ``x^(k) = -k M^-1 M1 x^(k-1)`` (exact, independent of any fit)."""
+    from flexopt.pathfollow.regulator import _kron_system
+
+    M, b = _kron_system(plant, exo, v)
+    M1 = _kron_system(plant, exo, v + 1.0)[0] - M
+    xs = [np.linalg.solve(M, b)]
+    for k in range(1, 4):
+        xs.append(-k * np.linalg.solve(M, M1 @ xs[-1]))
+    n, m, q = plant.n, plant.m, exo.n_states
+    return np.array([np.vstack([x[:n * q].reshape((n, q), order="F"), x[n * q:].reshape((m, q), order="F")])
+                     for x in xs])
+
+
+def _general_plant():
+    rng = np.random.default_rng(5)
+    n = 4
+    A = rng.normal(size=(n, n)) - 3 * np.eye(n)
+    plant = LinearPlant(A, rng.normal(size=(n, 1)), rng.normal(size=(1, n)), np.array([[0.7]]))
+    exo = Exosystem([[0.0, 2.0, 0.0], [-2.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[1.0, 0.5, -0.2]], [1.0, 0.0, 1.0])
+    return plant, exo
+
+
+@pytest.mark.parametrize("case", ["arm", "general"])
+def test_rational_schedule_is_exact_with_its_derivatives(plant, exo, case):
+    """d(v) [Pi; Gamma](v) is a polynomial: the fit terminates, and X..X''' match implicit differentiation."""
+    from flexopt.pathfollow import RationalSchedule
+
+    if case == "general":
+        plant, exo = _general_plant()
+        v_hi = 1.5
+    else:
+        v_hi = 2.2
+    rs = RationalSchedule.fit(plant, exo, 0.0, v_hi)
+    n_lam = int(np.sum(np.abs(np.linalg.eigvals(exo.S)) > 1e-12))
+    assert rs.degree[1] == n_lam * plant.zeros.size  # d = prod over nonzero eigenvalues and plant zeros
+    # Cramer: deg adj <= (n + m) q - 1; the arm's terminates at 10 (the plain Chebyshev fit needs ~40 terms)
+    assert rs.degree[0] <= (plant.n + plant.m) * exo.n_states - 1
+    if case == "arm":
+        assert rs.degree[0] <= 12
+    assert rs.accuracy <= 1e-12
+    v = np.concatenate([[0.0, v_hi], np.random.default_rng(2).uniform(0.0, v_hi, 12)])
+    D = rs.derivatives(v)
+    for i, vi in enumerate(v):
+        ref = _implicit_derivatives(plant, exo, vi)
+        for k in range(4):
+            err = np.linalg.norm(D[k, i] - ref[k]) / np.linalg.norm(ref[k])
+            assert err <= 10.0 ** (-12 + k), (vi, k, err)  # each derivative loses about a digit
+    Pi, Gam = rs.evaluate(1.0)
+    sol = solve_regulator(plant, exo, 1.0)
+    np.testing.assert_allclose(np.vstack([Pi, Gam]), np.vstack([sol.Pi, sol.Gamma]), rtol=1e-12, atol=1e-14)
+
+
+def test_rational_schedule_refuses_a_singular_speed_and_bad_input(plant, exo):
+    from flexopt.pathfollow import RationalSchedule
+
+    with pytest.raises(SingularRegulatorError, match="cannot be reached continuously from rest"):
+        RationalSchedule.fit(plant, exo, 0.0, 3.0, field_name="vmax")
+    with pytest.raises(InvalidInputError, match="v_hi > v_lo"):
+        RationalSchedule.fit(plant, exo, 1.0, 1.0)
+    rs = RationalSchedule.fit(plant, exo, 0.0, 2.0)
+    with pytest.raises(InvalidInputError, match="order"):
+        rs.derivatives([1.0], order=4)

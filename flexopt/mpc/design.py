@@ -11,7 +11,7 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.model import PredictionModel
 from flexopt.mpc.spec import MPCSpec
-from flexopt.pathfollow.regulator import GainSchedule, ScheduledGain
+from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule, ScheduledGain
 from flexopt.pathfollow.simulation import PathController, PathSpec, design_path_controller
 
 __all__ = ["MPCDesign", "design_mpc"]
@@ -32,7 +32,8 @@ class MPCDesign:
     baseline : PathController
         Path-following controller of ``path_spec`` (gives ``K``, the plant output and singular speeds).
     schedule : GainSchedule
-        ``Pi, Gamma`` fitted on ``[0, vmax]``.
+        ``Pi, Gamma`` fitted on ``[0, vmax]`` (Chebyshev; gives the inner law's ``L``). The prediction
+        model uses the exact rational form of the same functions (``model.rational``).
     gain : ScheduledGain
         ``v -> L(v)`` on ``[0, vmax]``.
     model : PredictionModel
@@ -88,6 +89,9 @@ def design_mpc(path_spec: PathSpec, spec: MPCSpec, arm: FlexibleArm) -> MPCDesig
     schedule = GainSchedule.fit(base.plant, path_spec.exosystem, 0.0, spec.vmax, tol=path_spec.schedule_tol,
                                 singular_tol=path_spec.singular_tol, field_name="vmax")
     gain = schedule.feedforward(base.K)
-    model = PredictionModel(arm.A, arm.B, base.K, base.plant.C, path_spec.exosystem, schedule, spec, D=base.plant.D)
+    # the prediction uses the exact rational form of the same Pi, Gamma (11 + 9 terms instead of ~40)
+    rational = RationalSchedule.fit(base.plant, path_spec.exosystem, 0.0, spec.vmax,
+                                    singular_tol=path_spec.singular_tol, field_name="vmax")
+    model = PredictionModel(arm.A, arm.B, base.K, base.plant.C, path_spec.exosystem, rational, spec, D=base.plant.D)
     return MPCDesign(path_spec=path_spec, spec=spec, arm=arm, baseline=base, schedule=schedule, gain=gain,
                      model=model, first_singular_speed=v1, mode_period=period)

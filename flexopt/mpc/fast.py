@@ -55,6 +55,7 @@ import numpy as np
 
 from flexopt.errors import SolverError
 from flexopt.mpc.design import MPCDesign
+from flexopt.mpc.kernels import qp_data_kernel, warm_start_sense
 from flexopt.status import Status
 
 __all__ = ["FastMPC", "StepResult", "OSQP_STATUS", "OSQP_DEFAULTS", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT",
@@ -213,34 +214,42 @@ class _DAQPBackend:
         if flag < 0:
             raise SolverError(f"setup failed: {_daqp_words(flag)}", backend="daqp", backend_status=str(flag),
                               status=DAQP_STATUS.get(flag, Status.SOLVER_ERROR))
-        self._ws = None  # (active rows, 1 where active at the lower bound) of the last solve
+        self._lam = None  # multipliers of the last successful solve (the warm start of the next)
+        self._sense = np.zeros(A.shape[0], dtype=np.int32)
+        self._A_src = self._A_gen = None
+
+    needs_x0 = False  # an active-set method: the working set is its warm start, not a primal point
 
     def reset(self):
-        self._ws = None
+        self._lam = None
 
     def solve(self, P, q, A, l, u, x0, shifted: bool):
-        sense = np.zeros(A.shape[0], dtype=np.int32)  # DAQP copies it
-        if self._ws is not None:
-            rows, low = self._ws
-            if shifted:
-                rows = self._next[rows]
-                keep = rows >= 0
-                rows, low = rows[keep], low[keep]
-            sense[rows] = 1 | (2 * low)
-        flag = int(self._model.update(H=P, f=q, A=A[self._n:], bupper=u, blower=l, sense=sense))
+        sense = self._sense  # DAQP copies it
+        if self._lam is None:
+            sense[:] = 0
+        elif warm_start_sense is not None:
+            warm_start_sense(self._lam, self._next, shifted, sense)
+        else:  # pragma: no cover - numpy fallback of the kernel
+            sense[:] = 0
+            act = np.flatnonzero(self._lam)
+            rows = self._next[act] if shifted else act
+            keep = rows >= 0
+            sense[rows[keep]] = np.where(self._lam[act[keep]] < 0, 3, 1)
+        if A is not self._A_src:  # the general rows (a view of FastMPC's buffer, made once)
+            self._A_src, self._A_gen = A, A[self._n:]
+        flag = int(self._model.update(H=P, f=q, A=self._A_gen, bupper=u, blower=l, sense=sense))
         if flag < 0:  # e.g. H not positive definite: the model keeps its old data, so do not solve
             return None, DAQP_STATUS.get(flag, Status.SOLVER_ERROR), _daqp_words(flag), 0
         x, _, flag, info = self._model.solve()
         flag = int(flag)
         status = DAQP_STATUS.get(flag, Status.SOLVER_ERROR)
         if status.ok:
-            lam = info["lam"]
-            act = np.flatnonzero(lam)
-            self._ws = (act, (lam[act] < 0).astype(np.int32))
-        return (np.array(x) if status.ok else None), status, _daqp_words(flag), int(info["iterations"])
+            self._lam = np.array(info["lam"], dtype=float)
+        return (np.asarray(x, dtype=float) if status.ok else None), status, _daqp_words(flag), \
+            int(info["iterations"])
 
     def drop_warm_start(self):
-        self._ws = None
+        self._lam = None
 
 
 class _OSQPBackend:
@@ -272,6 +281,8 @@ class _OSQPBackend:
         old[row_next[ok]] = np.nonzero(ok)[0]
         self._row_prev = old  # new row -> old row (-1: none)
         self._y = None
+
+    needs_x0 = True  # ADMM: warm-started in the primal (and the dual)
 
     def reset(self):
         self._y = None
@@ -369,8 +380,12 @@ class FastMPC:
         self._plan = np.zeros(N)
         self._slack = np.zeros(2)
         self._fresh = True
+        self._P = np.empty((nv, nv))
+        self._linbuf = m.new_linearisation()
+        self._kpar = np.array([am, self._um, self._cs, self._we, self._wv, 0.0, spec.torque_bound / self._um, 0.0,
+                               spec.vmax, self._vm, float(g), float(r)])
         exo = design.path_spec.exosystem
-        P, q, Ad, l, u = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
+        P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
         self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt)
         self.backend = name
@@ -390,15 +405,33 @@ class FastMPC:
 
     # ------------------------------------------------------------------ QP data
     def _qp(self, x, gamma, gamma_dot, omega, a_bar):
+        """The scaled QP data ``(P, q, A, l, u, finite)`` linearised around ``a_bar`` (buffers reused)."""
         m, spec = self.model, self.spec
-        lin = m.linearise(x, gamma, gamma_dot, omega, a_bar)
+        if m.kernel == "numba":
+            lin = m.linearise(x, gamma, gamma_dot, omega, a_bar, out=self._linbuf)
+        else:
+            lin = m.linearise(x, gamma, gamma_dot, omega, a_bar)
+        self._lin, self._abar_lin = lin, a_bar  # a_bar is never modified in place (plans are replaced)
+        if m.kernel != "numba":
+            return self._qp_numpy(lin, gamma_dot, a_bar)
+        par = self._kpar
+        par[5] = gamma_dot - self.design.speed
+        par[7] = gamma_dot
+        ok = qp_data_kernel(lin.u, lin.du_da, lin.e, lin.de_da, self._abar_lin, par, self._P_const, self._Gv_colsum,
+                            self._P, self._q, self._A, self._l, self._u)
+        return self._P, self._q, self._A, self._l, self._u, bool(ok)
+
+    def _qp_numpy(self, lin, gamma_dot, a_bar):
+        """:meth:`_qp` in numpy (the reference for the kernel)."""
+        m, spec = self.model, self.spec
         am, um, cs = self._am, self._um, self._cs
         N, nf, g, r = m.N, m.nf, self._g, self._r
         Ju = lin.du_da * (am / um)  # scaled rows
         uc = (lin.u - lin.du_da @ a_bar) / um  # offset of the linearised torque [umax]
         Je = lin.de_da * am
         ec = lin.e - lin.de_da @ a_bar
-        P = self._P_const.copy()
+        P = self._P
+        P[:] = self._P_const
         P[:N, :N] += (2.0 * self._we * cs) * (Je.T @ Je)
         q = self._q
         q[:N] = (2.0 * cs) * (self._we * (Je.T @ ec)
@@ -412,13 +445,17 @@ class FastMPC:
         l[g + nf:g + 2 * nf] = -ub - uc
         l[r:r + N] = -gamma_dot / self._vm
         u[r:r + N] = (spec.vmax - gamma_dot) / self._vm
-        self._lin, self._abar_lin = lin, np.array(a_bar)
-        return P, q, A, l, u
+        finite = bool(np.all(np.isfinite(P)) and np.all(np.isfinite(q)) and np.all(np.isfinite(A))
+                      and not np.any(np.isnan(l)) and not np.any(np.isnan(u)))
+        return P, q, A, l, u, finite
 
     def _fallback_plan(self) -> np.ndarray:
         if self._fresh:
             return self._plan.copy()
-        return np.concatenate([self._plan[1:], [0.0]])
+        out = np.empty_like(self._plan)
+        out[:-1] = self._plan[1:]
+        out[-1] = 0.0
+        return out
 
     def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
         """Solve the MPC at state ``x`` (shape (n,)), path variable ``gamma`` and speed ``gamma_dot``.
@@ -438,28 +475,30 @@ class FastMPC:
         x = np.asarray(x, float)
         am = self._am
         slack = 0.0
-        for it in range(max(1, self.sqp_iterations)):
-            P, q, A, l, u = self._qp(x, gamma, gamma_dot, omega, a_bar)
-            if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q)) and np.all(np.isfinite(A))
-                    and not np.any(np.isnan(l)) and not np.any(np.isnan(u))):
+        backend = self._backend
+        n_it = max(1, self.sqp_iterations)
+        for it in range(n_it):
+            P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
+            if not finite:
                 status, backend_status = Status.SOLVER_ERROR, "non-finite QP data"
                 break
+            x0 = np.concatenate([a_bar / am, self._slack]) if backend.needs_x0 else None
             t0 = time.perf_counter()
-            xs, status, backend_status, k = self._backend.solve(P, q, A, l, u,
-                                                                np.concatenate([a_bar / am, self._slack]),
-                                                                shift_rows and it == 0)
+            xs, status, backend_status, k = backend.solve(P, q, A, l, u, x0, shift_rows and it == 0)
             solver_time += time.perf_counter() - t0
             iters += k
-            if not status.ok or xs is None or not np.all(np.isfinite(xs)):
+            if not status.ok or xs is None or not np.isfinite(xs).all():
                 if status.ok:
                     status, backend_status = Status.SOLVER_ERROR, backend_status + " (non-finite x)"
                 sol = None
                 break
-            a_new = np.clip(xs[:-2] * am, -am, am)
-            done = np.max(np.abs(a_new - a_bar)) <= 1e-10 * am
+            a_new = xs[:-2] * am
+            np.minimum(np.maximum(a_new, -am, out=a_new), am, out=a_new)
+            done = n_it == 1 or float(np.abs(a_new - a_bar).max()) <= 1e-10 * am
             a_bar, sol = a_new, xs
-            self._slack = np.maximum(xs[-2:], 0.0)
-            slack = float(np.max(self._slack)) * self._um
+            s1, s2 = max(float(xs[-2]), 0.0), max(float(xs[-1]), 0.0)
+            self._slack = np.array([s1, s2])
+            slack = max(s1, s2) * self._um
             if done:
                 break
         fallback = sol is None or not status.ok
@@ -472,7 +511,7 @@ class FastMPC:
         else:
             plan = a_bar
             lin = self._lin
-            pred = float(np.max(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin))))
+            pred = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin)).max())
             info.update(torque_slack=slack, softened=slack > SLACK_REPORT * self.spec.umax)
             if self.spec.torque_bound + slack > self.spec.umax * (1.0 + 1e-9):
                 status, backend_status = Status.INFEASIBLE, backend_status + " (torque limit relaxed beyond the margin)"

@@ -23,8 +23,14 @@ at constant speed. On the prediction grid ``tau_j = j Ts / subdivisions`` (``j =
   sums over ``j`` are one product with a constant block-Toeplitz matrix;
 * ``omega(gamma_j) = E(gamma_j - gamma_k) omega(gamma_k)`` with ``E(d) = expm(S d)`` a Chebyshev series
   in ``d`` fitted once on the reachable range (~1e-14; kept in ``omega_fit_error``);
-* ``Pi, Gamma`` and their first two speed derivatives from the Chebyshev schedule (trailing
-  coefficients below ``schedule_tol`` of the largest dropped; ``T_k = cos(k arccos s)``, one table).
+* ``Pi, Gamma`` and their first three speed derivatives from the exact rational form
+  ``P(v) / d(v)`` of :class:`~flexopt.pathfollow.regulator.RationalSchedule` (11 + 9 Chebyshev
+  terms for the arm and path (29); a plain Chebyshev schedule, as :class:`GainSchedule`, is accepted
+  too, with ``d = 1``).
+
+:meth:`PredictionModel.linearise` runs the compiled kernel of :mod:`flexopt.mpc.kernels` (the
+state recursion instead of the block-Toeplitz product); :meth:`PredictionModel.linearise_numpy` is
+the vectorised numpy reference it is tested against.
 
 Jacobians with respect to ``a`` are exact (the fast form's SQP converges to the reference form's
 solution). Arrays use the prediction-point index along the first axis.
@@ -37,9 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_kernel
 from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
-from flexopt.pathfollow.regulator import GainSchedule
+from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule
 
 __all__ = ["PredictionModel", "Linearisation", "Prediction", "PathTerms"]
 
@@ -164,7 +171,7 @@ class PredictionModel:
     C : ndarray, shape (1, n)
         Steered output.
     exosystem : Exosystem
-    schedule : GainSchedule
+    schedule : RationalSchedule or GainSchedule
         ``v -> Pi(v), Gamma(v)`` on ``[0, vmax]``.
     spec : MPCSpec
     D : ndarray, shape (1, 1), optional
@@ -237,24 +244,35 @@ class PredictionModel:
         span = spec.vmax * T * 1.05 + 1e-9
         self.d_lo, self.d_hi = -0.1 * span, span
         self.omega_cheb, self.omega_fit_error = _fit_expm(S, self.d_lo, self.d_hi)
-        # --- schedule [Pi; Gamma] (deg+1, n+1, q) and its speed derivatives
-        c = truncate_schedule(np.asarray(schedule.coeffs, float))
-        lo, hi = schedule.interval
-        self.v_lo, self.v_hi = float(lo), float(hi)
-        self.X0 = c  # (nc, n+1, q)
-        X1 = np.polynomial.chebyshev.chebder(c, axis=0) * (2.0 / (hi - lo))
-        X2 = np.polynomial.chebyshev.chebder(X1, axis=0) * (2.0 / (hi - lo))
-        X3 = np.polynomial.chebyshev.chebder(X2, axis=0) * (2.0 / (hi - lo))
-        self.X1, self.X2, self.X3 = X1, X2, X3
-        nc, q = c.shape[0], c.shape[2]
-        self.q = q
-        self._Gam0 = c[:, n, :]  # (nc, q)
-        self._X1f = X1.reshape(nc - 1, (n + 1) * q)
-        self._Pi2f = X2[:, :n, :].reshape(nc - 2, n * q)
-        self._Pi3f = X3[:, :n, :].reshape(nc - 3, n * q)
-        self.schedule_terms = nc
-        self._Pi0f = c[:, :n, :].reshape(nc, n * q)
+        # --- schedule [Pi; Gamma] = P(v) / d(v) (rational, exact) or a plain Chebyshev series (d = 1)
+        if isinstance(schedule, RationalSchedule):
+            self.rational = schedule
+        else:
+            c = truncate_schedule(np.asarray(schedule.coeffs, float))
+            self.rational = RationalSchedule(tuple(schedule.interval), c, np.ones(1), schedule.n_states,
+                                             float(schedule.accuracy), schedule.n_check)
+        rs = self.rational
+        self.v_lo, self.v_hi = (float(b) for b in rs.interval)
+        self.q = q = rs.num.shape[2]
+        nc = max(rs.num.shape[0], rs.den.shape[0])
+        self.schedule_terms = rs.num.shape[0] + rs.den.shape[0]
+        # numerator and denominator and their first three derivatives, zero-padded to nc terms (kernels)
+        self._num = np.zeros((4, nc, n + 1, q))
+        self._den = np.zeros((4, nc))
+        for k, (cn, cd) in enumerate(zip(rs._dnum, rs._dden)):
+            self._num[k, :cn.shape[0]] = cn
+            self._den[k, :cd.size] = cd
         # constant right factors of the Jacobian of the forcing: [Bexp, Gv_j, Gg_j, Gv_{j+1}, Gg_{j+1}]
+        # kernel data (flexopt.mpc.kernels)
+        self.kernel = "numba" if KERNEL_AVAILABLE else "numpy"
+        self._kpar = np.array([dt, self.d_lo, self.d_hi, self.v_lo, self.v_hi])
+        self._H = np.ascontiguousarray(np.stack([self.H00, self.H01, self.H10, self.H11]))
+        self._KC = np.ascontiguousarray(np.vstack([self.K[0], self.Ce[0]]))
+        self._KCP = np.ascontiguousarray(np.stack([Fu, Fe]))  # K Phi^m, C_e Phi^m, m = 0..nf
+        # numerator coefficients as rows (order, r, c) x columns k, for one GEMM with the T_k table
+        self._numT = np.ascontiguousarray(self._num.reshape(4, self._num.shape[1], -1).transpose(0, 2, 1)
+                                          .reshape(-1, self._num.shape[1]))
+        self.Gv, self.Gg = np.ascontiguousarray(self.Gv), np.ascontiguousarray(self.Gg)
         self._Y5 = np.ascontiguousarray(np.stack([self.Bexp, self.Gv[:-1], self.Gg[:-1], self.Gv[1:], self.Gg[1:]],
                                                  axis=1))  # (nf, 5, N)
 
@@ -265,14 +283,13 @@ class PredictionModel:
         return _cheb_matrix(dgamma, self.d_lo, self.d_hi, Wc.shape[0]) @ Wc
 
     def schedule_at(self, v: float) -> tuple[np.ndarray, np.ndarray]:
-        """``Pi(v)`` and ``Gamma(v)`` of the (truncated) schedule, shapes (n, q), (1, q)."""
-        T = _cheb_matrix(np.array([v]), self.v_lo, self.v_hi, self.X0.shape[0])[0]
-        return (T @ self._Pi0f).reshape(self.n, self.q), (T @ self._Gam0).reshape(1, self.q)
+        """``Pi(v)`` and ``Gamma(v)`` of the schedule, shapes (n, q), (1, q)."""
+        X = self.rational.derivatives(np.array([float(v)]), order=0)[0, 0]
+        return X[:self.n], X[self.n:]
 
     def error_state(self, x, gamma_dot: float, omega) -> np.ndarray:
         """``xt = x - Pi(gamma_dot) omega``, shape (n,)."""
-        T = _cheb_matrix(np.array([gamma_dot]), self.v_lo, self.v_hi, self.X0.shape[0])[0]
-        return np.asarray(x, float) - (T @ self._Pi0f).reshape(self.n, self.q) @ np.asarray(omega, float)
+        return np.asarray(x, float) - self.schedule_at(gamma_dot)[0] @ np.asarray(omega, float)
 
     def path_grid(self, gamma_dot_k: float, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``gamma_j - gamma_k`` and ``gamma_dot_j`` at the prediction points for the plan ``a``."""
@@ -284,18 +301,15 @@ class PredictionModel:
         dg, v = self.path_grid(gamma_dot_k, np.asarray(a, float))
         om = self.omega_many(np.asarray(omega_k, float), dg)
         som = om @ self.S.T
-        P = v.size
-        T = _cheb_matrix(v, self.v_lo, self.v_hi, self.X0.shape[0])
-        Y1 = (T[:, :-1] @ self._X1f).reshape(P, n + 1, q)
-        Y2 = (T[:, :-2] @ self._Pi2f).reshape(P, n, q)
-        G0 = T @ self._Gam0  # (P, q)
+        X = self.rational.derivatives(v, order=3 if derivatives else 2)  # (order+1, P, n+1, q)
+        Y1, Y2, G0 = X[1], X[2, :, :n], X[0, :, n]
         if not derivatives:
             Om = np.stack([om, som], axis=2)  # (P, q, 2)
             P1 = Y1[:, :n] @ Om  # (P, n, 2): Pi' omega, Pi' S omega
             return PathTerms(dg, v, om, np.einsum("pq,pq->p", G0, om), None, None, P1[:, :, 0],
                              (Y2 @ om[:, :, None])[:, :, 0], P1[:, :, 1])
         Om = np.stack([om, som, som @ self.S.T], axis=2)  # (P, q, 3)
-        Y3 = (T[:, :-3] @ self._Pi3f).reshape(P, n, q)
+        Y3 = X[3, :, :n]
         X1 = Y1 @ Om  # (P, n+1, 3)
         X2 = Y2 @ Om[:, :, :2]  # (P, n, 2)
         hh = (G0[:, None, :] @ Om[:, :, :2])[:, 0]  # (P, 2): Gamma omega, Gamma S omega
@@ -317,8 +331,37 @@ class PredictionModel:
         return (pt.w[:-1] @ self.H00.T + pt.w[1:] @ self.H01.T
                 + self.dt * (wd_l @ self.H10.T + wd_r @ self.H11.T))
 
-    def linearise(self, x, gamma_k: float, gamma_dot_k: float, omega_k, a_bar) -> Linearisation:
-        """Torque and path error along ``a_bar`` (shape (N,)) from the plant state ``x`` and their Jacobians."""
+    def linearise(self, x, gamma_k: float, gamma_dot_k: float, omega_k, a_bar, out: Linearisation | None = None
+                  ) -> Linearisation:
+        """Torque and path error along ``a_bar`` (shape (N,)) from the plant state ``x`` and their Jacobians.
+
+        Computed by the compiled kernel (:mod:`flexopt.mpc.kernels`) when ``self.kernel == "numba"``
+        (the default where Numba is installed), else by :meth:`linearise_numpy`; the two agree to rounding.
+        ``out`` (kernel only): a :class:`Linearisation` from :meth:`new_linearisation`, owned by the
+        caller, whose arrays (and ``u0``) are overwritten and which is returned: no allocation per step.
+        """
+        if self.kernel != "numba":
+            return self.linearise_numpy(x, gamma_k, gamma_dot_k, omega_k, a_bar)
+        om_k = np.ascontiguousarray(omega_k, dtype=float)
+        lin = self.new_linearisation() if out is None else out
+        u0 = linearise_kernel(np.ascontiguousarray(x, dtype=float), float(gamma_k), float(gamma_dot_k), om_k,
+                              np.ascontiguousarray(a_bar, dtype=float), self._kpar, self.M, self.t, self.Gv, self.Gg,
+                              self.Phi, self._H, self._KC, self._KCP, self.S, self.omega_cheb @ om_k, self._numT,
+                              self._den,
+                              lin.u, lin.du_da, lin.e, lin.de_da, lin.gamma, lin.gamma_dot, lin.xt0)
+        if out is None:
+            return Linearisation(lin.u, lin.du_da, lin.e, lin.de_da, float(u0), lin.gamma, lin.gamma_dot, lin.xt0)
+        object.__setattr__(lin, "u0", float(u0))  # the caller's buffer (frozen for everyone else)
+        return lin
+
+    def new_linearisation(self) -> Linearisation:
+        """A :class:`Linearisation` with uninitialised arrays of the right shapes (``u0`` NaN)."""
+        nf, N, n = self.nf, self.N, self.n
+        return Linearisation(np.empty(nf), np.empty((nf, N)), np.empty(nf), np.empty((nf, N)), float("nan"),
+                             np.empty(nf + 1), np.empty(nf + 1), np.empty(n))
+
+    def linearise_numpy(self, x, gamma_k: float, gamma_dot_k: float, omega_k, a_bar) -> Linearisation:
+        """:meth:`linearise` in vectorised numpy (block-Toeplitz convolution): the reference implementation."""
         a_bar = np.asarray(a_bar, float)
         pt = self.path_terms(gamma_dot_k, omega_k, a_bar)
         xt0 = self.error_state(x, gamma_dot_k, omega_k)

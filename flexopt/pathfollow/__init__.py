@@ -13,6 +13,7 @@ from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
 from flexopt.pathfollow.regulator import (
     GainSchedule,
+    RationalSchedule,
     LinearPlant,
     RegulatorSolution,
     SingularRegulatorError,
@@ -35,7 +36,7 @@ __all__ = [
     "Exosystem", "decaying_step_path",
     "LQRWeights", "LQRDesign", "lqr_gain", "EQ30_GAIN",
     "LinearPlant", "RegulatorSolution", "SingularSpeed", "SingularRegulatorError", "solve_regulator",
-    "singular_speeds", "GainSchedule", "conditioning_report",
+    "singular_speeds", "GainSchedule", "RationalSchedule", "conditioning_report",
     "TimingLaw", "SpeedAssigned", "SmoothTiming",
     "PathSpec", "PathController", "PathFollowingLaw", "PathFollowingResult", "design_path_controller",
     "simulate_path_following",

@@ -32,6 +32,7 @@ __all__ = [
     "solve_regulator",
     "singular_speeds",
     "GainSchedule",
+    "RationalSchedule",
     "conditioning_report",
     "PATH_OUTPUTS",
 ]
@@ -334,6 +335,21 @@ def solve_regulator(plant: LinearPlant, exo: Exosystem, speed: float, *, singula
                              nearest_singular=nearest)
 
 
+def _refuse_crossing(plant: LinearPlant, exo: Exosystem, v_lo: float, v_hi: float, singular_tol: float,
+                     field_name: str) -> None:
+    """Raise :class:`SingularRegulatorError` when a singular speed lies in ``[v_lo, v_hi]`` (no schedule crosses it)."""
+    _check_compatible(plant, exo)
+    for s in singular_speeds(plant, exo):
+        if v_lo <= s.speed * (1 + singular_tol) and s.speed * (1 - singular_tol) <= v_hi:
+            raise SingularRegulatorError(
+                field_name,
+                f"the gain schedule on [{v_lo:.6g}, {v_hi:.6g}] crosses the singular speed {s.speed:.6g} "
+                f"(speed*lambda(S) = plant zero {_fmt(s.zero)}, lambda = {_fmt(s.eigenvalue)}): the regulator "
+                f"equations (27) are singular there, so a speed beyond it cannot be reached continuously "
+                f"from rest; keep the speed below {s.speed:.6g}",
+                speed=v_hi, zero=s.zero, eigenvalue=s.eigenvalue, singular_speed=s.speed)
+
+
 def _cheb_nodes(n: int) -> np.ndarray:
     return np.cos(np.pi * (np.arange(n) + 0.5) / n)
 
@@ -392,17 +408,7 @@ class GainSchedule:
         v_hi = _check_speed(field_name, v_hi)
         if not v_hi > v_lo:
             raise InvalidInputError(field_name, f"interval must have v_hi > v_lo, got [{v_lo}, {v_hi}]")
-        _check_compatible(plant, exo)
-        sing = singular_speeds(plant, exo)
-        for s in sing:
-            if v_lo <= s.speed * (1 + singular_tol) and s.speed * (1 - singular_tol) <= v_hi:
-                raise SingularRegulatorError(
-                    field_name,
-                    f"the gain schedule on [{v_lo:.6g}, {v_hi:.6g}] crosses the singular speed {s.speed:.6g} "
-                    f"(speed*lambda(S) = plant zero {_fmt(s.zero)}, lambda = {_fmt(s.eigenvalue)}): the regulator "
-                    f"equations (27) are singular there, so a speed beyond it cannot be reached continuously "
-                    f"from rest; keep the speed below {s.speed:.6g}",
-                    speed=v_hi, zero=s.zero, eigenvalue=s.eigenvalue, singular_speed=s.speed)
+        _refuse_crossing(plant, exo, v_lo, v_hi, singular_tol, field_name)
         mid, half = 0.5 * (v_lo + v_hi), 0.5 * (v_hi - v_lo)
 
         def solve(v):
@@ -469,6 +475,183 @@ class ScheduledGain:
     def derivative(self, v: float) -> np.ndarray:
         """``dL/dv`` at ``v``, shape (m, q)."""
         return _cheb_eval(self.interval, self._dcoeffs, v)
+
+
+def cheb_vander(v, interval, n: int) -> np.ndarray:
+    """``T_k(s(v))`` for ``k < n`` by the three-term recurrence, shape (P, n) (exact outside the interval too)."""
+    lo, hi = interval
+    s = (2.0 * np.atleast_1d(np.asarray(v, float)) - lo - hi) / (hi - lo)
+    T = np.empty((s.size, max(n, 2)))
+    T[:, 0] = 1.0
+    T[:, 1] = s
+    for k in range(2, n):
+        T[:, k] = 2.0 * s * T[:, k - 1] - T[:, k - 2]
+    return T[:, :n]
+
+
+def regulator_denominator_roots(plant: LinearPlant, exo: Exosystem) -> np.ndarray:
+    """Roots in ``v`` of ``det`` of the Kronecker system of (27): ``v = z_i / lambda_j`` for every plant zero
+    ``z_i`` and every nonzero eigenvalue ``lambda_j`` of ``S`` (with its algebraic multiplicity)."""
+    lam = np.linalg.eigvals(np.asarray(exo.S, float))
+    scale = max(1.0, float(np.abs(lam).max())) if lam.size else 1.0
+    lam = lam[np.abs(lam) > 1e-12 * scale]
+    z = np.asarray(plant.zeros, complex)
+    return (z[:, None] / lam[None, :]).ravel()
+
+
+#: trailing numerator coefficients of :class:`RationalSchedule` below this fraction of the largest are rounding
+#: noise of the interpolation (the true ones end abruptly: 6e-10 then ~4e-15 for the arm); the fit is validated after
+NUMERATOR_TRUNCATION = 1e-13
+
+
+@dataclass(frozen=True)
+class RationalSchedule:
+    """``X(v) = [Pi(v); Gamma(v)]`` in exact rational form ``X = P(v) / d(v)`` on an interval free of singular speeds.
+
+    The Kronecker matrix of (27) is affine in ``v`` and, with ``S`` in Jordan form, block triangular with
+    the Rosenbrock matrix at ``s = v lambda_j`` on its diagonal, so its determinant is (up to a constant)
+    ``d(v) = prod_{i, lambda_j != 0} (v lambda_j - z_i)`` over the plant zeros ``z_i``. By Cramer's rule
+    ``d(v) X(v)`` is then a *polynomial*: fitted by Chebyshev interpolation it terminates (degree 10
+    for the arm and the path (29): 11 coefficients, against ~40 for the same accuracy with the plain
+    Chebyshev schedule, whose convergence is limited by the pole at the singular speed just beyond
+    ``vmax``). ``d`` is stored as a Chebyshev series too, normalised to ``max |d| = 1`` on the interval.
+    Derivatives in ``v`` follow from the quotient rule (:meth:`derivatives`).
+
+    Attributes
+    ----------
+    interval : (float, float)
+        ``[v_lo, v_hi]`` of the fit (evaluation is exact outside it too, away from the singular speeds).
+    num : ndarray, shape (deg_P + 1, n + m, q)
+        Chebyshev coefficients of ``P = d X``.
+    den : ndarray, shape (deg_d + 1,)
+        Chebyshev coefficients of ``d``.
+    n_states : int
+    accuracy : float
+        Largest ``|X_fit(v) - X(v)|_F / |X(v)|_F`` over ``n_check`` validation points against direct solves.
+    n_check : int
+    """
+
+    interval: tuple[float, float]
+    num: np.ndarray
+    den: np.ndarray
+    n_states: int
+    accuracy: float
+    n_check: int
+
+    @classmethod
+    def fit(cls, plant: LinearPlant, exo: Exosystem, v_lo: float, v_hi: float, *, tol: float = 1e-12,
+            max_degree: int = 128, singular_tol: float = 1e-3, field_name: str = "speed") -> "RationalSchedule":
+        """Fit on ``[v_lo, v_hi]`` (doubling the numerator's degree until the validation error is ``<= tol``;
+        trailing coefficients at rounding level are then dropped).
+
+        Raises
+        ------
+        SingularRegulatorError
+            A singular speed in the interval (the same check as :meth:`GainSchedule.fit`).
+        InvalidInputError
+            Bad interval, or ``tol`` not reached by ``max_degree`` (field ``field_name``).
+        """
+        v_lo = _check_speed(f"{field_name} (interval start)", v_lo)
+        v_hi = _check_speed(field_name, v_hi)
+        if not v_hi > v_lo:
+            raise InvalidInputError(field_name, f"interval must have v_hi > v_lo, got [{v_lo}, {v_hi}]")
+        _refuse_crossing(plant, exo, v_lo, v_hi, singular_tol, field_name)
+        interval = (v_lo, v_hi)
+
+        def solve(v):
+            r = solve_regulator(plant, exo, v, singular_tol=singular_tol, field_name=field_name)
+            return np.vstack([r.Pi, r.Gamma])
+
+        roots = regulator_denominator_roots(plant, exo)
+        mid, half = 0.5 * (v_lo + v_hi), 0.5 * (v_hi - v_lo)
+
+        def d_raw(v):
+            v = np.atleast_1d(np.asarray(v, float))
+            return np.prod(v[:, None] - roots[None, :], axis=1).real if roots.size else np.ones(v.size)
+
+        nd = roots.size + 1
+        nodes = mid + half * _cheb_nodes(nd)
+        den = _cheb_fit_values(d_raw(nodes))
+        scale = float(np.max(np.abs(cheb_vander(np.linspace(v_lo, v_hi, 257), interval, nd) @ den)))
+        den = den / scale
+        checks = np.linspace(v_lo, v_hi, 257)
+        ref = np.array([solve(v) for v in checks])
+        deg = 8
+        while True:
+            nodes = mid + half * _cheb_nodes(deg + 1)
+            dv = cheb_vander(nodes, interval, nd) @ den
+            vals = np.array([solve(v) for v in nodes]) * dv[:, None, None]
+            num = _cheb_fit_values(vals)
+            mag = np.abs(num).reshape(num.shape[0], -1).max(axis=1)
+            keep = np.nonzero(mag > NUMERATOR_TRUNCATION * mag.max())[0]
+            trial = cls(interval, np.array(num[:keep[-1] + 1]), den, plant.n, 0.0, checks.size)
+            X = trial.derivatives(checks, order=0)[0]
+            err = float(np.max(np.linalg.norm(X - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))))
+            if err <= tol:
+                return cls(interval, trial.num, den, plant.n, err, checks.size)
+            if 2 * deg > max_degree:
+                raise InvalidInputError(field_name, f"rational gain schedule on [{v_lo:.6g}, {v_hi:.6g}] reached "
+                                                    f"only {err:.2e} (tol {tol:g}) at numerator degree {deg}")
+            deg *= 2
+
+    @property
+    def degree(self) -> tuple[int, int]:
+        """(numerator degree, denominator degree)."""
+        return self.num.shape[0] - 1, self.den.shape[0] - 1
+
+    @cached_property
+    def _dnum(self) -> list:
+        lo, hi = self.interval
+        out = [self.num]
+        for _ in range(3):
+            c = out[-1]
+            out.append(np.polynomial.chebyshev.chebder(c, axis=0) * (2.0 / (hi - lo)) if c.shape[0] > 1
+                       else np.zeros((1,) + c.shape[1:]))
+        return out
+
+    @cached_property
+    def _dden(self) -> list:
+        lo, hi = self.interval
+        out = [self.den]
+        for _ in range(3):
+            c = out[-1]
+            out.append(np.polynomial.chebyshev.chebder(c) * (2.0 / (hi - lo)) if c.size > 1 else np.zeros(1))
+        return out
+
+    def derivatives(self, v, order: int = 3) -> np.ndarray:
+        """``X, X', ..., X^(order)`` at the speeds ``v`` (shape (P,)), shape (order + 1, P, n + m, q)."""
+        if not 0 <= order <= 3:
+            raise InvalidInputError("order", f"must be 0..3, got {order!r}")
+        v = np.atleast_1d(np.asarray(v, float))
+        T = cheb_vander(v, self.interval, max(self.num.shape[0], self.den.shape[0]))
+        shape = self.num.shape[1:]
+        Pk = [(T[:, :c.shape[0]] @ c.reshape(c.shape[0], -1)).reshape((v.size,) + shape)
+              for c in self._dnum[:order + 1]]
+        dk = [T[:, :c.size] @ c for c in self._dden[:order + 1]]
+        r = 1.0 / dk[0][:, None, None]
+        g = [None] + [(dk[k] * r[:, 0, 0])[:, None, None] for k in range(1, order + 1)]  # d^(k) / d
+        X = [Pk[0] * r]
+        if order >= 1:
+            X.append(Pk[1] * r - g[1] * X[0])
+        if order >= 2:
+            X.append(Pk[2] * r - 2.0 * g[1] * X[1] - g[2] * X[0])
+        if order >= 3:
+            X.append(Pk[3] * r - 3.0 * g[1] * X[2] - 3.0 * g[2] * X[1] - g[3] * X[0])
+        return np.array(X)
+
+    def evaluate(self, v: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Pi(v), Gamma(v))``, shapes (n, q), (m, q)."""
+        x = self.derivatives(np.array([float(v)]), order=0)[0, 0]
+        return x[:self.n_states], x[self.n_states:]
+
+
+def _cheb_fit_values(vals: np.ndarray) -> np.ndarray:
+    """Chebyshev coefficients from values at the first-kind nodes :func:`_cheb_nodes` (axis 0)."""
+    n = vals.shape[0]
+    T = np.cos(np.outer(np.arange(n), np.pi * (np.arange(n) + 0.5) / n))
+    c = (2.0 / n) * np.tensordot(T, vals, axes=(1, 0))
+    c[0] *= 0.5
+    return c
 
 
 def _cheb_eval(interval, coeffs, v) -> np.ndarray:

@@ -1,0 +1,118 @@
+"""The compiled kernels of the fast MPC step against their numpy references (issue 6, performance work).
+
+The kernels (:mod:`flexopt.mpc.kernels`) must compute the same linearisation and QP data as the
+vectorised numpy implementations, to rounding; a closed-loop run with each gives the same trajectory.
+"""
+
+import math
+import numpy as np
+import pytest
+
+from flexopt import FlexibleArm
+from flexopt.mpc import FastMPC, MPCSpec, design_mpc, run_mpc
+from flexopt.mpc.kernels import KERNEL_AVAILABLE
+from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
+from flexopt.status import Status
+
+pytestmark = pytest.mark.skipif(not KERNEL_AVAILABLE, reason="numba not installed")
+
+YF = math.pi / 8
+#: kernel vs numpy, relative to the largest entry: the same arithmetic in another order (recurrences for the
+#: Chebyshev polynomials instead of cos/arccos, the state recursion instead of the Toeplitz product); measured
+#: <= 2.3e-11 on ``du_da``, where ``h_v G_v`` and the convolution nearly cancel
+KERNEL_TOL = 1e-10
+
+
+def _design():
+    ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=0.3)
+    return design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
+
+
+@pytest.fixture(scope="module")
+def design():
+    return _design()
+
+
+def _cases(d, n=8, seed=4):
+    """Random states, path positions, speeds and plans that keep the speed inside [0, vmax]."""
+    rng = np.random.default_rng(seed)
+    m, exo = d.model, d.path_spec.exosystem
+    out = []
+    while len(out) < n:
+        x = 1e-2 * rng.standard_normal(6)
+        g, v = rng.uniform(0.0, 0.6), rng.uniform(0.0, d.spec.vmax)
+        a = rng.uniform(-d.spec.amax, d.spec.amax, m.N)
+        vv = v + m.Gv @ a
+        if vv.min() >= 0.0 and vv.max() <= d.spec.vmax:
+            out.append((x, g, v, exo.omega(g), a))
+    return out
+
+
+def _rel(a, b):
+    return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(b))), 1e-300))
+
+
+def test_linearisation_kernel_matches_numpy(design):
+    m = design.model
+    assert m.kernel == "numba"
+    for x, g, v, om, a in _cases(design):
+        k, r = m.linearise(x, g, v, om, a), m.linearise_numpy(x, g, v, om, a)
+        for name in ("u", "du_da", "e", "de_da", "gamma", "gamma_dot", "xt0"):
+            assert _rel(getattr(k, name), getattr(r, name)) <= KERNEL_TOL, name
+        assert abs(k.u0 - r.u0) <= KERNEL_TOL * max(abs(r.u0), np.max(np.abs(r.u)))
+
+
+def test_qp_data_kernel_matches_numpy(design):
+    fast = FastMPC(design)
+    for x, g, v, om, a in _cases(design, n=4, seed=7):
+        P, q, A, lo, up, ok = (np.copy(z) if isinstance(z, np.ndarray) else z for z in fast._qp(x, g, v, om, a))
+        P0, q0, A0, lo0, up0, ok0 = fast._qp_numpy(fast._lin, v, a)
+        assert ok and ok0
+        for got, ref in ((P, P0), (q, q0), (A, A0)):
+            assert _rel(got, ref) <= 1e-13
+        fin = np.isfinite(lo0) & np.isfinite(up0)
+        np.testing.assert_array_equal(np.isfinite(lo), np.isfinite(lo0))
+        np.testing.assert_array_equal(np.isfinite(up), np.isfinite(up0))
+        assert _rel(lo[fin], lo0[fin]) <= 1e-13 and _rel(up[fin], up0[fin]) <= 1e-13
+
+
+def test_non_finite_state_is_reported_by_the_kernel_path(design):
+    """A NaN in the measured state: the kernel flags the QP data, the step reports it and falls back."""
+    fast = FastMPC(design)
+    fast.reset(np.full(design.model.N, 5.0))
+    x = np.zeros(6)
+    x[2] = np.nan
+    res = fast.step(x, 0.1, 1.0)
+    assert res.status is Status.SOLVER_ERROR and res.fallback and "non-finite" in res.backend_status
+    assert np.isfinite(res.accel)
+
+
+def test_closed_loop_identical_with_either_implementation(design):
+    """The whole RTI loop with the kernels and with numpy: the same moves to rounding."""
+    from flexopt.mpc import ReferenceMPC
+
+    d_np = _design()
+    d_np.model.kernel = "numpy"
+    ref = ReferenceMPC(design)
+    ref.reset()
+    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    a = run_mpc(design, 0.12, "linear", initial_plan=plan0, y_final=YF)
+    b = run_mpc(d_np, 0.12, "linear", initial_plan=plan0, y_final=YF)
+    assert all(s.status is Status.OPTIMAL for s in a.steps) and all(s.status is Status.OPTIMAL for s in b.steps)
+    np.testing.assert_allclose([s.accel for s in a.steps], [s.accel for s in b.steps], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
+
+
+def test_plain_chebyshev_schedule_gives_the_same_prediction(design):
+    """The model also takes the plain Chebyshev GainSchedule (d = 1): the same linearisation to its accuracy."""
+    from flexopt.mpc.model import PredictionModel
+
+    b, m = design.baseline, design.model
+    assert m.rational.degree[1] > 0  # the design uses the rational form
+    cheb = PredictionModel(design.arm.A, design.arm.B, b.K, b.plant.C, design.path_spec.exosystem, design.schedule,
+                           design.spec, D=b.plant.D)
+    assert cheb.rational.degree[1] == 0 and cheb.schedule_terms > 30
+    for x, g, v, om, a in _cases(design, n=3, seed=11):
+        k, c = m.linearise(x, g, v, om, a), cheb.linearise(x, g, v, om, a)
+        # the Chebyshev fit's derivatives are ~1e-8 relative (Pi''' enters du_da)
+        assert _rel(k.u, c.u) <= 1e-8 and _rel(k.du_da, c.du_da) <= 1e-6 and _rel(k.de_da, c.de_da) <= 1e-6
