@@ -122,7 +122,39 @@ def test_fast_and_reference_agree_on_first_move(setup, nonlinear_run, qp_solver)
         fast.reset(run.steps[k].plan)
         f = fast.step(x, g, v)
         assert r.status == Status.OPTIMAL and f.status == Status.OPTIMAL, (r.backend_status, f.backend_status)
+        assert f.info["sqp_converged"]
         assert abs(f.accel - r.accel) <= FIRST_MOVE_TOL * d.spec.amax, (k, f.accel, r.accel)
+
+
+#: RTI (one QP per step) against IPOPT converged, on the closed-loop states, where neither softens its bound
+#: (measured 2.5e-3 nonlinear, 5.1e-4 linear, i.e. <= 5e-5 amax)
+RTI_FIRST_MOVE_TOL = 2e-4  # relative to amax
+
+
+@pytest.mark.parametrize("model", ["linear", "nonlinear"])
+def test_rti_first_move_agrees_with_ipopt_in_closed_loop(setup, model):
+    """Both forms on the same states at every step of a closed-loop run (the issue's first-move figure).
+
+    One QP per step does not converge the NLP where the measured state already sits past the tightened
+    torque bound (the exact-penalty slack is active): there the move may differ by a few 1/s^2 (5.3 on
+    the nonlinear run, one step), and the metrics say so; everywhere else they agree to RTI_FIRST_MOVE_TOL.
+    """
+    _, _, d, ref, plan0 = setup
+    run = run_mpc(d, 0.45, model, reference=ref, initial_plan=plan0, y_final=YF)
+    m = run.metrics()
+    assert all(r.status.ok for r in run.reference_steps)
+    assert m["first_move_max_diff_unsoftened"] <= RTI_FIRST_MOVE_TOL * d.spec.amax, m
+    assert m["first_move_median_diff"] <= 1e-6 * d.spec.amax
+    if m["first_move_max_diff"] > RTI_FIRST_MOVE_TOL * d.spec.amax:
+        assert m["first_move_max_diff_softened"], m
+        k = m["first_move_max_diff_step"]
+        # from that state, a few SQP iterations recover the reference move: it is RTI, not a model mismatch
+        i = int(round(k * d.spec.sample_time / np.median(np.diff(run.t))))
+        fast = FastMPC(d, sqp_iterations=30)
+        fast.reset(run.steps[k - 1].plan)
+        fast._fresh = False  # linearise around the shifted previous plan, as in the loop
+        f = fast.step(run.x[:, i], run.gamma[i], run.gamma_dot[i])
+        assert f.info["sqp_converged"] and abs(f.accel - run.reference_steps[k].accel) <= FIRST_MOVE_TOL * d.spec.amax
 
 
 def test_impossible_limit_is_reported_not_raised(setup):

@@ -185,13 +185,21 @@ class MPCRun:
         if self.reference_steps:
             rt = np.array([s.time_s for s in self.reference_steps])[1:]
             diff = np.array([abs(a.accel - b.accel) for a, b in zip(self.steps, self.reference_steps)])
+            soft = np.array([bool(a.info.get("softened", False)) or bool(b.info.get("softened", False))
+                             for a, b in zip(self.steps, self.reference_steps)])
             out.update({
                 "reference_step_time_median_s": float(np.median(rt)) if rt.size else None,
                 "reference_step_time_p99_s": float(np.percentile(rt, 99)) if rt.size else None,
                 "reference_to_fast_ratio": float(np.median(rt) / np.median(st)) if rt.size and st.size else None,
                 "first_move_max_diff": float(np.max(diff)),
                 "first_move_median_diff": float(np.median(diff)),
+                "first_move_p95_diff": float(np.percentile(diff, 95)),
                 "first_move_max_diff_rel_amax": float(np.max(diff) / spec.amax),
+                # where the largest difference is: RTI (one QP) against a converged NLP differs most at
+                # steps where the measured state sits past the tightened bound and the torque slack is used
+                "first_move_max_diff_step": int(np.argmax(diff)),
+                "first_move_max_diff_softened": bool(soft[int(np.argmax(diff))]),
+                "first_move_max_diff_unsoftened": float(np.max(diff[~soft])) if np.any(~soft) else None,
                 "reference_statuses": {str(k): int(sum(s.status == k for s in self.reference_steps)) for k in Status
                                        if any(s.status == k for s in self.reference_steps)},
             })

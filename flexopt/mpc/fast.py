@@ -163,7 +163,7 @@ class StepResult:
         ``max |u|`` over the prediction of the returned plan (linearised model) [N m].
     info : dict
         ``torque_slack`` (largest slack used [N m]) and ``softened`` (a slack above
-        :data:`SLACK_REPORT` ``* umax``).
+        :data:`SLACK_REPORT` ``* umax``); with ``sqp_iterations > 1`` also ``sqp_converged``.
     """
 
     accel: float
@@ -317,7 +317,12 @@ class FastMPC:
     ----------
     design : MPCDesign
     sqp_iterations : int
-        QPs per step (1: real-time iteration; more: SQP to convergence, for checks).
+        QPs per step. 1 (the default): real-time iteration. More: full-step SQP (no line search)
+        until the plan moves by at most ``1e-10 amax`` or the cap is reached (``info["sqp_converged"]``
+        says which); for checks from given states (converged, it agrees with the reference form to
+        ~1e-9). A capped, unconverged SQP in closed loop is *not* safer than RTI: on the showcase 3
+        capped iterations oscillated between steps and the nonlinear plant's torque reached
+        0.2105 N m against the 0.2 N m limit (the final linearisation no longer described the plan).
     qp_solver : str
         A key of :data:`QP_SOLVERS` (default ``design.spec.qp_solver``); its settings come from
         ``spec.osqp`` for ``"osqp"`` and ``spec.daqp`` for ``"daqp"``.
@@ -477,6 +482,7 @@ class FastMPC:
         slack = 0.0
         backend = self._backend
         n_it = max(1, self.sqp_iterations)
+        done = False
         for it in range(n_it):
             P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
             if not finite:
@@ -503,6 +509,8 @@ class FastMPC:
                 break
         fallback = sol is None or not status.ok
         info = {"torque_slack": 0.0, "softened": False}
+        if n_it > 1:  # full-step SQP (no globalisation): it may stop before converging (or oscillate)
+            info["sqp_converged"] = bool(sol is not None and done)
         if fallback:
             plan = shifted  # the shifted previous plan
             self._backend.drop_warm_start()
