@@ -6,6 +6,7 @@ excluded), the ratio to IPOPT on the same states, the share of the step spent ou
 the first-move differences (median and max over the run), fallbacks and softened steps, the torque
 prediction error of the model against the simulated linear plant, and the max torque and path end
 on both plant models (IPOPT is solved on the states of both runs). Also measured: what
+the compiled linearisation kernel against its numpy reference on the run's states, what
 ``threadpool_limits(limits=1, user_api="blas")`` costs per entry (why :func:`run_mpc` holds it around
 the loop, not per step) and, for DAQP, a persistent ``daqp.Model`` (``update`` + ``solve``) against
 ``daqp.solve`` building a new workspace on every call, on the QPs of the run (no timed assertions).
@@ -71,6 +72,30 @@ def _daqp_workspace_overhead(fast: FastMPC, qps: list, us: float) -> None:
     print(f"DAQP per QP ({len(data)} QPs of the run, cold start): daqp.solve (new workspace each call) median "
           f"{np.median(t_new) * us:.1f} us, persistent Model update+solve median {np.median(t_cold) * us:.1f} us "
           f"(max |x difference| {dx:.1e}); warm-started in the loop: see 'QP median' above")
+
+
+def _kernel_against_numpy(d, run, us: float) -> None:
+    """The prediction's linearisation on the states of the run: compiled kernel against the numpy reference."""
+    m = d.model
+    exo = d.path_spec.exosystem
+    dt = np.median(np.diff(run.t))
+    cases = []
+    for k in range(1, len(run.steps), 5):
+        i = int(round(k * d.spec.sample_time / dt))
+        cases.append((run.x[:, i], run.gamma[i], run.gamma_dot[i], exo.omega(run.gamma[i]), run.steps[k - 1].plan))
+    with threadpool_limits(limits=1, user_api="blas"):
+        times = {}
+        for name, fn in (("kernel", m.linearise), ("numpy", m.linearise_numpy)):
+            fn(*cases[0])
+            t0 = time.perf_counter()
+            for _ in range(10):
+                for c in cases:
+                    fn(*c)
+            times[name] = (time.perf_counter() - t0) / (10 * len(cases))
+        diff = max(float(np.max(np.abs(m.linearise(*c).du_da - m.linearise_numpy(*c).du_da))) for c in cases)
+    print(f"linearise on {len(cases)} states of the run: kernel {times['kernel'] * us:.1f} us, numpy reference "
+          f"{times['numpy'] * us:.1f} us (ratio {times['numpy'] / times['kernel']:.1f}; max |du/da difference| "
+          f"{diff:.1e} N m s^2)")
 
 
 def _threadpool_entry_cost(us: float) -> None:
@@ -148,12 +173,14 @@ def main() -> None:
               f"   max {m['step_time_max_s'] * us:8.1f} us")
         print(f"  QP        median {m['qp_time_median_s'] * us:8.1f} us   p99 {m['qp_time_p99_s'] * us:8.1f} us"
               f"   share outside QP {m['share_outside_qp']:.2f}   QP iterations median {m['qp_iterations_median']:g}")
+        print(f"  linearise median {m['linearise_time_median_s'] * us:8.1f} us (prediction kernel: {d.model.kernel})")
         if "reference_step_time_median_s" in m:
             print(f"IPOPT form  median {m['reference_step_time_median_s'] * us:8.1f} us   p99 "
                   f"{m['reference_step_time_p99_s'] * us:8.1f} us   ratio {m['reference_to_fast_ratio']:.1f}")
             print(f"first move |fast - ipopt|: median {m['first_move_median_diff']:.2e}, max "
                   f"{m['first_move_max_diff']:.2e} (amax {d.spec.amax:g}); IPOPT statuses {m['reference_statuses']}")
         print(f"max torque {m['max_torque']:.5f} N m (limit {d.spec.umax:g}), path end {m['path_end_time_s']:.4f} s")
+    _kernel_against_numpy(d, run, us)
     _threadpool_entry_cost(us)
     if rec is not None:
         fast._backend = rec.backend

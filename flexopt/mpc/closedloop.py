@@ -180,6 +180,8 @@ class MPCRun:
             "qp_time_p99_s": float(np.percentile(qp, 99)) if qp.size else None,
             "share_outside_qp": float(1.0 - np.sum(qp) / np.sum(st)) if st.size else None,
             "qp_iterations_median": float(np.median([s.iterations for s in self.steps])),
+            "linearise_time_median_s": float(np.median([s.info.get("linearise_time_s", np.nan)
+                                                        for s in self.steps[1:]])) if st.size else None,
             "wall_time_s": self.wall_time_s,
         }
         if self.reference_steps:
@@ -231,7 +233,8 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     fast : FastMPC, optional
         The controller (built from ``design`` if omitted; reused solvers are reset, never rebuilt).
     reference : ReferenceMPC, optional
-        If given, also solved at every step on the same states (its moves are not applied).
+        If given, also solved on the state of every step (its moves are not applied), in order, after
+        the loop (so that its solves do not disturb the fast form's timing).
     initial_plan : ndarray, shape (N,), optional
         Plan the first RTI step linearises around; default the reference form's solution at rest
         (needs ``reference``), else zeros (degenerate from rest, see :meth:`FastMPC.reset`).
@@ -264,7 +267,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     x = np.zeros(plant_arm.n_x)
     gamma, gdot = exo.gamma0, 0.0
     T, X, TAU, Z, ACC = [], [], [], [], []
-    steps, ref_steps = [], []
+    steps, ref_steps, states = [], [], []
     start = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):  # held around the whole loop (see module doc)
         for k in range(n_steps):
@@ -273,7 +276,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
             res = fast.step(x, gamma, gdot, omega)
             steps.append(res)
             if reference is not None:
-                ref_steps.append(reference.step(x, gamma, gdot, omega))
+                states.append((x, gamma, gdot, omega))
             law = MPCLaw(design, np.array([gamma, gdot]), res.accel)
             t_eval = t0 + Ts * np.arange(sub + 1) / sub
             sim = simulate(plant_arm, t_eval, None, law, model=model, x0=x)
@@ -285,7 +288,12 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
             ACC.append(np.full(sim.t[keep].size, res.accel))
             x = sim.x[:, -1]
             gamma, gdot = float(sim.z[0, -1]), float(sim.z[1, -1])
-    wall = time.perf_counter() - start
+        wall = time.perf_counter() - start
+        # the reference form on the same states, in the same order (it warm-starts from its own previous
+        # solution), after the loop: interleaved, its solves evicted the fast form's data from the caches
+        # and made the fast step ~30 % slower (225 against 170 us median on the showcase)
+        for st in states:
+            ref_steps.append(reference.step(*st))
     t = np.concatenate(T)
     xs = np.concatenate(X, axis=1)
     z = np.concatenate(Z, axis=1)

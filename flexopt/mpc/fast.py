@@ -163,7 +163,8 @@ class StepResult:
         ``max |u|`` over the prediction of the returned plan (linearised model) [N m].
     info : dict
         ``torque_slack`` (largest slack used [N m]) and ``softened`` (a slack above
-        :data:`SLACK_REPORT` ``* umax``); with ``sqp_iterations > 1`` also ``sqp_converged``.
+        :data:`SLACK_REPORT` ``* umax``), ``linearise_time_s`` (time in the prediction's linearisation
+        [s]); with ``sqp_iterations > 1`` also ``sqp_converged``.
     """
 
     accel: float
@@ -387,6 +388,7 @@ class FastMPC:
         self._fresh = True
         self._P = np.empty((nv, nv))
         self._linbuf = m.new_linearisation()
+        self._t_lin = 0.0
         self._kpar = np.array([am, self._um, self._cs, self._we, self._wv, 0.0, spec.torque_bound / self._um, 0.0,
                                spec.vmax, self._vm, float(g), float(r)])
         exo = design.path_spec.exosystem
@@ -412,10 +414,12 @@ class FastMPC:
     def _qp(self, x, gamma, gamma_dot, omega, a_bar):
         """The scaled QP data ``(P, q, A, l, u, finite)`` linearised around ``a_bar`` (buffers reused)."""
         m, spec = self.model, self.spec
+        t0 = time.perf_counter()
         if m.kernel == "numba":
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar, out=self._linbuf)
         else:
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar)
+        self._t_lin += time.perf_counter() - t0
         self._lin, self._abar_lin = lin, a_bar  # a_bar is never modified in place (plans are replaced)
         if m.kernel != "numba":
             return self._qp_numpy(lin, gamma_dot, a_bar)
@@ -475,6 +479,7 @@ class FastMPC:
         shift_rows = not self._fresh
         self._fresh = False
         solver_time = 0.0
+        self._t_lin = 0.0
         iters = 0
         status, backend_status, sol = Status.SOLVER_ERROR, "not run", None
         x = np.asarray(x, float)
@@ -508,7 +513,7 @@ class FastMPC:
             if done:
                 break
         fallback = sol is None or not status.ok
-        info = {"torque_slack": 0.0, "softened": False}
+        info = {"torque_slack": 0.0, "softened": False, "linearise_time_s": self._t_lin}
         if n_it > 1:  # full-step SQP (no globalisation): it may stop before converging (or oscillate)
             info["sqp_converged"] = bool(sol is not None and done)
         if fallback:
