@@ -187,6 +187,25 @@ def _project(a: float, gamma_dot: float, spec) -> float:
     return float(min(max(a, lo), hi)) if lo <= hi else 0.0
 
 
+def judge_slack(spec, slack: float, status: Status, backend_status: str, info: dict) -> tuple[Status, str]:
+    """Record the torque slack of a solved step in ``info``; a slack beyond the margin makes it ``infeasible``."""
+    info.update(torque_slack=slack, softened=slack > SLACK_REPORT * spec.umax)
+    if spec.torque_bound + slack > spec.umax * (1.0 + 1e-9):
+        return Status.INFEASIBLE, backend_status + " (torque limit relaxed beyond the margin)"
+    return status, backend_status
+
+
+def finish_step(spec, plan, gamma_dot: float, status: Status, backend_status: str, fallback: bool, t_start: float,
+                solver_time: float, iterations: int, predicted_max_torque: float, info: dict) -> StepResult:
+    """The step's result (both forms): the first move projected so ``gamma_dot`` stays in ``[0, vmax]``."""
+    accel = _project(plan[0], gamma_dot, spec)
+    plan = plan.copy()
+    plan[0] = accel
+    return StepResult(accel=accel, plan=plan, status=status, backend_status=backend_status, fallback=fallback,
+                      time_s=time.perf_counter() - t_start, solver_time_s=solver_time, iterations=iterations,
+                      predicted_max_torque=predicted_max_torque, info=info)
+
+
 class _DAQPBackend:
     """DAQP behind the backend interface: one :class:`daqp.Model`, ``update`` + ``solve`` each step.
 
@@ -525,13 +544,8 @@ class FastMPC:
             plan = a_bar
             lin = self._lin
             pred = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin)).max())
-            info.update(torque_slack=slack, softened=slack > SLACK_REPORT * self.spec.umax)
-            if self.spec.torque_bound + slack > self.spec.umax * (1.0 + 1e-9):
-                status, backend_status = Status.INFEASIBLE, backend_status + " (torque limit relaxed beyond the margin)"
-        accel = _project(plan[0], gamma_dot, self.spec)
-        plan = plan.copy()
-        plan[0] = accel
-        self._plan = plan
-        return StepResult(accel=accel, plan=plan, status=status, backend_status=backend_status, fallback=fallback,
-                          time_s=time.perf_counter() - t_start, solver_time_s=solver_time, iterations=iters,
-                          predicted_max_torque=pred, info=info)
+            status, backend_status = judge_slack(self.spec, slack, status, backend_status, info)
+        res = finish_step(self.spec, plan, gamma_dot, status, backend_status, fallback, t_start, solver_time, iters,
+                          pred, info)
+        self._plan = res.plan
+        return res

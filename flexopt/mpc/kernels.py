@@ -33,6 +33,22 @@ except ImportError:  # pragma: no cover
 __all__ = ["KERNEL_AVAILABLE", "linearise_kernel", "qp_data_kernel", "warm_start_sense"]
 
 
+def _cheb_table(T, x, lo, hi, n):
+    """``T[k, j] = T_k(s(x_j))`` for ``k < n`` (``s`` maps ``[lo, hi]`` to ``[-1, 1]``; recurrence, exact outside)."""
+    c0, c1 = (lo + hi) / (hi - lo), 2.0 / (hi - lo)
+    m = x.shape[0]
+    for j in range(m):
+        T[0, j] = 1.0
+        T[1, j] = c1 * x[j] - c0
+    for k in range(2, n):
+        for j in range(m):
+            T[k, j] = 2.0 * T[1, j] * T[k - 1, j] - T[k - 2, j]
+
+
+if KERNEL_AVAILABLE:  # the kernels below call the compiled helper
+    _cheb_table = numba.njit(cache=True, nogil=True)(_cheb_table)
+
+
 def _linearise(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KCP, S, Wc, num, den,
                u, du, e, de, gam, v, xt0):
     """Fill ``u (nf), du (nf, N), e (nf), de (nf, N), gam (nf+1), v (nf+1), xt0 (n)``; return ``u0``.
@@ -67,13 +83,7 @@ def _linearise(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KC
         v[j] = vj
     # ---------------------------------------------------------------- omega_j = sum_k T_k(s_j) Wc_k
     T = np.empty((max(nE, nc, 2), nf1))
-    cE0, cE1 = (d_lo + d_hi) / (d_hi - d_lo), 2.0 / (d_hi - d_lo)
-    for j in range(nf1):
-        T[0, j] = 1.0
-        T[1, j] = cE1 * dg[j] - cE0
-    for k in range(2, nE):
-        for j in range(nf1):
-            T[k, j] = 2.0 * T[1, j] * T[k - 1, j] - T[k - 2, j]
+    _cheb_table(T, dg, d_lo, d_hi, nE)
     om = np.zeros((q, nf1))
     for k in range(nE):
         for c in range(q):
@@ -93,13 +103,7 @@ def _linearise(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KC
             for j in range(nf1):
                 s2om[r, j] += w * som[c, j]
     # ---------------------------------------------------------------- schedule X = P / d at v_j
-    cV0, cV1 = (v_lo + v_hi) / (v_hi - v_lo), 2.0 / (v_hi - v_lo)
-    for j in range(nf1):
-        T[0, j] = 1.0
-        T[1, j] = cV1 * v[j] - cV0
-    for k in range(2, nc):
-        for j in range(nf1):
-            T[k, j] = 2.0 * T[1, j] * T[k - 1, j] - T[k - 2, j]
+    _cheb_table(T, v, v_lo, v_hi, nc)
     Tc = T[:nc]  # contiguous rows
     Pk = np.dot(num, Tc).reshape(4, n1q, nf1)  # one small GEMM (BLAS): 4 (n+1) q x nc x (nf+1)
     dk = np.dot(den, Tc)

@@ -22,7 +22,7 @@ import numpy as np
 from flexopt.errors import SolverError
 from flexopt.inversion.backends import IPOPT_STATUS as _IPOPT_BASE
 from flexopt.mpc.design import MPCDesign
-from flexopt.mpc.fast import SLACK_PENALTY, SLACK_REPORT, StepResult, _project, slack_quadratic
+from flexopt.mpc.fast import SLACK_PENALTY, StepResult, finish_step, judge_slack, slack_quadratic
 from flexopt.status import Status
 
 __all__ = ["ReferenceMPC", "IPOPT_STATUS", "IPOPT_DEFAULTS"]
@@ -202,13 +202,8 @@ class ReferenceMPC:
             plan = zs[:self.model.N]
             slack = max(0.0, float(zs[-2]), float(zs[-1]))
             pred = float(np.max(np.abs(self._pred.lin(np.array(plan)).u)))
-            info.update(torque_slack=slack, softened=slack > SLACK_REPORT * self.spec.umax)
-            if self.spec.torque_bound + slack > self.spec.umax * (1.0 + 1e-9):
-                status, backend_status = Status.INFEASIBLE, backend_status + " (torque limit relaxed beyond the margin)"
-        accel = _project(plan[0], gamma_dot, self.spec)
-        plan = plan.copy()
-        plan[0] = accel
-        self._plan = plan
-        return StepResult(accel=accel, plan=plan, status=status, backend_status=backend_status, fallback=fallback,
-                          time_s=time.perf_counter() - t_start, solver_time_s=solver_time, iterations=iters,
-                          predicted_max_torque=pred, info=info)
+            status, backend_status = judge_slack(self.spec, slack, status, backend_status, info)
+        res = finish_step(self.spec, plan, gamma_dot, status, backend_status, fallback, t_start, solver_time, iters,
+                          pred, info)
+        self._plan = res.plan
+        return res
