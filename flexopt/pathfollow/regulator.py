@@ -601,22 +601,11 @@ class RationalSchedule:
 
     @cached_property
     def _dnum(self) -> list:
-        lo, hi = self.interval
-        out = [self.num]
-        for _ in range(3):
-            c = out[-1]
-            out.append(np.polynomial.chebyshev.chebder(c, axis=0) * (2.0 / (hi - lo)) if c.shape[0] > 1
-                       else np.zeros((1,) + c.shape[1:]))
-        return out
+        return _cheb_derivatives(self.num, self.interval, 3)
 
     @cached_property
     def _dden(self) -> list:
-        lo, hi = self.interval
-        out = [self.den]
-        for _ in range(3):
-            c = out[-1]
-            out.append(np.polynomial.chebyshev.chebder(c) * (2.0 / (hi - lo)) if c.size > 1 else np.zeros(1))
-        return out
+        return _cheb_derivatives(self.den, self.interval, 3)
 
     def derivatives(self, v, order: int = 3) -> np.ndarray:
         """``X, X', ..., X^(order)`` at the speeds ``v`` (shape (P,)), shape (order + 1, P, n + m, q)."""
@@ -643,6 +632,17 @@ class RationalSchedule:
         """``(Pi(v), Gamma(v))``, shapes (n, q), (m, q)."""
         x = self.derivatives(np.array([float(v)]), order=0)[0, 0]
         return x[:self.n_states], x[self.n_states:]
+
+
+def _cheb_derivatives(c: np.ndarray, interval, k: int) -> list:
+    """A Chebyshev series in ``v`` (coefficients along axis 0) and its first ``k`` derivatives in ``v``."""
+    lo, hi = interval
+    out = [c]
+    for _ in range(k):
+        c = out[-1]
+        out.append(np.polynomial.chebyshev.chebder(c, axis=0) * (2.0 / (hi - lo)) if c.shape[0] > 1
+                   else np.zeros((1,) + c.shape[1:]))
+    return out
 
 
 def _cheb_fit_values(vals: np.ndarray) -> np.ndarray:
