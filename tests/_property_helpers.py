@@ -10,6 +10,8 @@ second-order sections built from the factors the generator drew (entries of size
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -164,3 +166,26 @@ def zero_sensitivity(plant, res):
         dz = EPS * float(np.sum(np.abs(plant.num) * abs(z) ** powers)) / abs(plant.dN(z))
         total += abs(a) * dz * res.spec.plan.tf
     return total / res.peak_torque
+
+
+# --------------------------------------------------------------------------- example generation
+@contextmanager
+def library_constants_ignored():
+    """Hypothesis (6.173 here) draws ~5 % of its primitive values from the numeric literals of the
+    *local* modules imported (here: flexopt), so a derandomized property's examples change whenever
+    any literal anywhere in the package changes (seen: adding ``1e-15`` to the CVXPY backend
+    re-rolled both properties' examples). Within this context that pool is empty: the examples
+    depend on the test code only. Uses a private hook of Hypothesis; without it, does nothing."""
+    try:
+        from hypothesis.internal.conjecture import providers
+        get, cache, empty = providers._get_local_constants, providers.CONSTANTS_CACHE, providers.Constants()
+    except (ImportError, AttributeError):  # pragma: no cover - another Hypothesis
+        yield
+        return
+    cache.cache.clear()
+    providers._get_local_constants = lambda: empty
+    try:
+        yield
+    finally:
+        providers._get_local_constants = get
+        cache.cache.clear()

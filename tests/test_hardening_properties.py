@@ -9,8 +9,12 @@ Generated ranges (see :func:`plants`):
 
 * zeros: magnitudes log-uniform in [3, 100] (below 3, slow zeros with |z| ~ 1 exceeded the
   residual and tracking error models several times, in one BLAS threading and not another: the
-  models need work there, see the issue note); at least one with Re >= 0. Cancelled: 0-2 real
-  right-half-plane zeros (optionally a near-repeated partner at relative distance 1e-3 ... 1e-1),
+  models need work there, see the issue note; and, measured against a 150-digit solution on 585
+  plants with a zero in [0.5, 3], the analytic backend exceeded the agreement tolerance on 0.9 %
+  and CasADi answered "optimal" beyond it on 3.4 %, up to 51 x the peak off (on 515 with zeros in
+  [3, 100]: 0 % and 1.9 %, up to 1.4 x), while the preconditioned CVXPY stayed within 1e-6); at
+  least one with Re >= 0. Cancelled: 0-2 real right-half-plane zeros (optionally a near-repeated
+  partner at relative distance 1e-3 ... 1e-1),
   0-1 complex right-half-plane pair (angle 10-80 deg from the real axis), 0-1 imaginary-axis pair.
   Stable: 0-2 real zeros, 0-1 complex pair (angle 10-60 deg), or the mirror images ``-z`` of the
   real unstable zeros (as in the arm, ``N`` even). Every pair of zeros is at relative distance
@@ -43,7 +47,8 @@ from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status
 
-from _property_helpers import cascade, factors, simulate_extrapolated, torque_amplification, zero_sensitivity
+from _property_helpers import (cascade, factors, library_constants_ignored, simulate_extrapolated, torque_amplification,
+                               zero_sensitivity)
 
 # --------------------------------------------------------------------------- tolerances (stated once)
 EPS = np.finfo(float).eps
@@ -76,13 +81,16 @@ SIM_POINTS_MAX = 4000  # steps on [0, tf] (times 7: n, 2n, 4n), at least tf * ma
 #: (at most 2 of the 5 failures the check exists to catch, 6 |yf| and 700 |yf|, would be masked
 #: above it) and are rejected by ``assume``; see test_bug_* below for what that region contains
 TRACK_MAX = 1e-4
-#: analytic vs CVXPY (Clarabel, gap/feasibility tolerances 1e-14) vs CasADi (IPOPT, tol 1e-12):
-#: torques relative to the peak torque; the solvers' coefficients carry ~ SOLVER_TOL * cond, and
-#: a torque evaluated from them ~ that times amp (see above)
+#: analytic vs CVXPY (Clarabel on the preconditioned program, gap/feasibility tolerances 1e-15,
+#: see flexopt.inversion.backends._cvxpy) vs CasADi (IPOPT, tol 1e-12): torques relative to the
+#: peak torque; the solvers' coefficients carry ~ SOLVER_TOL * cond, and a torque evaluated from
+#: them ~ that times amp (see above)
 SOLVER_TOL = 1e-12
 AGREE_FACTOR = 1e2
-#: floor: the issue's own agreement tolerance for the three methods (1e-6 relative); Clarabel's
-#: interior point stops at ~1e-8..1e-7 relative in the coefficients on some plants (seen: 8.9e-8)
+#: floor: the issue's own agreement tolerance for the three methods (1e-6 relative). Measured
+#: (tests/test_inversion_cvxpy_conditioning.py has the numbers): the preconditioned CVXPY is
+#: within 1e-7 of a 150-digit solution on the plants of this range, but the analytic reference
+#: itself is up to 1.6e-5 off on some (laplace form, cond 2e5), which the cond * amp term covers
 AGREE_FLOOR = 1e-6
 
 #: plans whose row-scaled system (A_eq) is worse conditioned than this are not numerically
@@ -317,7 +325,8 @@ def test_random_plants_plan_meets_conditions_cancels_and_tracks():
     finite torque, and the torque simulated through the plant reproduces the plan ("rest"
     convention, finite form, over [0, 1.25 tf]); the laplace form: boundary conditions and residual."""
     _seen.clear()
-    _property_plan_cancels_and_tracks()
+    with library_constants_ignored():
+        _property_plan_cancels_and_tracks()
     assert len(_seen) >= N_EXAMPLES
 
 
@@ -341,20 +350,15 @@ def _property_methods_agree(case, form):
     if tol > TRACK_MAX:
         event("rejected: agreement not checkable")
     assume(tol <= TRACK_MAX)
-    from flexopt.errors import SolverError
-
     for method in ("cvxpy", "casadi"):
-        try:
-            res = stable_inversion(plant, plan, method)
-        except SolverError as exc:
-            # CVXPY/Clarabel can fail on flat, badly scaled least squares (seen at |z| tf ~ 300): that
-            # must be a typed failure with the backend's status, never a wrong "optimal" answer
-            assert method == "cvxpy" and exc.backend.startswith("cvxpy"), exc
-            event("cvxpy: typed solver failure")
-            continue
-        assert res.status.ok, (method, res.backend_status)
+        res = stable_inversion(plant, plan, method)  # a SolverError fails the property
         err = np.max(np.abs(res.torque(t) - tau_ref)) / ref.peak_torque
-        if res.status is Status.INACCURATE:  # flagged by the backend: only a loose agreement is owed
+        if method == "cvxpy":
+            # preconditioned (backends._precondition), Clarabel was optimal on 1100 of 1100 random plants
+            # with zeros down to |z| = 0.5 (raw: 80 %, and "optimal" answers up to 312 x the peak off)
+            assert res.status is Status.OPTIMAL, (method, res.backend_status, err)
+        assert res.status.ok, (method, res.backend_status)
+        if res.status is Status.INACCURATE:  # flagged by IPOPT: only a loose agreement is owed
             event(f"{method}: inaccurate")
             assert err <= 1e-3, (method, err)
             continue
@@ -368,7 +372,8 @@ def _property_methods_agree(case, form):
 def test_random_plants_three_methods_agree():
     """Analytic, CVXPY and CasADi give the same torque (and energy) on N_METHOD_EXAMPLES random plants."""
     _seen_methods.clear()
-    _property_methods_agree()
+    with library_constants_ignored():
+        _property_methods_agree()
     assert len(_seen_methods) >= N_METHOD_EXAMPLES
 
 
