@@ -432,7 +432,7 @@ class FastMPC:
     # ------------------------------------------------------------------ QP data
     def _qp(self, x, gamma, gamma_dot, omega, a_bar):
         """The scaled QP data ``(P, q, A, l, u, finite)`` linearised around ``a_bar`` (buffers reused)."""
-        m, spec = self.model, self.spec
+        m = self.model
         t0 = time.perf_counter()
         if m.kernel == "numba":
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar, out=self._linbuf)

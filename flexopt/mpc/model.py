@@ -297,7 +297,7 @@ class PredictionModel:
 
     def path_terms(self, gamma_dot_k: float, omega_k, a, derivatives: bool = True) -> PathTerms:
         """:class:`PathTerms` along the plan ``a`` (shape (N,)) from ``(gamma_dot_k, omega(gamma_k))``."""
-        n, q = self.n, self.q
+        n = self.n
         dg, v = self.path_grid(gamma_dot_k, np.asarray(a, float))
         om = self.omega_many(np.asarray(omega_k, float), dg)
         som = om @ self.S.T
