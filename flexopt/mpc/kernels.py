@@ -1,21 +1,26 @@
-"""Compiled (Numba) kernel of the prediction's linearisation, the fast form's per-step hot path.
+"""Compiled (Numba) kernels of the fast MPC step: the prediction's linearisation, the QP data, the warm start.
 
-:func:`linearise_kernel` computes exactly what :meth:`PredictionModel.linearise_numpy
+:func:`linearise_kernel` computes what :meth:`PredictionModel.linearise_numpy
 <flexopt.mpc.model.PredictionModel.linearise_numpy>` computes (torque and path error along a plan and
-their Jacobians in the plan), in one pass with loops instead of ~50 small numpy calls and a
-block-Toeplitz product:
+their Jacobians in the plan) in one pass, instead of ~50 small numpy calls and a block-Toeplitz
+product:
 
 * the path terms at the ``n_f + 1`` prediction points (exosystem Chebyshev series, the rational
-  schedule ``Pi, Gamma = P / d`` and its speed derivatives by the quotient rule);
-* the Hermite-weighted forcing of each interval and its derivative in the plan;
+  schedule ``Pi, Gamma = P / d`` by one small GEMM and its speed derivatives by the quotient rule),
+  stored point-index-last so the loops over the points vectorise;
+* the Hermite-weighted forcing of every interval and its derivative in the plan;
 * the convolution with ``K Phi^p`` and ``C_e Phi^p`` as the *state recursion*
-  ``xi_{l+1} = Phi xi_l + z_l`` (``n^2`` per column and interval, against ``n n_f`` per row for the
-  Toeplitz product: ~25x fewer operations), a column ``i`` only from the interval where ``a_i`` starts
-  to act (the plan is causal).
+  ``xi_{l+1} = Phi xi_l + z_l``; a plan column only recurs during its own sample, and is then carried
+  by two shared recursions (see the comment in the kernel): ~40x fewer operations than the
+  160 x 480 Toeplitz product.
 
-The numpy implementation stays the reference (the tests compare the two to rounding). The kernel is
-compiled on first use and cached on disk (``cache=True``: a few seconds once per machine, then
-~0.1 s to load). Without Numba installed the numpy implementation is used (``KERNEL_AVAILABLE``).
+:func:`qp_data_kernel` fills the fast form's scaled QP in place (:meth:`FastMPC._qp_numpy
+<flexopt.mpc.fast.FastMPC._qp_numpy>` is its numpy reference) and :func:`warm_start_sense` builds
+DAQP's warm-start working set. The tests compare every kernel with its numpy reference (agreement
+<= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``: ~4 s once
+per machine, then ~0.3 s to load); without Numba the numpy implementations are used
+(``KERNEL_AVAILABLE``). Measured on the showcase (``benchmarks/bench_mpc.py``): linearisation 48 us
+against 452 us in numpy; the whole step ~170 us median, from ~700 us.
 """
 
 from __future__ import annotations
