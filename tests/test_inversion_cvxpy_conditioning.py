@@ -23,9 +23,12 @@ and 2. OSQP (``options={"solver": "OSQP"}``, eps 1e-12), on the first 40 of the 
 rows: raw 26 / 3 / 11 and 34 / 1 / 5 with "optimal" answers up to 26 x off; preconditioned
 33 / 0 / 7 and 37 / 1 / 2, "optimal" within 7.4e-8.
 
-On these plants the analytic backend itself (null-space method) is up to 4.8e-4 off the
-150-digit solution (7.9e-5 on ``_SLOW_64`` below), more than the property's agreement tolerance
-on 5 of the 1100. The plants below were each answered "optimal" by raw Clarabel with the torque
+On these plants the analytic backend itself (null-space method on the raw data) was up to
+4.8e-4 off the 150-digit solution (7.9e-5 on ``_SLOW_64`` below), more than the property's
+agreement tolerance on 5 of the 1100; it now also works in ``y`` with one refinement step
+(7.4e-7 at most). The casadi backend (IPOPT) is posed in ``y`` as well: raw, it answered
+Solve_Succeeded up to 51 x the peak off on 30 of the 1100 beyond the agreement tolerance;
+preconditioned, 1100 / 0 / 0 within 5.0e-7 (table in ``_casadi``'s docstring). The plants below were each answered "optimal" by raw Clarabel with the torque
 1.1 ... 312 x the peak off.
 """
 
@@ -76,9 +79,35 @@ _NORM_188 = dict(rhp_real=[], rhp_complex=[(17.017840577440264, 24.8575741543483
                  real_poles=[], gain=134.13744877339494, rel_degree=1, tf=1.4967120277202377, yf=437.35338144004277,
                  extra_initial=3, n_final=4, extra_p=4)
 
+#: raw IPOPT (casadi backend) Solve_Succeeded, 51 x off; preconditioned 1.6e-10
+_SLOW_197 = dict(rhp_real=[0.7867538260938042], rhp_complex=[(10.71176326276587, 9.96741751294199)],
+                 imag=[2.7703102787664786], lhp_real=[], lhp_complex=[],
+                 modes=[(3.3435582114572546, 0.2801216125540475), (4.114451666153487, 0.0)], real_poles=[],
+                 gain=-0.001732827016597322, rel_degree=1, tf=6.544780874664672, yf=-0.014697837659447337,
+                 extra_initial=1, n_final=4, extra_p=4)
+#: raw IPOPT Solve_Succeeded, 47 x off; preconditioned 3.5e-9; the analytic backend 1.9e-4 off
+_WIDE_126 = dict(rhp_real=[24.51782618504261], rhp_complex=[(2.088930409655324, 6.585176560948008)],
+                 imag=[1.416082163496666], lhp_real=[-24.51782618504261],
+                 lhp_complex=[(-82.47273230728106, 28.76046446338336)], modes=[(86.17137916520778, 0.0)],
+                 real_poles=[2.8466391065623107, 132.273898958458, 13.655480529643885, 3.1278329720495814,
+                             92.23170886125064, 49.19050303906256],
+                 gain=0.002638684540776829, rel_degree=2, tf=2.8803976337888884, yf=-2.4787145616112047,
+                 extra_initial=1, n_final=5, extra_p=4)
+#: raw IPOPT Solve_Succeeded, 4.7 x off; preconditioned 7.8e-10
+_SLOW_31 = dict(rhp_real=[56.93301589199728, 0.8142210936922241], rhp_complex=[], imag=[1.1618828609076266],
+                lhp_real=[-10.424309330579076], lhp_complex=[(-4.215131178738891, 2.013452176791507)],
+                modes=[(41.657684128643034, 0.49301317268819134)],
+                real_poles=[1.2910254105282697, 37.29233685360851, 230.13021169337804, 229.2507721194031,
+                            50.221230304531716],
+                gain=0.17677803212363716, rel_degree=2, tf=4.941409134442754, yf=0.5908104714902525,
+                extra_initial=2, n_final=4, extra_p=3)
+
 CASES = {"slow_64": _SLOW_64, "slow_24": _SLOW_24, "slow_69": _SLOW_69, "slow_131": _SLOW_131, "norm_188": _NORM_188}
 #: torque error / peak against the 150-digit solution (measured: <= 8.9e-9 on these five)
 EXACT_TOL = 1e-7
+#: the casadi backend's regression plants: CASES (raw IPOPT 3e-7 ... 26 x off on them: slow_24 26 x,
+#: norm_188 1.4 x) and three more (raw 4.7 ... 51 x off); preconditioned <= 6.7e-9 on all eight
+CASADI_CASES = {**CASES, "slow_197": _SLOW_197, "wide_126": _WIDE_126, "slow_31": _SLOW_31}
 
 
 def _program(case):
@@ -135,6 +164,28 @@ def test_cvxpy_is_optimal_and_exact_on_badly_scaled_programs(name, solver):
     assert np.max(np.abs(qp.A @ sol.c - qp.b)) <= 1e-12 * max(1.0, np.max(np.abs(qp.b)))
 
 
+@pytest.mark.parametrize("name", list(CASADI_CASES))
+def test_casadi_is_optimal_and_exact_on_badly_scaled_programs(name):
+    """IPOPT in the preconditioned variable (``_casadi``); raw it said Solve_Succeeded up to 51 x off."""
+    ref = _program(CASADI_CASES[name])
+    qp = _qp(ref)
+    sol = solve_qp(qp, "casadi")
+    assert sol.status is Status.OPTIMAL, sol.backend_status
+    err = _difference(ref, sol.c, _exact(qp))
+    assert err <= EXACT_TOL, err
+    assert np.max(np.abs(qp.A @ sol.c - qp.b)) <= 1e-12 * max(1.0, np.max(np.abs(qp.b)))
+
+
+def test_casadi_precondition_can_be_turned_off():
+    rng = np.random.default_rng(0)
+    qp = EqualityQP(R=rng.normal(size=(8, 5)), r=rng.normal(size=8), A=rng.normal(size=(2, 5)), b=rng.normal(size=2))
+    ref = solve_qp(qp, "analytic").c
+    for opts in ({}, {"precondition": False}, {"precondition": True, "ipopt": {"tol": 1e-10}}):
+        sol = solve_qp(qp, "casadi", opts)
+        assert sol.status is Status.OPTIMAL, (opts, sol.backend_status)
+        assert np.allclose(sol.c, ref, rtol=1e-6, atol=1e-8), opts
+
+
 @pytest.mark.parametrize("name", ["slow_64", "norm_188"])
 def test_stable_inversion_cvxpy_agrees_with_exact_through_the_public_api(name):
     plant, plan = build(CASES[name])
@@ -145,12 +196,25 @@ def test_stable_inversion_cvxpy_agrees_with_exact_through_the_public_api(name):
     assert err <= EXACT_TOL, err
 
 
-@pytest.mark.xfail(strict=True, reason="the analytic backend (null-space QR + lstsq) is 7.9e-5 x the peak off the "
-                   "150-digit solution here, beyond the property's agreement tolerance 4.7e-5; the "
-                   "preconditioned CVXPY is 8.9e-11 off")
-def test_bug_analytic_backend_loses_digits_on_a_slow_zero_plant():
+@pytest.mark.parametrize("name", ["slow_64", "norm_188", "wide_126"])
+def test_analytic_backend_keeps_its_digits_on_slow_zero_plants(name):
+    """Formerly a strict xfail: the raw null-space method was 7.9e-5 (slow_64), 1.6e-5 (norm_188) and
+    1.9e-4 (wide_126) x the peak off the 150-digit solution, beyond the property's agreement
+    tolerance on slow_64; preconditioned with one refinement step 5.9e-11, 2.2e-8, 1.2e-8."""
+    ref = _program(CASADI_CASES[name])  # analytic (default method), preconditioned
+    assert ref.status is Status.OPTIMAL
+    assert _torque_error(ref, _exact(_qp(ref))) <= EXACT_TOL
+
+
+def test_analytic_raw_null_space_method_is_still_available_and_loses_digits():
+    """``precondition=False`` reproduces the old answer (7.9e-5 off on slow_64)."""
     ref = _program(_SLOW_64)
-    assert _torque_error(ref, _exact(_qp(ref))) <= 1e-6
+    prog = ref.program
+    R, r = prog.energy_operator
+    raw = solve_qp(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq), "analytic", {"precondition": False})
+    assert raw.status is Status.OPTIMAL
+    assert raw.info["condition_number"] == pytest.approx(ref.condition_number, rel=1e-6)
+    assert _difference(ref, raw.c, _exact(_qp(ref))) > 1e-6
 
 
 def test_preconditioned_data_are_well_scaled():

@@ -51,7 +51,15 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
     """Exact linear algebra: the square system when A is square, else the KKT point.
 
     The KKT point of the equality-constrained least squares is computed by the null-space
-    method (QR of A^T), which avoids squaring the condition number of R.
+    method (QR of A^T), which avoids squaring the condition number of R, in the variable ``y``
+    of ``c = P y`` (:func:`_precondition`, as the other backends) followed by one step of
+    iterative refinement there (``options={"precondition": False}``: the null-space method on
+    the raw data, once). ``info["condition_number"]`` is that of the raw data either way. On the
+    1100 random plants of :func:`_cvxpy`, the largest torque error relative to the peak against a
+    150-digit solution went from 4.8e-4 (raw; beyond the property's agreement tolerance on 5
+    plants, > 1e-6 on 6) to 7.4e-7 (0 and 0); the median from 2e-13 ... 9e-13 to 2e-14 ... 6e-14.
+    Preconditioned without the refinement step it was 1.7e-5 (8.7e-7 on ``_SLOW_64`` of
+    tests/test_inversion_cvxpy_conditioning.py, 5.9e-11 with it).
     """
     t0 = time.perf_counter()
     A, b = qp.A, qp.b
@@ -67,11 +75,18 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
             cond = cond_a
         else:
             Q, Rq = np.linalg.qr(A.T, mode="complete")
-            Y, Z = Q[:, :m], Q[:, m:]
-            c0 = Y @ np.linalg.solve(Rq[:m].T, b)
-            w, *_ = np.linalg.lstsq(qp.R @ Z, -(qp.R @ c0 + qp.r), rcond=None)
-            c = c0 + Z @ w
+            Z = Q[:, m:]
             cond = float(cond_a * max(1.0, np.linalg.cond(qp.R @ Z)))
+            if options.get("precondition", True):
+                P, s, w = _precondition(qp)
+                Rp, Ap = (qp.R @ P) / s, (A @ P) / w[:, None]
+                rp, bp = qp.r / s, b / w
+                y = _null_space_solve(Rp, rp, Ap, bp)
+                # one step of iterative refinement on the (well-scaled) preconditioned program
+                y = y + _null_space_solve(Rp, Rp @ y + rp, Ap, bp - Ap @ y)
+                c = P @ y
+            else:
+                c = _null_space_solve(qp.R, qp.r, A, b, (Q, Rq))
     except np.linalg.LinAlgError as exc:
         raise NoSolutionError(f"the conditions are singular ({exc}); change tf, the boundary-condition counts or "
                               "the number of coefficients", status=Status.INFEASIBLE) from None
@@ -83,6 +98,16 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
     return BackendResult(c=c, status=status, backend="analytic",
                          backend_status="solved" if status == Status.OPTIMAL else "ill-conditioned",
                          solve_time_s=dt, info={"condition_number": cond})
+
+
+def _null_space_solve(R, r, A, b, qr=None):
+    """``argmin ||R c + r|| s.t. A c = b`` by the null-space method (QR of ``A^T``; ``qr`` reuses it)."""
+    m = A.shape[0]
+    Q, Rq = np.linalg.qr(A.T, mode="complete") if qr is None else qr
+    Y, Z = Q[:, :m], Q[:, m:]
+    c0 = Y @ np.linalg.solve(Rq[:m].T, b)
+    v, *_ = np.linalg.lstsq(R @ Z, -(R @ c0 + r), rcond=None)
+    return c0 + Z @ v
 
 
 #: condition number of the (row-scaled) equalities above which a solution is flagged inaccurate
@@ -226,29 +251,63 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
 
 
 def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
+    """CasADi/IPOPT on ``min ||R c + r||^2 s.t. A c = b``, posed in the variable ``y`` of
+    ``c = P y`` (:func:`_precondition`, as :func:`_cvxpy`; ``options={"precondition": False}``:
+    ``c`` itself, objective scaled by ``max(||r||, max |R|)``). ``options["ipopt"]`` updates the
+    IPOPT options.
+
+    The matrices ``R P / s`` and ``A P / w`` are formed in floating point and handed to IPOPT; the
+    answer is ``c = P y``. Why: as for Clarabel, IPOPT on the raw data (``R`` with
+    singular values over up to ~25 decades for slow zeros) answered Solve_Succeeded with the
+    torque up to 51 x its peak off. Measured on the same 1100 random plants as :func:`_cvxpy`
+    (tests/test_inversion_cvxpy_conditioning.py), IPOPT's optimal / inaccurate / failed counts,
+    how many "optimal" answers were beyond the property's agreement tolerance, and the largest
+    torque error of an "optimal" answer, relative to the peak, against a 150-digit solution:
+
+    =====================================  =====  ============================  =======================
+    plants                                 N      raw (before)                  preconditioned
+    =====================================  =====  ============================  =======================
+    a zero in [0.5, 3] |z|                 400    400 / 0 / 0, 8 > tol, 51 x    400 / 0 / 0, 0, 1.1e-7
+    zeros in [3, 100] (the property's)     400    399 / 1 / 0, 6 > tol, 1.4 x   400 / 0 / 0, 0, 1.7e-8
+    zeros in [0.5, 100]                    300    299 / 1 / 0, 16 > tol, 47 x   300 / 0 / 0, 0, 5.0e-7
+    =====================================  =====  ============================  =======================
+
+    The IPOPT tolerances are unchanged (``tol`` 1e-12, ``constr_viol_tol`` 1e-13); the median
+    errors per plant set were 2.4e-14 ... 1.3e-13 before and 1.9e-14 ... 7.1e-14 after; the solve
+    time did not change measurably.
+    """
     import casadi as ca
 
-    scale = max(float(np.linalg.norm(qp.r)), float(np.abs(qp.R).max()), 1e-300)
+    precondition = bool(options.get("precondition", True))
+    if precondition:
+        P, s, w = _precondition(qp)
+        Rm, rv = (qp.R @ P) / s, qp.r / s
+        Am, bv = (qp.A @ P) / w[:, None], qp.b / w
+    else:
+        scale = max(float(np.linalg.norm(qp.r)), float(np.abs(qp.R).max()), 1e-300)
+        Rm, rv, Am, bv = qp.R / scale, qp.r / scale, qp.A, qp.b
     opti = ca.Opti()
-    c = opti.variable(qp.n)
-    res = ca.mtimes(ca.DM(qp.R / scale), c) + ca.DM(qp.r / scale)
+    y = opti.variable(qp.n)
+    res = ca.mtimes(ca.DM(Rm), y) + ca.DM(rv)
     opti.minimize(ca.sumsqr(res))
-    opti.subject_to(ca.mtimes(ca.DM(qp.A), c) == ca.DM(qp.b))
+    opti.subject_to(ca.mtimes(ca.DM(Am), y) == ca.DM(bv))
     ipopt = {"tol": 1e-12, "constr_viol_tol": 1e-13, "print_level": 0, "sb": "yes", "max_iter": 200}
     ipopt.update(options.get("ipopt", {}))
     opti.solver("ipopt", {"print_time": False}, ipopt)
     t0 = time.perf_counter()
     try:
         sol = opti.solve()
-        value = np.asarray(sol.value(c), float).ravel()
+        value = np.asarray(sol.value(y), float).ravel()
         backend_status = opti.stats()["return_status"]
     except RuntimeError as exc:
         backend_status = opti.stats().get("return_status", str(exc))
-        value = np.asarray(opti.debug.value(c), float).ravel()
+        value = np.asarray(opti.debug.value(y), float).ravel()
     dt = time.perf_counter() - t0
     status = IPOPT_STATUS.get(backend_status, Status.SOLVER_ERROR)
     if not status.ok:
         value = np.full(qp.n, np.nan)
+    elif precondition:
+        value = P @ value
     return BackendResult(c=value, status=status, backend="casadi[ipopt]", backend_status=str(backend_status),
                          solve_time_s=dt, info={"iterations": opti.stats().get("iter_count")})
 
