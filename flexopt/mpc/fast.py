@@ -414,6 +414,10 @@ class FastMPC:
         P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
         self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt)
+        if warm_start_sense is not None:
+            # load every compiled kernel now (the first call of one reads it from Numba's disk cache: ~3 ms,
+            # which showed up as a 2.8 ms p99 in a fresh process when the warm-start kernel first ran at step 1)
+            warm_start_sense(np.zeros(self._n_con), nxt, True, np.zeros(self._n_con, dtype=np.int32))
         self.backend = name
         self.settings = self._backend.settings
         self.n_setups = 1
