@@ -8,13 +8,11 @@ import pytest
 
 from flexopt.cli import main
 
+from _problem_texts import PLANT_EQ17
+
 ROOT = Path(__file__).resolve().parents[1]
 
-BASE = """
-[plant]
-num = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-den = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
-[limits]
+BASE = PLANT_EQ17 + """[limits]
 torque = 6.139e-3
 """
 

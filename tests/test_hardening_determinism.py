@@ -9,22 +9,9 @@ import pytest
 
 from flexopt.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+from _problem_texts import PATH_SHORT
 
-PATH_SHORT = """
-[path]
-speed = 1.0
-yf = 0.39269908169872414
-omega_d = 20.0
-duration = 0.5
-model = "linear"
-compare = false
-[path.timing]
-law = "smooth"
-k = 10.0
-[path.lqr]
-preset = "eq30"
-"""
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _strip_times(obj):

@@ -23,30 +23,14 @@ from flexopt.io import SolveOutput, write_results
 from flexopt.limits import Limits
 from flexopt.plant import TransferFunctionPlant
 
+from _problem_texts import PATH_SHORT, PLANT_EQ17
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_FILE = ROOT / "problems" / "paper_stable_inversion.toml"
 
-PLANT_TOML = """
-[plant]
-num = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-den = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
-"""
-INV = PLANT_TOML + "[inversion]\ntf = 2.7\nyf = -0.35\n"
-DIRECT = PLANT_TOML + "[limits]\ntorque = 6.139e-3\n[direct]\nyf = -0.35\ntf = 2.0\n"
-PATH = """
-[path]
-speed = 1.0
-yf = 0.39269908169872414
-omega_d = 20.0
-duration = 0.5
-model = "linear"
-compare = false
-[path.timing]
-law = "smooth"
-k = 10.0
-[path.lqr]
-preset = "eq30"
-"""
+INV = PLANT_EQ17 + "[inversion]\ntf = 2.7\nyf = -0.35\n"
+DIRECT = PLANT_EQ17 + "[limits]\ntorque = 6.139e-3\n[direct]\nyf = -0.35\ntf = 2.0\n"
+PATH = PATH_SHORT
 
 
 def _run(tmp_path, capsys, text, code, *must_contain, name="p.toml"):
@@ -82,7 +66,7 @@ CLI_BAD = [
     ("n_initial float", INV + "n_initial = 4.0\n", "inversion.n_initial"),
     ("n_final zero", INV + "n_final = 0\n", "inversion.n_final"),
     ("method not a string", INV + "method = 1\n", "inversion.method"),
-    ("[inversion] not a table", PLANT_TOML + "inversion = 3\n", "inversion"),
+    ("[inversion] not a table", PLANT_EQ17 + "inversion = 3\n", "inversion"),
     ("closed_loop.kp negative", INV + "[closed_loop]\nkp = -1.0\n", "closed_loop.kp"),
     # NaN / inf in places not yet covered
     ("inf in den", INV.replace("56780.0", "inf"), "plant.den[2]"),

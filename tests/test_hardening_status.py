@@ -18,6 +18,8 @@ from flexopt.inversion import backends as inv_backends
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status
 
+from _problem_texts import PLANT_EQ17
+
 PLANT = TransferFunctionPlant([92.5, 0.0, -4.924e6, 0.0, 1.163e10], [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0])
 PLAN16 = OutputPlan(tf=2.7, yf=-0.35, coefficients=16)
 
@@ -201,11 +203,7 @@ def test_osqp_real_statuses_map_through_the_mpc_map(settings, expected):
 
 
 # --------------------------------------------------------------------------- through the CLI
-GOOD = """
-[plant]
-num = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-den = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
-[inversion]
+GOOD = PLANT_EQ17 + """[inversion]
 tf = 2.7
 yf = -0.35
 coefficients = 16

@@ -9,6 +9,8 @@ import pytest
 
 from flexopt.cli import main
 
+from _problem_texts import PLANT_EQ17
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_FILE = ROOT / "problems" / "paper_stable_inversion.toml"
 
@@ -58,11 +60,7 @@ def _write(tmp_path, text, name="p.toml"):
     return f
 
 
-GOOD = """
-[plant]
-num = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-den = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
-[inversion]
+GOOD = PLANT_EQ17 + """[inversion]
 tf = 2.7
 yf = -0.35
 """

@@ -14,6 +14,8 @@ from flexopt.inversion.problem import simulate_plant
 from flexopt.limits import LIMIT_TOLERANCE, Limits, rigid_time_bound
 from flexopt.plant import TransferFunctionPlant
 
+from _problem_texts import PLANT_EQ17
+
 PLANT = TransferFunctionPlant([92.5, 0.0, -4.924e6, 0.0, 1.163e10], [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0])
 TAU_MAX = 6.139e-3  # the exact case's peak torque
 
@@ -132,11 +134,7 @@ def test_below_rigid_bound_is_infeasible_with_the_bound():
     assert info.value.status.value == "infeasible"
 
 
-GOOD = """
-[plant]
-num = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-den = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
-[inversion]
+GOOD = PLANT_EQ17 + """[inversion]
 yf = -0.35
 coefficients = 20
 """
