@@ -46,29 +46,12 @@ from scipy.linalg import expm
 from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_kernel
 from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
-from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule
+from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule, cheb_vander
 
 __all__ = ["PredictionModel", "Linearisation", "Prediction", "PathTerms"]
 
 #: trailing Chebyshev coefficients of ``[Pi; Gamma]`` below this fraction of the largest are dropped
 SCHEDULE_TRUNCATION = 1e-11
-
-
-def _cheb_matrix(x, lo: float, hi: float, n: int) -> np.ndarray:
-    """``T_k(s(x))`` for ``k < n``, shape (P, n); ``s`` maps ``[lo, hi]`` to ``[-1, 1]``.
-
-    Outside ``[-1, 1]`` uses ``cosh(k arccosh |s|)`` (the polynomial continued), so it is exact there too.
-    """
-    s = (2.0 * np.asarray(x, float) - lo - hi) / (hi - lo)
-    k = np.arange(n)
-    inside = np.abs(s) <= 1.0
-    if np.all(inside):
-        return np.cos(np.outer(np.arccos(s), k))
-    out = np.empty((s.size, n))
-    out[inside] = np.cos(np.outer(np.arccos(s[inside]), k))
-    so = s[~inside]
-    out[~inside] = np.cosh(np.outer(np.arccosh(np.abs(so)), k)) * np.where(so[:, None] < 0, (-1.0) ** k[None, :], 1.0)
-    return out
 
 
 def _fit_expm(S: np.ndarray, lo: float, hi: float, tol: float = 1e-14, max_terms: int = 256):
@@ -89,7 +72,7 @@ def _fit_expm(S: np.ndarray, lo: float, hi: float, tol: float = 1e-14, max_terms
         mag = np.abs(c).reshape(n, -1).max(axis=1)
         keep = np.nonzero(mag > 1e-17 * mag.max())[0]
         c = c[:keep[-1] + 1]
-        err = float(np.max(np.abs(np.einsum("pk,kab->pab", _cheb_matrix(checks, lo, hi, c.shape[0]), c) - ref)
+        err = float(np.max(np.abs(np.einsum("pk,kab->pab", cheb_vander(checks, (lo, hi), c.shape[0]), c) - ref)
                            / np.maximum(1.0, np.abs(ref))))
         if err <= tol or 2 * n > max_terms:
             return c, err
@@ -280,7 +263,7 @@ class PredictionModel:
     def omega_many(self, omega_k: np.ndarray, dgamma: np.ndarray) -> np.ndarray:
         """``omega`` at ``gamma_k + dgamma`` (shape (P,)), shape (P, q)."""
         Wc = self.omega_cheb @ omega_k  # (deg+1, q)
-        return _cheb_matrix(dgamma, self.d_lo, self.d_hi, Wc.shape[0]) @ Wc
+        return cheb_vander(dgamma, (self.d_lo, self.d_hi), Wc.shape[0]) @ Wc
 
     def schedule_at(self, v: float) -> tuple[np.ndarray, np.ndarray]:
         """``Pi(v)`` and ``Gamma(v)`` of the schedule, shapes (n, q), (1, q)."""
