@@ -1,7 +1,8 @@
 """flexopt: optimization-based trajectory design for flexible robot manipulators."""
 
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm, preset
-from flexopt.errors import FlexoptError, InvalidInputError, NoSolutionError, SolverError
+from flexopt.errors import (FlexoptError, InvalidInputError, NoSolutionError, SimulationDivergedError,
+                            SingularConditionsError, SolverError)
 from flexopt.simulate import JointPD, SampledTorque, SimulationResult, simulate
 from flexopt.status import Status
 
@@ -21,4 +22,6 @@ __all__ = [
     "InvalidInputError",
     "NoSolutionError",
     "SolverError",
+    "SingularConditionsError",
+    "SimulationDivergedError",
 ]

@@ -1,7 +1,8 @@
 """Command-line interface: ``flexopt model | solve | reproduce``.
 
 Exit codes (every subcommand): 0 success; 2 invalid input (the message names the field or
-value and what is allowed); 3 a well-posed problem without a solution; 1 anything else.
+value and what is allowed); 3 a well-posed problem without a solution; 4 the solver (or a
+simulation) failed, the problem may have a solution; 1 anything else.
 """
 
 from __future__ import annotations
@@ -14,6 +15,10 @@ from pathlib import Path
 from flexopt.errors import FlexoptError
 
 __all__ = ["main"]
+
+#: exit code -> the words the one-line error message starts with
+_KIND = {2: "invalid input", 3: "no solution",
+         4: "solver failed (the problem may have a solution)"}
 
 
 def _cmd_model(args) -> int:
@@ -28,7 +33,7 @@ def _cmd_model(args) -> int:
 def solve_file(path, out_dir=None) -> tuple[Path, dict, int]:
     """Solve one problem file into ``out_dir`` (default ``results/<stem>``).
 
-    Returns the directory, the summary and the exit code (0, or 3 for no solution).
+    Returns the directory, the summary and the exit code (0; 3 no solution; 4 solver failure).
     """
     from flexopt.io import load_problem, write_results
     from flexopt.registry import runner_for
@@ -47,7 +52,7 @@ def _cmd_solve(args) -> int:
     status = summary.get("status", "?")
     print(f"{args.file}: status {status}; results in {out}/")
     if code:
-        print(f"flexopt: no solution: {summary.get('message', status)}", file=sys.stderr)
+        print(f"flexopt: {_KIND.get(code, 'error')}: {summary.get('message', status)}", file=sys.stderr)
     return code
 
 
@@ -81,8 +86,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except FlexoptError as exc:
-        kind = "invalid input" if exc.exit_code == 2 else "no solution" if exc.exit_code == 3 else "error"
-        print(f"flexopt: {kind}: {exc}", file=sys.stderr)
+        print(f"flexopt: {_KIND.get(exc.exit_code, 'error')}: {exc}", file=sys.stderr)
         return exc.exit_code
 
 

@@ -30,6 +30,8 @@ class Status(str, Enum):
     """The backend stopped at its iteration or time limit without converging."""
     SOLVER_ERROR = "solver_error"
     """The backend crashed or returned something unusable."""
+    DIVERGED = "diverged"
+    """A simulation diverged or left the model's domain (e.g. a singular mass matrix)."""
 
     @property
     def ok(self) -> bool:

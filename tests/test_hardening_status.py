@@ -227,14 +227,15 @@ def test_inaccurate_solution_is_flagged_in_summary(tmp_path, monkeypatch):
     assert "NaN" not in text and "Infinity" not in text
 
 
-def test_iteration_limit_through_cli_exits_3_with_one_line(tmp_path, monkeypatch, capsys):
+def test_iteration_limit_through_cli_exits_4_with_one_line(tmp_path, monkeypatch, capsys):
     real = inv_backends.BACKENDS["casadi"]
     monkeypatch.setitem(inv_backends.BACKENDS, "casadi", lambda qp, options: real(qp, {"ipopt": {"max_iter": 0}}))
     f = tmp_path / "p.toml"
     f.write_text(GOOD.format(method="casadi"))
     out = tmp_path / "out"
-    assert main(["solve", str(f), "--out", str(out)]) == 3
+    assert main(["solve", str(f), "--out", str(out)]) == 4  # a solver that stopped: not "no solution"
     err = capsys.readouterr().err
+    assert err.startswith("flexopt: solver failed")
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert "iteration_limit" in err and "Maximum_Iterations_Exceeded" in err
     assert not out.exists()
