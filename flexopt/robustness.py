@@ -55,7 +55,16 @@ __all__ = [
     "mismatch_residuals",
     "MISMATCH_CASES",
     "modal_model",
+    "torque_end",
+    "motion_time",
+    "TORQUE_END_REL",
+    "MOTION_TOL_M",
 ]
+
+#: ``torque_end``: the torque counts as ended once ``|tau|`` stays below this fraction of its peak
+TORQUE_END_REL = 1e-6
+#: ``motion_time``: the move counts as done once the tip stays within this distance of ``yf`` [m]
+MOTION_TOL_M = 1e-6
 
 #: default mismatch cases: name -> ArmParameters.scaled(**factors)
 MISMATCH_CASES: dict[str, dict] = {
@@ -159,14 +168,26 @@ class SmoothTorque:
         out[m] = np.asarray(self.fun(t[m]), float)
         return out
 
-    def to_piecewise_constant(self, dt: float = 2e-5) -> PiecewiseConstantTorque:
-        """Midpoint samples on a grid of step <= ``dt`` [s] that contains every breakpoint."""
+    def to_piecewise_constant(self, dt: float = 2e-5, rule: str = "midpoint") -> PiecewiseConstantTorque:
+        """Samples on a grid of step <= ``dt`` [s] that contains every breakpoint.
+
+        ``rule="midpoint"``: the value at each interval's midpoint. ``rule="average"``: the
+        interval mean by 2-point Gauss-Legendre (error O(dt^4) instead of O(dt^2)), so that the
+        zero-order hold carries the same impulse ``int tau dt`` as the smooth torque to
+        round-off and the rigid mode does not drift after the move.
+        """
+        if rule not in ("midpoint", "average"):
+            raise InvalidInputError("rule", f"must be 'midpoint' or 'average', got {rule!r}")
         knots = np.unique(np.concatenate([[0.0, self.t_stop],
                                           [b for b in self.breakpoints if 0.0 < b < self.t_stop]]))
         parts = [np.linspace(a, b, max(int(np.ceil((b - a) / dt)), 1) + 1)[:-1] for a, b in zip(knots[:-1], knots[1:])]
         edges = np.concatenate(parts + [[self.t_stop]])
         mid = 0.5 * (edges[:-1] + edges[1:])
-        vals = np.asarray(self.fun(mid), float)
+        if rule == "midpoint":
+            vals = np.asarray(self.fun(mid), float)
+        else:
+            off = 0.5 * np.diff(edges) / np.sqrt(3.0)
+            vals = 0.5 * (np.asarray(self.fun(mid - off), float) + np.asarray(self.fun(mid + off), float))
         if not np.all(np.isfinite(vals)):
             raise InvalidInputError("torque", "the torque function returned non-finite values")
         return PiecewiseConstantTorque(edges, vals)
@@ -303,3 +324,127 @@ def mismatch_residuals(torque, t_end: float, yf: float, base: ArmParameters = IS
         r = residual(sig, t_end, params, yf, window)
         out[name] = r if detail else r.vibration
     return out
+
+
+def torque_end(torque, rel: float = TORQUE_END_REL, dt: float = 2e-5) -> float:
+    """Time [s] after which ``|tau| < rel * max |tau|`` for good (the torque has ended).
+
+    Parameters
+    ----------
+    torque : PiecewiseConstantTorque, SmoothTorque or convertible (see :func:`as_torque`)
+        A stable-inversion result of the finite form keeps its tails (they act after ``tf``).
+    rel : float
+        Threshold relative to the peak, in ``(0, 1)`` (default :data:`TORQUE_END_REL`).
+    dt : float
+        Sampling step for smooth torques [s]; the last crossing is then refined by bisection on
+        the torque function to ``1e-12 * t_stop`` (assuming one crossing per step: the step is
+        far below the period of any mode here).
+
+    Returns
+    -------
+    float
+        Exact for a zero-order hold (the end of the last interval whose value reaches the
+        threshold); ``t_stop`` when a smooth torque is still above the threshold there (it is
+        cut to 0); 0 for a torque that is identically 0.
+    """
+    if not (np.isfinite(rel) and 0 < rel < 1):
+        raise InvalidInputError("rel", f"must be in (0, 1), got {rel!r}")
+    sig = as_torque(torque)
+    if isinstance(sig, PiecewiseConstantTorque):
+        a = np.abs(sig.values)
+        above = np.flatnonzero(a >= rel * a.max()) if a.max() > 0 else np.zeros(0, int)
+        return float(sig.edges[above[-1] + 1]) if above.size else 0.0
+    n = max(int(np.ceil(sig.t_stop / dt)), 1) + 1
+    t = np.linspace(0.0, np.nextafter(sig.t_stop, 0.0), n)
+    a = np.abs(sig(t))
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError("torque", "the torque function returned non-finite values")
+    if a.max() == 0:
+        return 0.0
+    thr = rel * a.max()
+    above = np.flatnonzero(a >= thr)
+    k = int(above[-1])
+    if k == n - 1:
+        return float(sig.t_stop)
+    lo, hi = float(t[k]), float(t[k + 1])
+    while hi - lo > 1e-12 * sig.t_stop:
+        mid = 0.5 * (lo + hi)
+        if abs(float(sig(np.array([mid]))[0])) >= thr:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def motion_time(torque, model=None, yf: float = 0.0, tol: float = MOTION_TOL_M, window: float = 2.0,
+                dt: float = 2e-5) -> float:
+    """Time [s] after which the tip stays within ``tol`` of ``yf`` (linear model, torque from rest).
+
+    The tip is computed exactly (zero-order hold; smooth torques replaced by their interval means
+    on a grid of step ``dt``, which keeps the impulse and so the rigid mode's final velocity) on ``[0, t_stop + window]`` at >= 100 points per period of the fastest
+    mode (a sampled excursion is then within 5e-4 of the true one), and the last sample outside
+    the band is refined by bisection. Beyond ``t_stop + window`` the torque is zero and the tip
+    is bounded by the rigid offset, the rigid drift over one more window and the sum of the
+    elastic amplitudes (the supremum of an undamped vibration over all later times); when that
+    bound exceeds ``tol`` the tip never settles and the result is ``inf``.
+
+    Parameters
+    ----------
+    torque : PiecewiseConstantTorque, SmoothTorque or convertible (see :func:`as_torque`)
+    model : FlexibleArm, ArmParameters, TransferFunctionPlant or ModalModel
+        The model the tip is simulated on (a design's own model); default the IST arm.
+    yf : float
+        Target tip position [m].
+    tol : float
+        Band half-width [m] (default :data:`MOTION_TOL_M`, 1 µm).
+    window : float
+        Simulated time after the torque stops [s].
+    dt : float
+        Sampling step for smooth torques [s].
+
+    Returns
+    -------
+    float
+        The time, or ``inf`` when the tip does not stay within ``tol`` (residual vibration or
+        offset above ``tol``).
+    """
+    from flexopt.direct.modal import terminal_state
+
+    if not (np.isfinite(tol) and tol > 0):
+        raise InvalidInputError("tol", f"must be > 0, got {tol!r}")
+    if not (np.isfinite(window) and window > 0):
+        raise InvalidInputError("window", f"must be > 0, got {window!r}")
+    m = modal_model(IST_ARM if model is None else model)
+    sig = as_torque(torque)
+    if isinstance(sig, SmoothTorque):
+        sig = sig.to_piecewise_constant(dt, rule="average")
+    t_stop = sig.t_stop
+    horizon = t_stop + window
+    # state at the end of the simulated horizon: rigid offset and drift, elastic amplitudes
+    ext_e = np.concatenate([sig.edges, [horizon]])
+    ext_v = np.concatenate([sig.values, [0.0]])
+    z = terminal_state(m, ext_e, ext_v)
+    cp, cv = m.outputs["tip"]
+    rigid_end = cp[0] * z[0] + cv[0] * z[1]
+    w = z[3::2] - np.conj(m.lam) * z[2::2]
+    beyond = abs(rigid_end - yf) + abs(cp[0] * z[1]) * window + float(np.sum(np.abs(w) * m.mode_amplitude_weights()))
+    if beyond > tol:
+        return float("inf")
+    wmax = float(np.max(m.omega)) if m.n_modes > 1 else 1.0
+    n = max(2001, int(np.ceil(horizon * wmax / (2 * np.pi) * 100)) + 1)
+    t = np.linspace(0.0, horizon, n)
+    y = simulate_pc(m, sig.edges, sig.values, t)["tip"]
+    out = np.flatnonzero(np.abs(y - yf) > tol)
+    if out.size == 0:
+        return 0.0
+    k = int(out[-1])
+    if k == n - 1:
+        return float("inf")
+    lo, hi = float(t[k]), float(t[k + 1])
+    while hi - lo > 1e-12 * horizon:
+        mid = 0.5 * (lo + hi)
+        if abs(float(simulate_pc(m, sig.edges, sig.values, np.array([mid]))["tip"][0]) - yf) > tol:
+            lo = mid
+        else:
+            hi = mid
+    return hi

@@ -107,3 +107,59 @@ def test_bad_torque_inputs():
         residual(PiecewiseConstantTorque([0, 1], [1.0]), 1.0, IST_ARM, 0.0, window=0.0)
     with pytest.raises(InvalidInputError, match="reference"):
         residual_vibration(PiecewiseConstantTorque([0, 1], [1.0]), 1.0, FlexibleArm(), 0.0, reference="x")
+
+
+# ------------------------------------------------------------------ torque end and motion time
+def test_torque_end_of_a_zero_order_hold_is_its_last_interval_above_the_threshold():
+    from flexopt.robustness import torque_end
+
+    pc = PiecewiseConstantTorque([0.0, 0.5, 1.0, 1.5, 2.0], [1.0, -1.0, 2e-6, 0.2e-6])
+    assert torque_end(pc) == 1.5  # 2e-6 reaches 1e-6 of the peak, 0.2e-6 does not
+    assert torque_end(pc, rel=3e-6) == 1.0
+    assert torque_end(pc, rel=0.1e-6) == 2.0
+    assert torque_end(PiecewiseConstantTorque([0.0, 1.0], [0.0])) == 0.0
+    with pytest.raises(InvalidInputError, match="rel"):
+        torque_end(pc, rel=0.0)
+
+
+def test_torque_end_follows_the_finite_forms_tail_after_tf():
+    """The finite cancellation form keeps tails e^{-z (t - tf)} after tf: the torque ends later."""
+    from flexopt.inversion import OutputPlan, stable_inversion
+    from flexopt.robustness import TORQUE_END_REL, torque_end
+
+    res = stable_inversion(PRINTED, OutputPlan(tf=2.0, yf=YF, coefficients=16, initial_conditions="rest",
+                                               cancellation="finite"))
+    assert res.has_tails
+    sig_ = SmoothTorque(res.torque_function(), res.tf + res.program.tail_length, (res.tf,))
+    end = torque_end(sig_)
+    assert end > res.tf + 0.05
+    peak = np.max(np.abs(sig_(np.linspace(0, sig_.t_stop, 200001))))
+    after = np.linspace(end + 1e-9, sig_.t_stop, 20001, endpoint=False)
+    assert np.max(np.abs(sig_(after))) < TORQUE_END_REL * peak * (1 + 1e-3)
+    assert abs(sig_(np.array([end - 1e-6]))[0]) >= TORQUE_END_REL * peak * (1 - 1e-3)
+    # the laplace form is cut at tf
+    lap = stable_inversion(PRINTED, OutputPlan(tf=2.7, yf=YF))
+    assert torque_end(lap) == pytest.approx(2.7, abs=1e-9)
+
+
+def test_motion_time_of_a_shaped_move_and_of_one_that_vibrates(arm):
+    """ZV-shaped bang-bang on the arm: the tip enters the 1 µm band before tf and stays (checked
+    on an independent fine grid); the plain bang-bang leaves the modes ringing: never."""
+    from flexopt.baselines import shaped_bang_bang
+    from flexopt.robustness import MOTION_TOL_M, modal_model, motion_time
+
+    tau = 6.139e-3
+    r = shaped_bang_bang(arm, YF, tau, "zv")
+    tm = motion_time(r, arm, YF)
+    assert 0.0 < tm <= r.tf
+    m = modal_model(arm)
+    t = np.linspace(tm + 1e-9, r.tf + 2.0, 400001)
+    y = simulate_pc(m, r.torque.edges, r.torque.values, t)["tip"]
+    assert np.max(np.abs(y - YF)) <= MOTION_TOL_M * (1 + 1e-9)
+    before = simulate_pc(m, r.torque.edges, r.torque.values, np.array([tm - 1e-7]))["tip"]
+    assert abs(before[0] - YF) > MOTION_TOL_M * (1 - 1e-3)
+    tb = 2 * np.sqrt(abs(YF) / (m.rigid_gain * tau))
+    bang = PiecewiseConstantTorque([0.0, tb / 2, tb], [-tau, tau])  # yf < 0
+    assert motion_time(bang, arm, YF) == float("inf")
+    with pytest.raises(InvalidInputError, match="tol"):
+        motion_time(r, arm, YF, tol=-1.0)
