@@ -50,3 +50,31 @@ def test_collocation_reports_success_but_vibrates():
     assert r.peak_torque <= TAU_MAX * (1 + 1e-6)
     v = residual(r, r.tf, arm, YF).vibration
     assert 1e-4 < v < 3e-3  # FACTS §5: 0.5-1.3 mm on the exact model
+
+
+@pytest.mark.parametrize("lo, hi", [(None, None), (3.0, 3.1), (2.0, 2.8)])
+def test_flatness_bracket_is_checked_at_both_ends(lo, hi):
+    """A feasible lower end (3.0 s > the minimum 2.898 s) or an infeasible upper end (2.8 s) moves
+    the bracket; formerly the first returned ~3.0 s and the second raised NoSolutionError."""
+    arm = FlexibleArm()
+    r = flatness_min_time(arm, YF, TAU_MAX, lo=lo, hi=hi)
+    lo_f, hi_f = r.info["bracket"]
+    p_lo, p_hi = r.info["bracket_peaks"]
+    assert p_lo > TAU_MAX >= p_hi  # the final bracket straddles the limit
+    assert hi_f - lo_f <= 1e-4 * hi_f and r.tf == hi_f
+    assert r.tf == pytest.approx(2.898, abs=2e-3)
+    assert r.info["expansions"] == (0 if lo is None else 1)
+
+
+def test_flatness_default_bracket_starts_at_the_rigid_bound():
+    from flexopt.baselines.flatness import flatness_trajectory as traj
+    from flexopt.limits import rigid_time_bound
+    from flexopt.robustness import modal_model
+
+    arm = FlexibleArm()
+    tb = rigid_time_bound(modal_model(arm).rigid_gain, YF, TAU_MAX)
+    assert traj(arm, YF, tb)[1] > TAU_MAX  # no smooth design meets the limit at the rigid bound
+    with pytest.raises(InvalidInputError, match="lo"):
+        flatness_min_time(arm, YF, TAU_MAX, lo=3.0, hi=2.0)
+    with pytest.raises(InvalidInputError, match="torque"):
+        flatness_min_time(arm, YF, -1.0)

@@ -2,8 +2,8 @@
 
 For a 6-state rest-to-rest problem the minimal basis has ``2 (n + 1) = 14`` polynomials and the
 trajectory is fully fixed by the boundary conditions, so the only design freedom is ``T``; the
-minimum time at a torque limit is found by bisection on the peak torque (FACTS §5: 2.898 s; at
-2.7 s it needs 1.151 tau_max).
+minimum time at a torque limit is found by bisection on the peak torque, from a bracket whose
+ends are checked (2.898 s on the minimum-time study's task; at 2.7 s it needs 1.151 tau_max).
 
 ``SystemTrajectory.eval`` costs ~1.5 ms per time point, so the torque (a polynomial of degree
 13 in ``t``, being a combination of flat-output derivatives) is evaluated at 28 Chebyshev nodes
@@ -84,27 +84,89 @@ def flatness_trajectory(model, yf: float, T: float, basis_size: int | None = Non
     return poly, peak
 
 
-def flatness_min_time(model, yf: float, torque: float, lo: float = 1.0, hi: float = 6.0,
-                      rtol: float = 1e-4) -> BaselineResult:
-    """Shortest ``T`` whose flat trajectory keeps ``|tau| <= torque``, by bisection on ``[lo, hi]`` [s]."""
-    from flexopt.robustness import SmoothTorque
+def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, hi: float | None = None,
+                      rtol: float = 1e-4, max_expansions: int = 30) -> BaselineResult:
+    """Shortest ``T`` whose flat trajectory keeps ``|tau| <= torque``, by bisection.
 
+    Parameters
+    ----------
+    model : FlexibleArm or TransferFunctionPlant
+    yf : float
+        Target tip position [m].
+    torque : float
+        Torque limit [N m], > 0.
+    lo, hi : float, optional
+        Initial bracket [s]. Default ``lo``: the rigid-body bound ``2 sqrt(|yf| / (g torque))``
+        (:func:`flexopt.limits.rigid_time_bound`; no design is faster), ``hi = 2 lo``. Both ends
+        are checked before bisecting: while ``lo`` is feasible the bracket moves down
+        (``hi = lo``, ``lo = lo / 2``), while ``hi`` is infeasible it moves up (``lo = hi``,
+        ``hi = 2 hi``), at most ``max_expansions`` times in all.
+    rtol : float
+        The bisection stops when ``hi - lo <= rtol * hi``.
+
+    Returns
+    -------
+    BaselineResult
+        ``tf`` the feasible end of the final bracket; ``info["bracket"]`` the bracket,
+        ``info["bracket_peaks"]`` the peak torque at its ends (above and at most ``torque``).
+
+    Raises
+    ------
+    InvalidInputError
+        ``torque`` not > 0, or a bracket end not > 0 or ``lo >= hi``.
+    NoSolutionError
+        No feasible ``T`` found within ``max_expansions`` doublings.
+    """
+    from flexopt.limits import rigid_time_bound
+    from flexopt.robustness import SmoothTorque, modal_model
+
+    if not (isinstance(torque, (int, float)) and np.isfinite(torque) and torque > 0):
+        raise InvalidInputError("torque", f"must be a finite number > 0, got {torque!r}")
     t0 = time.perf_counter()
-    _, p_hi = flatness_trajectory(model, yf, hi)
-    if p_hi > torque:
-        raise NoSolutionError(f"flatness: peak {p_hi:.4g} N m > {torque:.4g} N m even at T = {hi} s",
-                              status=Status.INFEASIBLE)
-    n = 1
+    if lo is None:
+        lo = rigid_time_bound(modal_model(model).rigid_gain, yf, torque)
+    if hi is None:
+        hi = 2.0 * lo
+    for name, v in (("lo", lo), ("hi", hi)):
+        if not (np.isfinite(v) and v > 0):
+            raise InvalidInputError(name, f"must be a finite time > 0 [s], got {v!r}")
+    if not lo < hi:
+        raise InvalidInputError("lo", f"must be below hi = {hi!r}, got {lo!r}")
+    lo, hi = float(lo), float(hi)
+    n = 0
+
+    def peak(T):
+        nonlocal n
+        n += 1
+        return flatness_trajectory(model, yf, T)[1]
+
+    p_lo, p_hi = peak(lo), peak(hi)
+    expansions = 0
+    while p_lo <= torque or p_hi > torque:
+        if expansions >= max_expansions:
+            raise NoSolutionError(f"flatness: no bracket [lo, hi] with peak(lo) > {torque:.6g} N m >= peak(hi) "
+                                  f"after {max_expansions} expansions (last [{lo:.6g}, {hi:.6g}] s, peaks "
+                                  f"{p_lo:.4g}, {p_hi:.4g} N m); raise max_expansions or give lo and hi",
+                                  status=Status.INFEASIBLE)
+        expansions += 1
+        if p_lo <= torque:  # lo is feasible: the minimum lies below it
+            hi, p_hi = lo, p_lo
+            lo = 0.5 * lo
+            p_lo = peak(lo)
+        else:  # hi is infeasible: the minimum lies above it
+            lo, p_lo = hi, p_hi
+            hi = 2.0 * hi
+            p_hi = peak(hi)
     while hi - lo > rtol * hi:
         mid = 0.5 * (lo + hi)
-        _, p = flatness_trajectory(model, yf, mid)
-        n += 1
+        p = peak(mid)
         if p <= torque:
-            hi = mid
+            hi, p_hi = mid, p
         else:
-            lo = mid
-    poly, peak = flatness_trajectory(model, yf, hi)
+            lo, p_lo = mid, p
+    poly, pk = flatness_trajectory(model, yf, hi)
     fun = SmoothTorque(lambda t: poly(t), hi)
-    return BaselineResult(name="flatness (python-control, minimal basis)", tf=float(hi), peak_torque=peak,
+    return BaselineResult(name="flatness (python-control, minimal basis)", tf=float(hi), peak_torque=pk,
                           torque=fun, solve_time_s=time.perf_counter() - t0,
-                          info={"bracket": [float(lo), float(hi)], "n_solves": n + 1, "basis": 14})
+                          info={"bracket": [float(lo), float(hi)], "bracket_peaks": [float(p_lo), float(p_hi)],
+                                "expansions": expansions, "n_solves": n + 1, "basis": 14})
