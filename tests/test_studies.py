@@ -17,3 +17,58 @@ def test_path_following_removes_what_reference_tracking_leaves(tmp_path):
         assert path["residual_vibration"] < 0.1 * ref["residual_vibration"]
     csv_path, md_path = write_comparison(rows, tmp_path)
     assert md_path.read_text().count("\n") == 2 + len(rows)
+
+
+@pytest.mark.slow
+def test_min_time_table_measures_every_row_alike_and_ranks_by_motion_time():
+    import math
+
+    from flexopt.studies.min_time import exact_case, min_time_table, torque_limit
+
+    rows = min_time_table(fast=True)
+    ex = exact_case()
+    assert torque_limit() == ex.peak_torque  # the limit is the exact case's computed peak, not 6.139e-3
+    times = [r["motion_time_s"] for r in rows]
+    assert times == sorted(times)
+    by = {r["design"]: r for r in rows}
+    exact = by["stable inversion, exact case (paper, p = 12)"]
+    assert exact["tf_given"] and exact["peak_torque"] == ex.peak_torque
+    for r in rows:
+        assert r["peak_torque"] <= ex.peak_torque * (1 + 1e-3), r["design"]  # the spline/polynomial designs: 1e-3
+        assert r["torque_end_s"] > 0 and r["motion_time_s"] > 0
+        if "minimum time, " in r["design"] and r["design"].startswith("stable inversion"):
+            assert r["torque_end_s"] > r["tf_s"] + 0.1, r["design"]  # the tails act after tf
+        elif r["designed_on"] != "rigid":
+            assert r["torque_end_s"] <= r["tf_s"] + 1e-9, r["design"]
+        if math.isfinite(r["motion_time_s"]):
+            assert r["motion_time_s"] <= max(r["tf_s"], r["torque_end_s"]) + 1e-9, r["design"]
+    rigid = by["rigid-body bound 2 sqrt(abs(yf) / (g tau_max))"]
+    assert rows[0] is rigid  # nothing settles before the rigid bang-bang
+    flat = by["flatness (python-control flatsys, minimal basis)"]
+    assert flat["tf_s"] == pytest.approx(2.898, abs=2e-3)
+
+
+@pytest.mark.slow
+def test_analytic_vs_optimized_has_raw_backend_rows_against_the_150_digit_solution():
+    import math
+
+    from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized
+
+    rows, _ = analytic_vs_optimized(fast=True)
+    for problem in ("exact case (21), p = 12", "minimum energy, p = 20"):
+        by = {r["method"]: r for r in rows if r["problem"] == problem}
+        assert set(by) == {"analytic", "casadi", "cvxpy", "casadi (precondition = false)",
+                           "cvxpy (precondition = false)"}
+        assert math.isnan(by["analytic"]["max_diff_to_analytic"])
+        peak = by["analytic"]["peak_torque"]
+        for m, r in by.items():
+            assert r["status"] == "optimal", m
+            # against the 150-digit KKT point: every backend within its solver tolerance (Clarabel 1e-15,
+            # IPOPT's default 1e-8 on a problem scaled to O(1)) times the torque's scale
+            assert r["max_diff_to_exact"] <= 1e-8 * peak, m
+    for r in rows:
+        if r["problem"].startswith(("abs(tau)", "minimum time")):
+            assert math.isnan(r["max_diff_to_exact"])
+        if r["method"] == "analytic" or r["problem"].startswith("minimum time") or (
+                r["problem"].startswith("abs(tau)") and r["method"] == "cvxpy"):
+            assert math.isnan(r["max_diff_to_analytic"]), r
