@@ -140,3 +140,34 @@ def test_outputs_written(serial, tmp_path):
     assert "| path following (internal model + LQR) | residual vibration [µm] |" in md
     png = serial.plot(tmp_path / "montecarlo.png")
     assert png.stat().st_size > 10_000
+
+
+def _synthetic(peaks_mpc, statuses_mpc):
+    """A MonteCarloResult from a hand-made table: nominal + len(peaks_mpc) draws, all controllers."""
+    rows = []
+    for i, (pk, st) in enumerate(zip([0.19] + list(peaks_mpc), ["optimal"] + list(statuses_mpc))):
+        for c in mc.CONTROLLERS:
+            rows.append((i, i == 0, c, 1.0, 1.0, 1.0, 1e-6, 1e-6, pk if c == "mpc" else 6e-3,
+                         st if c == "mpc" else "optimal", 0))
+    table = np.array(rows, dtype=mc._DTYPE)
+    return mc.MonteCarloResult(table=table, seed=0, distribution=mc.UniformMismatch(), config=mc.FULL,
+                               n_samples=len(peaks_mpc))
+
+
+def test_summary_states_limit_breaches_and_non_optimal_draws_per_controller():
+    """The MPC draws over |tau| <= 0.2 N m and those that ended "infeasible" are counted in the
+    summary table (formerly only percentiles of the peak torque were shown)."""
+    res = _synthetic([0.19, 0.25, 0.262, 0.2, 0.21], ["optimal", "infeasible", "optimal", "optimal", "infeasible"])
+    o = res.outcomes()
+    assert o["mpc"]["torque_limit"] == mc.MPC_SHOWCASE["umax"] == 0.2
+    assert o["mpc"]["n"] == 5 and o["mpc"]["n_over_limit"] == 3  # 0.2 itself holds the limit
+    assert o["mpc"]["worst_torque"] == 0.262
+    assert o["mpc"]["n_not_optimal"] == 2 and o["mpc"]["statuses"] == {"infeasible": 2, "optimal": 3}
+    assert o["mpc"]["nominal_over_limit"] is False and o["mpc"]["nominal_status"] == "optimal"
+    for c in ("tracking", "path"):
+        assert o[c]["torque_limit"] is None and o[c]["n_over_limit"] == 0 and o[c]["n_not_optimal"] == 0
+    md = res.summary_markdown()
+    assert "| MPC on gamma_ddot (showcase path) | abs(tau) <= 0.2 N m | 3 of 5 | 0.262 | 2 of 5 | 2 infeasible |" in md
+    assert "| reference tracking (inversion + PD) | none | – | – | 0 of 5 | – |" in md
+    text = res.outcomes_text()
+    assert "3 of 5 draws above |tau| <= 0.2 N m (worst 0.262 N m)" in text and "2 infeasible" in text

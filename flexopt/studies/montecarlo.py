@@ -70,6 +70,7 @@ __all__ = [
     "draw_samples",
     "run_montecarlo",
     "MonteCarloResult",
+    "TORQUE_LIMITS",
     "plot_montecarlo",
     "run_study",
 ]
@@ -89,6 +90,12 @@ LOKY_IDLE_TIMEOUT = 20
 #: the MPC showcase (``problems/mpc_path_following.toml``): path, speed, limits
 MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "umax": 0.2, "vmax": 2.2,
                 "amax": 50.0, "horizon": 0.16, "sample_time": 0.01}
+
+
+#: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
+#: and path following have none). A draw breaks it when its ``peak_torque`` exceeds it (the MPC's own
+#: ``torque_limit_held`` test, no tolerance).
+TORQUE_LIMITS = {"tracking": None, "path": None, "mpc": MPC_SHOWCASE["umax"]}
 
 
 def _check_width(name: str, v) -> float:
@@ -455,6 +462,51 @@ class MonteCarloResult:
                 out[c][m] = d
         return out
 
+    def outcomes(self) -> dict:
+        """Per controller, over the random draws: limit breaches and statuses other than optimal.
+
+        Returns
+        -------
+        dict
+            ``{controller: {"n": draws, "torque_limit": N m or None, "n_over_limit": int,
+            "worst_torque": N m, "n_not_optimal": int, "statuses": {status: count},
+            "nominal_over_limit": bool or None, "nominal_status": str or None}}``; a draw breaks the
+            limit when ``peak_torque > torque_limit`` (:data:`TORQUE_LIMITS`), ``n_over_limit`` is 0
+            without a limit.
+        """
+        out = {}
+        for c in self.config.controllers:
+            rows = self.select(c)
+            nom = self.table[(self.table["controller"] == c) & self.table["nominal"]]
+            lim = TORQUE_LIMITS.get(c)
+            statuses: dict = {}
+            for st in rows["status"]:
+                statuses[str(st)] = statuses.get(str(st), 0) + 1
+            out[c] = {"n": int(rows.size), "torque_limit": lim,
+                      "n_over_limit": int(np.sum(rows["peak_torque"] > lim)) if lim is not None else 0,
+                      "worst_torque": float(np.max(rows["peak_torque"])) if rows.size else None,
+                      "n_not_optimal": int(np.sum(rows["status"] != "optimal")),
+                      "statuses": dict(sorted(statuses.items())),
+                      "nominal_over_limit": (bool(nom["peak_torque"][0] > lim) if lim is not None else False)
+                      if nom.size else None,
+                      "nominal_status": str(nom["status"][0]) if nom.size else None}
+        return out
+
+    def outcomes_text(self) -> str:
+        """One sentence per controller: draws over the torque limit and draws not optimal."""
+        parts = []
+        for c, o in self.outcomes().items():
+            if o["torque_limit"] is None:
+                lim = "no torque limit"
+            else:
+                lim = (f"{o['n_over_limit']} of {o['n']} draws above |tau| <= {o['torque_limit']:g} N m "
+                       f"(worst {o['worst_torque']:.3g} N m)")
+            other = {k: v for k, v in o["statuses"].items() if k != "optimal"}
+            st = (f"{o['n_not_optimal']} of {o['n']} ended with a status other than optimal"
+                  + (" (" + ", ".join(f"{v} {k}" for k, v in other.items()) + ")" if other else ""))
+            parts.append(f"{LABELS[c]}: {lim}; {st}.")
+        return " ".join(parts)
+
     def summary_markdown(self) -> str:
         """Markdown: the settings and one table of percentiles (residual and error in µm, torque in mN m)."""
         c = self.config
@@ -484,6 +536,20 @@ class MonteCarloResult:
                 body.append([LABELS[ctrl], f"{m.replace('_', ' ')} [{u}]",
                              *("–" if d.get(key) is None else f"{d[key] * k:.3g}" for key in stats)])
         lines.append(markdown_table(["controller", "metric", *stats], body))
+        out_rows = []
+        for ctrl, o in self.outcomes().items():
+            lim = o["torque_limit"]
+            other = {k: v for k, v in o["statuses"].items() if k != "optimal"}
+            out_rows.append([LABELS[ctrl], "none" if lim is None else f"abs(tau) <= {lim:g} N m",
+                             "–" if lim is None else f"{o['n_over_limit']} of {o['n']}",
+                             "–" if lim is None or o["worst_torque"] is None else f"{o['worst_torque']:.3g}",
+                             f"{o['n_not_optimal']} of {o['n']}",
+                             ", ".join(f"{v} {k}" for k, v in other.items()) or "–",
+                             "–" if o["nominal_status"] is None else
+                             o["nominal_status"] + (", over the limit" if o["nominal_over_limit"] else "")])
+        lines += ["", "Outcomes of the random draws (a draw breaks the limit when its peak torque exceeds it):", "",
+                  markdown_table(["controller", "torque limit", "draws over the limit", "worst abs(tau) [N m]",
+                                  "draws not optimal", "their statuses", "nominal arm"], out_rows)]
         fb = self.table["fallbacks"][self.table["controller"] == "mpc"]
         if fb.size:
             lines += ["", f"MPC steps that fell back to the shifted plan: median {np.median(fb):g}, max {fb.max()} "
