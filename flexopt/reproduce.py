@@ -7,15 +7,33 @@ Layout of the output directory::
     model/                    the arm model (eq. (17), poles, zeros)
     <problem stem>/           one directory per file in problems/ (summary.json, trajectory.csv, PNGs)
     tables/                   comparison tables (CSV + markdown) and their figures
+
+Nothing is dropped silently: a study that cannot run (a missing dependency, an error) or that
+does not write every file of :data:`STUDY_OUTPUTS` is reported on stderr with its name, gets an
+index entry with ``"status": "failed"`` and the reason, and makes the exit code non-zero (the
+error's own code for a flexopt error, 1 otherwise). Every study entry of ``index.json`` carries
+``"study"``, ``"status"`` (``"ok"`` or ``"failed"``) and ``"outputs"`` (its files, relative to the
+output directory).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import traceback
 from pathlib import Path
 
-__all__ = ["reproduce", "FIGURE_NOTES"]
+__all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS"]
+
+#: the comparison studies, in run order
+STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo")
+#: files each study must write into ``tables/``
+STUDY_OUTPUTS = {
+    "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
+    "min_time": ("min_time_table.csv", "min_time_table.md"),
+    "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
+    "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
+}
 
 #: one line per figure a problem run writes (file name -> what it shows)
 FIGURE_NOTES = {
@@ -62,7 +80,9 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
 
 
 def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
-    """Run everything; return the worst exit code met (0 when everything solved)."""
+    """Run everything; return the worst exit code met (0 when everything solved and every study
+    wrote its outputs; a study that could not run counts with its error's exit code, 1 for an
+    error that is not a flexopt error, e.g. a missing dependency)."""
     from tqdm import tqdm
 
     from flexopt.arm import FlexibleArm
@@ -76,8 +96,7 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
     out.mkdir(parents=True, exist_ok=True)
     tables = out / "tables"
     files = sorted(problems.glob("*.toml")) if problems.is_dir() else []
-    studies = ["analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo"]
-    steps = ["model"] + [f"problem:{f.stem}" for f in files] + [f"study:{s}" for s in studies]
+    steps = ["model"] + [f"problem:{f.stem}" for f in files] + [f"study:{s}" for s in STUDIES]
     entries: list[dict] = []
     summaries: dict = {}
     worst = 0
@@ -102,56 +121,90 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
                 entries.append({"section": "Problems", "title": f"`problems/{f.name}`",
                                 "text": f"status `{summary.get('status')}`" + _headline(summary),
                                 "figures": [_rel(p, out) for p in pngs], "tables": []})
-            elif name == "analytic_vs_optimized":
-                from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized, write_analytic_vs_optimized
-
-                paths = write_analytic_vs_optimized(*analytic_vs_optimized(fast=fast), tables)
-                entries.append({"section": "Comparison tables", "title": "Analytic vs optimized torques",
-                                "text": "The exact case by the three methods (identical to round-off), the minimum-"
-                                        "energy plan with more freedom, a torque-limited plan, the minimum-time plan.",
-                                "figures": [_rel(paths[2], out)], "tables": [_rel(paths[1], out)]})
-            elif name == "min_time":
-                from flexopt.studies.min_time import min_time_table, write_table
-
-                paths = write_table(min_time_table(fast=fast), tables)
-                entries.append({"section": "Comparison tables", "title": "Minimum time and its baselines",
-                                "text": "yf = -0.35 m, abs(tau) <= 6.139e-3 N m: each design family and baseline, "
-                                        "measured in the same run; residual vibration nominal and EI/rhoA +-5%.",
-                                "figures": [], "tables": [_rel(paths[1], out)]})
-            elif name == "tracking_vs_path":
-                from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
-
-                cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
-                paths = write_comparison(compare_tracking_and_path(cases=cases), tables)
-                texts = ["Reference tracking (inversion + joint PD) vs path following (internal model + LQR), "
-                         f"same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and a 1 mm tip "
-                         "perturbation."]
-                tabs = [_rel(paths[1], out)]
-                mpc = next((s for s in summaries.values() if s.get("problem") == "mpc"), None)
-                if mpc is not None:
-                    tabs.append(_rel(_mpc_table(mpc, tables), out))
-                    texts.append("Second table: path following with the smooth timing law vs the MPC on gamma_ddot "
-                                 "under a torque limit (the MPC showcase).")
-                entries.append({"section": "Comparison tables", "title": "Reference tracking vs path following vs MPC",
-                                "text": " ".join(texts), "figures": [], "tables": tabs})
-            elif name == "montecarlo":
-                try:
-                    from flexopt.studies.montecarlo import run_study
-                except ImportError:
-                    continue
-                written = run_study(n_samples=8 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
-                                    out_dir=tables, fast=fast)
-                del written
-                entries.append({"section": "Robustness", "title": "Monte Carlo over model mismatch",
-                                "text": "EI, rhoA, hub inertia +-10% and the nonlinear model: residual vibration, final "
-                                        "error and peak torque of reference tracking, path following and MPC.",
-                                "figures": [_rel(tables / "montecarlo.png", out)],
-                                "tables": [_rel(tables / "montecarlo_summary.md", out)]})
-        except FlexoptError as exc:
-            print(f"flexopt: {step}: {exc}", file=sys.stderr)
-            worst = max(worst, exc.exit_code)
+            else:
+                entry = _run_study(name, fast, tables, out, summaries)
+                missing = [f for f in entry["outputs"] if not (out / f).is_file()]
+                if missing:
+                    raise _StudyIncomplete(f"did not write {', '.join(missing)}")
+                entries.append(entry)
+        except Exception as exc:  # noqa: BLE001 - every failure is reported and counted, none dropped
+            code = exc.exit_code if isinstance(exc, FlexoptError) else 1
+            if not isinstance(exc, (FlexoptError, _StudyIncomplete)):
+                traceback.print_exception(type(exc), exc, exc.__traceback__, file=sys.stderr)
+            reason = str(exc) if isinstance(exc, (FlexoptError, _StudyIncomplete)) else f"{type(exc).__name__}: {exc}"
+            if kind == "study":
+                print(f"flexopt: study {name!r} could not run: {reason}", file=sys.stderr)
+                entries.append({"section": "Studies that failed", "title": name, "study": name, "status": "failed",
+                                "text": f"**Not run: {reason}** (exit code {code}).", "figures": [], "tables": [],
+                                "outputs": []})
+            else:
+                print(f"flexopt: {step}: {reason}", file=sys.stderr)
+            worst = max(worst, code)
     _write_index(out, entries)
     return worst
+
+
+class _StudyIncomplete(Exception):
+    """A study returned without writing all of its :data:`STUDY_OUTPUTS`."""
+
+
+def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) -> dict:
+    """Run one study of :data:`STUDIES`; return its index entry (``status`` ``"ok"``)."""
+    outputs = [_rel(tables / f, out) for f in STUDY_OUTPUTS[name]]
+    entry = {"study": name, "status": "ok", "outputs": outputs}
+    if name == "analytic_vs_optimized":
+        from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized, write_analytic_vs_optimized
+
+        paths = write_analytic_vs_optimized(*analytic_vs_optimized(fast=fast), tables)
+        entry.update({"section": "Comparison tables", "title": "Analytic vs optimized torques",
+                      "text": "The exact case by the three methods (identical to round-off), CasADi and CVXPY "
+                              "also on the raw program (precondition = false), the minimum-energy plan with more "
+                              "freedom, a torque-limited plan, the minimum-time plan; each against the analytic "
+                              "torque and against a 150-digit solution of the same program (– where there is "
+                              "none).",
+                      "figures": [_rel(paths[2], out)], "tables": [_rel(paths[1], out)]})
+    elif name == "min_time":
+        from flexopt.studies.min_time import min_time_table, write_table
+
+        paths = write_table(min_time_table(fast=fast), tables)
+        entry.update({"section": "Comparison tables", "title": "Minimum time and its baselines",
+                      "text": "yf = -0.35 m, abs(tau) <= the exact case's peak (6.1388e-3 N m): each design family "
+                              "and baseline, measured in the same run and ranked by the motion time (the tip "
+                              "within 1 µm of yf for good, on the design's own model); \"torque ends\" is when "
+                              "abs(tau) stays below 1e-6 of its peak (the finite-form inversions keep a tail "
+                              "after tf); residual vibration nominal and EI/rhoA +-5%.",
+                      "figures": [], "tables": [_rel(paths[1], out)]})
+    elif name == "tracking_vs_path":
+        from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
+
+        cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
+        paths = write_comparison(compare_tracking_and_path(cases=cases), tables)
+        texts = ["Reference tracking (inversion + joint PD) vs path following (internal model + LQR), "
+                 f"same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and a 1 mm tip "
+                 "perturbation."]
+        tabs = [_rel(paths[1], out)]
+        mpc = next((s for s in summaries.values() if s.get("problem") == "mpc"), None)
+        if mpc is not None:
+            tabs.append(_rel(_mpc_table(mpc, tables), out))
+            entry["outputs"].append(tabs[-1])
+            texts.append("Second table: path following with the smooth timing law vs the MPC on gamma_ddot "
+                         "under a torque limit (the MPC showcase).")
+        entry.update({"section": "Comparison tables", "title": "Reference tracking vs path following vs MPC",
+                      "text": " ".join(texts), "figures": [], "tables": tabs})
+    elif name == "montecarlo":
+        from flexopt.studies.montecarlo import run_study
+
+        written = run_study(n_samples=8 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
+                            out_dir=tables, fast=fast)
+        entry.update({"section": "Robustness", "title": "Monte Carlo over model mismatch",
+                      "text": "EI, rhoA, hub inertia +-10% and the nonlinear model: residual vibration, final "
+                              "error and peak torque of reference tracking, path following and MPC. "
+                              + written["result"].outcomes_text(),
+                      "figures": [_rel(tables / "montecarlo.png", out)],
+                      "tables": [_rel(tables / "montecarlo_summary.md", out)]})
+    else:  # pragma: no cover - STUDIES and this function change together
+        raise _StudyIncomplete(f"unknown study {name!r}")
+    return entry
 
 
 def _headline(summary: dict) -> str:

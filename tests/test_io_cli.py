@@ -118,6 +118,7 @@ def test_console_script_runs_as_module():
 
 
 def test_reproduce_writes_model_and_index(tmp_path):
-    assert main(["reproduce", "--out", str(tmp_path / "res"), "--problems", str(tmp_path / "none")]) == 0
+    # --fast: the same wiring as the full run without the 64-draw Monte Carlo (minutes of CI)
+    assert main(["reproduce", "--out", str(tmp_path / "res"), "--problems", str(tmp_path / "none"), "--fast"]) == 0
     assert (tmp_path / "res" / "model" / "model.png").stat().st_size > 1000
     assert "model/model.png" in (tmp_path / "res" / "README.md").read_text()
