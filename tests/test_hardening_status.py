@@ -31,7 +31,7 @@ def _maps():
     from flexopt import mpc  # the MPC family's OSQP and IPOPT maps
 
     maps["mpc.OSQP_STATUS"] = mpc.OSQP_STATUS
-    maps["mpc.IPOPT_STATUS"] = mpc.IPOPT_STATUS
+    maps["mpc.MPC_IPOPT_STATUS"] = mpc.MPC_IPOPT_STATUS
     return maps
 
 
@@ -65,8 +65,36 @@ def test_status_maps_have_one_home_and_are_reexported():
     assert direct_backends.HIGHS_STATUS is st.HIGHS_STATUS
     assert st.IPOPT_STATUS["Restoration_Failed"] is Status.SOLVER_ERROR  # the MPC overrides it, see status.py
     from flexopt import mpc
+    from flexopt.mpc import fast, reference
 
-    assert mpc.IPOPT_STATUS["Restoration_Failed"] is Status.INFEASIBLE
+    assert mpc.MPC_IPOPT_STATUS is reference.MPC_IPOPT_STATUS is st.MPC_IPOPT_STATUS
+    assert mpc.OSQP_STATUS is fast.OSQP_STATUS is st.OSQP_STATUS
+    assert mpc.DAQP_STATUS is fast.DAQP_STATUS is st.DAQP_STATUS and fast.DAQP_EXITFLAGS is st.DAQP_EXITFLAGS
+
+
+def test_one_name_one_map():
+    """A status-map name means the same object wherever it is found; the MPC's reading of IPOPT has
+    its own name and differs from the general map only in its documented entry."""
+    import importlib
+
+    import flexopt.status as st
+
+    homes = {}
+    for modname in ("flexopt.status", "flexopt.inversion.backends", "flexopt.direct.backends", "flexopt.mpc",
+                    "flexopt.mpc.fast", "flexopt.mpc.reference"):
+        mod = importlib.import_module(modname)
+        for name in dir(mod):
+            if name.endswith("_STATUS") or name.endswith("_EXITFLAGS"):
+                homes.setdefault(name, set()).add(id(getattr(mod, name)))
+    assert homes and all(len(ids) == 1 for ids in homes.values()), homes
+    diff = {w for w in set(st.IPOPT_STATUS) | set(st.MPC_IPOPT_STATUS)
+            if st.IPOPT_STATUS.get(w) is not st.MPC_IPOPT_STATUS.get(w)}
+    assert diff == {"Restoration_Failed"}
+    assert st.MPC_IPOPT_STATUS["Restoration_Failed"] is Status.INFEASIBLE
+    from flexopt import mpc
+
+    with pytest.raises(AttributeError, match="MPC_IPOPT_STATUS"):  # the old name, which meant the override
+        mpc.IPOPT_STATUS
 
 
 def test_backend_results_share_the_solve_result_fields():
@@ -123,11 +151,22 @@ IPOPT_WORDS = ["Solve_Succeeded", "Solved_To_Acceptable_Level", "Infeasible_Prob
                "Insufficient_Memory", "Internal_Error"]
 
 
+#: what each IPOPT word must read as (through a map, with the solver_error fallback): only a converged
+#: solve is optimal, only Solved_To_Acceptable_Level inaccurate, only Infeasible_Problem_Detected
+#: infeasible (and, in the MPC's reading, Restoration_Failed); every other exit is a failure
+IPOPT_EXPECTED = {word: Status.SOLVER_ERROR for word in IPOPT_WORDS} | {
+    "Solve_Succeeded": Status.OPTIMAL, "Solved_To_Acceptable_Level": Status.INACCURATE,
+    "Infeasible_Problem_Detected": Status.INFEASIBLE, "Maximum_Iterations_Exceeded": Status.ITERATION_LIMIT,
+    "Maximum_CpuTime_Exceeded": Status.ITERATION_LIMIT, "Maximum_WallTime_Exceeded": Status.ITERATION_LIMIT}
+MPC_OVERRIDES = {"Restoration_Failed": Status.INFEASIBLE}
+
+
 @pytest.mark.parametrize("name", [n for n in MAPS if "IPOPT" in n])
 def test_every_ipopt_word_maps_to_a_status_with_the_fallback(name):
     m = MAPS[name]
-    for word in IPOPT_WORDS:
-        assert isinstance(m.get(word, Status.SOLVER_ERROR), Status)
+    expected = IPOPT_EXPECTED | (MPC_OVERRIDES if name.startswith("mpc.") else {})
+    got = {word: m.get(word, Status.SOLVER_ERROR) for word in IPOPT_WORDS}
+    assert got == expected, {w: (got[w], expected[w]) for w in IPOPT_WORDS if got[w] is not expected[w]}
     assert set(m) <= set(IPOPT_WORDS), set(m) - set(IPOPT_WORDS)  # no misspelt keys
 
 

@@ -19,9 +19,19 @@ from flexopt.mpc.closedloop import MPCRun, crossing_time, path_end_gamma, run_mp
 from flexopt.mpc.design import MPCDesign, design_mpc
 from flexopt.mpc.fast import DAQP_STATUS, OSQP_STATUS, FastMPC, StepResult
 from flexopt.mpc.model import PredictionModel
-from flexopt.mpc.reference import IPOPT_STATUS, ReferenceMPC
+from flexopt.mpc.reference import MPC_IPOPT_STATUS, ReferenceMPC
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
 
 __all__ = ["MPCSpec", "MPCWeights", "PredictionModel", "MPCDesign", "design_mpc", "FastMPC", "ReferenceMPC",
-           "StepResult", "DAQP_STATUS", "OSQP_STATUS", "IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
+           "StepResult", "DAQP_STATUS", "OSQP_STATUS", "MPC_IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
            "crossing_time", "time_over", "QP_SOLVER_NAMES"]
+
+
+def __getattr__(name):
+    """``IPOPT_STATUS`` is no longer a name here: it meant the MPC's reading, which differs from
+    :data:`flexopt.status.IPOPT_STATUS` (one name, one map); say which one is meant."""
+    if name == "IPOPT_STATUS":
+        raise AttributeError("flexopt.mpc.IPOPT_STATUS was the MPC's reading of IPOPT's words; it is now "
+                             "flexopt.mpc.MPC_IPOPT_STATUS (= flexopt.status.MPC_IPOPT_STATUS, Restoration_Failed "
+                             "read as infeasible); the general map is flexopt.status.IPOPT_STATUS")
+    raise AttributeError(f"module 'flexopt.mpc' has no attribute {name!r}")

@@ -35,7 +35,8 @@ keeps it; the hard QP would then be infeasible). So every QP is feasible, and th
 whenever the hard problem is. A step whose slack stays within the margin
 (``ub + s <= umax``) is ``optimal`` with ``info["softened"]``; beyond the margin it is reported
 ``infeasible`` and the least-violating move is applied. A step that the QP solver does not solve
-reports its status (:data:`DAQP_STATUS`, :data:`OSQP_STATUS`) and applies the shifted previous plan.
+reports its status (:data:`~flexopt.status.DAQP_STATUS`, :data:`~flexopt.status.OSQP_STATUS`) and
+applies the shifted previous plan.
 
 BLAS threads: the step's products are small, and on a loaded machine OpenBLAS's thread hand-off
 costs milliseconds (measured on 2 shared cores: step median 8-10 ms with the default threads under
@@ -56,7 +57,10 @@ import numpy as np
 from flexopt.errors import SolverError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.kernels import qp_data_kernel, warm_start_sense
-from flexopt.status import Status
+from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, OSQP_STATUS, Status
+
+# DAQP_EXITFLAGS, DAQP_STATUS and OSQP_STATUS live in flexopt.status (one home for every status
+# map) and are re-exported here as the same objects
 
 __all__ = ["FastMPC", "StepResult", "OSQP_STATUS", "OSQP_DEFAULTS", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT",
            "QP_SOLVERS", "DAQP_STATUS", "DAQP_EXITFLAGS", "DAQP_DEFAULTS", "slack_quadratic"]
@@ -78,48 +82,6 @@ def slack_quadratic(umax: float) -> float:
 #: a slack above this fraction of umax is reported (``info["softened"]``)
 SLACK_REPORT = 1e-7
 
-#: OSQP ``info.status`` -> project status
-OSQP_STATUS = {
-    "solved": Status.OPTIMAL,
-    "solved inaccurate": Status.INACCURATE,
-    "primal infeasible": Status.INFEASIBLE,
-    "primal infeasible inaccurate": Status.INFEASIBLE,
-    "dual infeasible": Status.SOLVER_ERROR,  # the QP is strictly convex: cannot happen unless the data is broken
-    "dual infeasible inaccurate": Status.SOLVER_ERROR,
-    "maximum iterations reached": Status.ITERATION_LIMIT,
-    "run time limit reached": Status.ITERATION_LIMIT,
-    "problem non convex": Status.SOLVER_ERROR,
-    "interrupted": Status.SOLVER_ERROR,
-    "unsolved": Status.SOLVER_ERROR,
-}
-
-#: DAQP exit flags (its ``DAQP_EXIT_*`` constants) -> their meaning
-DAQP_EXITFLAGS = {
-    2: "soft optimal",
-    1: "optimal",
-    -1: "infeasible",
-    -2: "cycling detected",
-    -3: "unbounded",
-    -4: "iteration limit reached",
-    -5: "nonconvex problem",
-    -6: "initial working set overdetermined",
-    -7: "time limit reached",
-}
-
-#: DAQP exit flag -> project status (a flag not listed maps to ``solver_error``)
-DAQP_STATUS = {
-    1: Status.OPTIMAL,
-    # a solution with *soft* rows violated; this QP marks none soft (its slacks are explicit), so it
-    # would mean the hard rows admit no solution
-    2: Status.INFEASIBLE,
-    -1: Status.INFEASIBLE,
-    -2: Status.SOLVER_ERROR,  # no progress for cycle_tol iterations: a numerical stall, no usable x
-    -3: Status.SOLVER_ERROR,  # the QP is strictly convex: cannot happen unless the data is broken
-    -4: Status.ITERATION_LIMIT,
-    -5: Status.SOLVER_ERROR,  # H not positive definite (broken data; reported by update or solve)
-    -6: Status.SOLVER_ERROR,  # the warm-start working set has more equalities than variables
-    -7: Status.ITERATION_LIMIT,
-}
 
 def _daqp_words(flag: int) -> str:
     return f"{DAQP_EXITFLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"

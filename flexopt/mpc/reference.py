@@ -20,24 +20,18 @@ import time
 import numpy as np
 
 from flexopt.errors import SolverError
-from flexopt.inversion.backends import IPOPT_STATUS as _IPOPT_BASE
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import SLACK_PENALTY, StepResult, finish_step, judge_slack, slack_quadratic
-from flexopt.status import Status
+from flexopt.status import MPC_IPOPT_STATUS, Status, ipopt_status
 
-__all__ = ["ReferenceMPC", "IPOPT_STATUS", "IPOPT_DEFAULTS"]
+__all__ = ["ReferenceMPC", "MPC_IPOPT_STATUS", "IPOPT_DEFAULTS", "IPOPT_CONSTR_VIOL_TOL"]
 
-#: IPOPT ``return_status`` -> project status (in the MPC a failed restoration means the limits
-#: cannot be met from this state)
-IPOPT_STATUS = {
-    **_IPOPT_BASE,
-    "Restoration_Failed": Status.INFEASIBLE,
-    "Infeasible_Problem_Detected": Status.INFEASIBLE,
-    "Diverging_Iterates": Status.SOLVER_ERROR,
-    "User_Requested_Stop": Status.SOLVER_ERROR,
-    "Insufficient_Memory": Status.SOLVER_ERROR,
-    "Internal_Error": Status.SOLVER_ERROR,
-}
+# MPC_IPOPT_STATUS (IPOPT's words as the MPC reads them: flexopt.status.IPOPT_STATUS with
+# Restoration_Failed read as infeasible) lives in flexopt.status and is re-exported here
+
+#: IPOPT's own default ``constr_viol_tol`` (absolute), the tolerance of the residual check of a
+#: stalled search direction when ``spec.ipopt`` does not set it
+IPOPT_CONSTR_VIOL_TOL = 1e-4
 
 IPOPT_DEFAULTS = {"tol": 1e-10, "acceptable_tol": 1e-8, "max_iter": 500, "print_level": 0, "sb": "yes",
                   "mu_strategy": "adaptive", "hessian_approximation": "limited-memory"}
@@ -189,13 +183,22 @@ class ReferenceMPC:
         except RuntimeError as exc:  # CasADi raises on evaluation errors; report, never raise in the loop
             backend_status = f"RuntimeError: {exc}"
         solver_time = time.perf_counter() - t0
-        status = IPOPT_STATUS.get(backend_status, Status.SOLVER_ERROR)
         zs = None if sol is None else np.array(sol["x"]).ravel()
+        residual = None
+        if sol is not None and np.all(np.isfinite(zs)):
+            g = np.array(sol["g"]).ravel()
+            residual = float(max(np.max(self._lbg - g), np.max(g - self._ubg), np.max(self._lbx - zs),
+                                 np.max(zs - self._ubx), 0.0)) if np.all(np.isfinite(g)) else None
+        status, accepted = ipopt_status(backend_status, residual,
+                                        float(self.options.get("constr_viol_tol", IPOPT_CONSTR_VIOL_TOL)),
+                                        MPC_IPOPT_STATUS)
         if zs is not None and not np.all(np.isfinite(zs)):
             status, backend_status = Status.SOLVER_ERROR, backend_status + " (non-finite x)"
         fallback = zs is None or not status.ok
         pred = float("nan")
         info = {"torque_slack": 0.0, "softened": False}
+        if accepted is not None:
+            info["accepted_after"] = accepted
         if fallback:
             plan = shifted
         else:
