@@ -116,13 +116,26 @@ def test_minimum_time_polynomial_24():
 
 
 def test_torque_convention_leaves_output_error_at_short_tf():
-    """Why constrained problem files default to initial_conditions = "rest": at 1.85 s with p = 24
-    the torque-IC convention's plan, applied from rest, misses the plan by ~0.1 mm."""
-    plan = OutputPlan(tf=1.85, yf=-0.35, coefficients=24)
-    d = design_with_limits(PLANT, plan, Limits(torque=TAU_MAX), "energy", "cvxpy")
-    t = np.linspace(0.0, 1.85, 37001)
-    err = np.max(np.abs(simulate_plant(PLANT, d.result, t) - d.result.output(t))[t < 1.85 - 2e-4])
-    assert err > 1e-5
+    """Why constrained problem files default to initial_conditions = "rest": at 1.83 s with p = 24
+    (the minimum time, constrained defaults otherwise: finite form, |tau| <= TAU_MAX) the paper's
+    torque convention's plan, applied from rest, misses the plan by 0.65 mm; the "rest" plan at
+    the same tf meets it to the simulation's precision.
+
+    Tolerance: the miss is the plant's response to the initial-condition terms of the plan, fixed
+    by the design. The design is the energy optimum with the torque limit active, and the limit
+    holds only to LIMIT_TOLERANCE (0.1 %); measured, a 0.1 % change of the limit changes the miss
+    by 1.07 % (6.417e-4 / 6.487e-4 / 6.556e-4 m at 0.999 / 1 / 1.001 TAU_MAX), CVXPY and CasADi
+    agree to 5e-5 and the first-order-hold simulation at 20 kHz to 3e-5 (against 80 kHz): 1.5 %."""
+    tf = 1.83
+    t = np.linspace(0.0, tf, int(round(tf * 20000)) + 1)
+    errs = {}
+    for ic in ("torque", "rest"):
+        plan = OutputPlan(tf=tf, yf=-0.35, coefficients=24, cancellation="finite", initial_conditions=ic)
+        d = design_with_limits(PLANT, plan, Limits(torque=TAU_MAX), "energy", "cvxpy")
+        assert d.result.status.value == "optimal" and d.violations["torque"] <= LIMIT_TOLERANCE
+        errs[ic] = float(np.max(np.abs(simulate_plant(PLANT, d.result, t) - d.result.output(t))[t < tf - 2e-4]))
+    assert errs["torque"] == pytest.approx(6.49e-4, rel=0.015)
+    assert errs["rest"] <= 1e-8 * 0.35  # as in _check_plan_independently (1.4e-10 m measured)
 
 
 def test_below_rigid_bound_is_infeasible_with_the_bound():

@@ -7,6 +7,12 @@ The program (built by :class:`~flexopt.inversion.program.InversionProgram`) is::
 Backends are registered by name and import their libraries lazily. Each maps its own status
 codes onto :class:`flexopt.status.Status` at this boundary (the maps :data:`CVXPY_STATUS` and
 :data:`IPOPT_STATUS` live in :mod:`flexopt.status` and are re-exported here).
+
+Every backend first checks the conditions ``A`` (:func:`check_conditions`): numerically singular
+conditions are one typed outcome whichever backend is asked,
+:class:`~flexopt.errors.SingularConditionsError` (a solver failure, CLI exit 4), never
+"infeasible". With full-rank conditions the program always has a solution, so a backend that
+answers "infeasible" on it has failed: that is reported as ``solver_error`` (its own word kept).
 """
 
 from __future__ import annotations
@@ -17,10 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
-from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status
+from flexopt.errors import InvalidInputError, SingularConditionsError, SolverError
+from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
-__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "CVXPY_STATUS", "IPOPT_STATUS"]
+__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "CVXPY_STATUS", "IPOPT_STATUS",
+           "INACCURATE_CONDITION", "SINGULAR_CONDITION"]
 
 
 @dataclass(frozen=True)
@@ -64,11 +71,7 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
     t0 = time.perf_counter()
     A, b = qp.A, qp.b
     m, n = A.shape
-    cond_a = float(np.linalg.cond(A))
-    if not np.isfinite(cond_a) or cond_a > SINGULAR_CONDITION:
-        raise NoSolutionError(f"the boundary and cancellation conditions are (numerically) singular, condition "
-                              f"number {cond_a:.3g}; change tf, the boundary-condition counts or the number of "
-                              "coefficients", status=Status.INFEASIBLE)
+    cond_a = check_conditions(qp, "analytic")
     try:
         if m == n:
             c = np.linalg.solve(A, b)
@@ -88,8 +91,7 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
             else:
                 c = _null_space_solve(qp.R, qp.r, A, b, (Q, Rq))
     except np.linalg.LinAlgError as exc:
-        raise NoSolutionError(f"the conditions are singular ({exc}); change tf, the boundary-condition counts or "
-                              "the number of coefficients", status=Status.INFEASIBLE) from None
+        raise _singular("analytic", f"linear algebra failed: {exc}") from None
     dt = time.perf_counter() - t0
     if not np.all(np.isfinite(c)):
         raise SolverError("non-finite solution of the linear system", backend="analytic", backend_status="nan",
@@ -114,6 +116,40 @@ def _null_space_solve(R, r, A, b, qr=None):
 INACCURATE_CONDITION = 1e12
 #: ... and above which the system is treated as singular (no solution is returned)
 SINGULAR_CONDITION = 1e15
+
+_WHAT_TO_CHANGE = ("change tf, the boundary-condition counts (n_initial, n_final) or the number of coefficients, "
+                   "or separate clustered zeros of the plant")
+
+
+def _singular(backend: str, cause: str, cond: float | None = None) -> SingularConditionsError:
+    return SingularConditionsError(f"the boundary and cancellation conditions are numerically singular ({cause}); "
+                                   f"{_WHAT_TO_CHANGE}", backend=backend, cause=cause, condition_number=cond)
+
+
+def check_conditions(qp: EqualityQP, backend: str) -> float:
+    """Condition number of the conditions ``A`` (rows as built, unit max-norm); raises when singular.
+
+    Raises
+    ------
+    SingularConditionsError
+        When the condition number is not finite or above :data:`SINGULAR_CONDITION` (``cause``
+        names it), or when computing it fails (``cause`` is the ``LinAlgError`` text). Above
+        1e15 the equalities have lost rank in double precision: a backend's answer on them is
+        not determined by the data (on a plant with five unstable zeros within 0.4 %, condition
+        number 8e16, CVXPY and CasADi answered "optimal" with peak torques 7.7e9 and 3.7e12).
+    """
+    try:
+        cond = float(np.linalg.cond(qp.A)) if qp.A.size else 1.0
+    except np.linalg.LinAlgError as exc:
+        raise _singular(backend, f"linear algebra failed: {exc}") from None
+    if not np.isfinite(cond) or cond > SINGULAR_CONDITION:
+        raise _singular(backend, f"condition number {cond:.3g} > {SINGULAR_CONDITION:.0e}", cond)
+    return cond
+
+
+def _not_infeasible(status: Status) -> Status:
+    """A backend's "infeasible" on full-rank conditions (checked) is a failure of the backend."""
+    return Status.SOLVER_ERROR if status == Status.INFEASIBLE else status
 
 
 #: Clarabel's gap and feasibility tolerances on the preconditioned program (see :func:`_cvxpy`)
@@ -184,6 +220,7 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
     """
     import cvxpy as cp
 
+    check_conditions(qp, "cvxpy")
     solver = options.get("solver", "CLARABEL")
     precondition = bool(options.get("precondition", True))
     kw = {k: v for k, v in options.items() if k not in ("solver", "precondition")}
@@ -231,7 +268,7 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
         except cp.error.SolverError as exc:
             failure = exc
             continue
-        status = CVXPY_STATUS.get(prob.status, Status.SOLVER_ERROR)
+        status = _not_infeasible(CVXPY_STATUS.get(prob.status, Status.SOLVER_ERROR))
         value = None if y.value is None else np.array(y.value, float)
         rank = 2 if status == Status.OPTIMAL and value is not None else (1 if status.ok and value is not None else 0)
         if best is None or rank > best[0]:
@@ -278,6 +315,7 @@ def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
     """
     import casadi as ca
 
+    check_conditions(qp, "casadi")
     precondition = bool(options.get("precondition", True))
     if precondition:
         P, s, w = _precondition(qp)
@@ -303,13 +341,21 @@ def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
         backend_status = opti.stats().get("return_status", str(exc))
         value = np.asarray(opti.debug.value(y), float).ravel()
     dt = time.perf_counter() - t0
-    status = IPOPT_STATUS.get(backend_status, Status.SOLVER_ERROR)
+    # the residual check of a stalled search direction: the equalities IPOPT was handed, at its point
+    residual = None
+    if np.all(np.isfinite(value)) and bv.size:
+        residual = float(np.max(np.abs(Am @ value - bv)))
+    status, accepted = ipopt_status(str(backend_status), residual, float(ipopt.get("constr_viol_tol", 1e-4)))
+    status = _not_infeasible(status)
+    info = {"iterations": opti.stats().get("iter_count")}
+    if accepted is not None:
+        info["accepted_after"] = accepted
     if not status.ok:
         value = np.full(qp.n, np.nan)
     elif precondition:
         value = P @ value
     return BackendResult(c=value, status=status, backend="casadi[ipopt]", backend_status=str(backend_status),
-                         solve_time_s=dt, info={"iterations": opti.stats().get("iter_count")})
+                         solve_time_s=dt, info=info)
 
 
 #: method name -> solver function (self-registered; third parties may add entries)

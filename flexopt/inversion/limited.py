@@ -9,6 +9,15 @@ denser than the constraint points (torque and rate from the closed form; eta1 an
 exact first-order-hold simulation of the arm's linear model on a fine grid), the points where a
 limit is exceeded are added to the constraint set, and the program is solved again, until the
 worst excess is below ``LIMIT_TOLERANCE`` (0.1%) of each limit.
+
+Outcomes: only a proven infeasibility says "infeasible" (:class:`~flexopt.errors.NoSolutionError`,
+exit 3): the rigid-body bound, CVXPY's ``infeasible`` / ``infeasible_or_unbounded`` (the objectives
+are bounded below, so the latter is infeasibility) and IPOPT's ``Infeasible_Problem_Detected``.
+A backend that crashed or stopped without a usable answer (an exception, a ``LinAlgError``,
+``solver_error``, ``user_limit``, ``infeasible_inaccurate``, an IPOPT failure exit) raises
+:class:`~flexopt.errors.SolverError` with the mapped status (exit 4: the problem may have a
+solution), and numerically singular conditions raise
+:class:`~flexopt.errors.SingularConditionsError`.
 """
 
 from __future__ import annotations
@@ -21,17 +30,22 @@ from scipy.linalg import expm
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
+from flexopt.inversion.backends import EqualityQP, check_conditions
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
 from flexopt.inversion.spec import InversionSpec, OutputPlan, make_program
 from flexopt.limits import LIMIT_TOLERANCE, OBJECTIVES, Limits, rigid_time_bound
 from flexopt.plant import TransferFunctionPlant
-from flexopt.status import Status
+from flexopt.status import Status, ipopt_status
 
 __all__ = ["LimitedDesign", "design_with_limits", "minimum_time", "LIMITED_METHODS"]
 
 LIMITED_METHODS = ("cvxpy", "casadi")
+
+#: CVXPY words whose INFEASIBLE reading is not a proof here: Clarabel's "almost infeasible" stop
+#: (a certificate only at reduced accuracy) is reported as a solver failure, not "limits cannot be met"
+_UNPROVEN_INFEASIBLE = ("infeasible_inaccurate",)
 
 
 @dataclass(frozen=True)
@@ -185,7 +199,7 @@ class _LimitedProgram:
 
 def _compressed_energy(prog):
     """``(R~, r~)`` with ``||R~ c + r~|| = ||R c + r||`` and only p + 1 rows (QR of ``[R r]``)."""
-    from flexopt.inversion.backends import EqualityQP, compress
+    from flexopt.inversion.backends import compress
 
     R, r = prog.energy_operator
     small = compress(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq))
@@ -194,7 +208,7 @@ def _compressed_energy(prog):
 
 def _energy_scale(prog) -> float:
     """sqrt of the energy of the unconstrained minimum-energy plan (objective scaling)."""
-    from flexopt.inversion.backends import EqualityQP, solve_qp
+    from flexopt.inversion.backends import solve_qp
 
     R, r = prog.energy_operator
     c = solve_qp(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq), "analytic").c
@@ -202,7 +216,15 @@ def _energy_scale(prog) -> float:
 
 
 def _solve_program(prog, rows, objective, method, options):
-    """One convex program: equalities, |M c + m| <= s*bound (peak/ratio) or <= bound (energy)."""
+    """One convex program: equalities, |M c + m| <= s*bound (peak/ratio) or <= bound (energy).
+
+    Returns ``(c, s, status, backend status, time)``; ``c`` is None when the backend left no usable
+    point. A backend exception (``cvxpy.error.SolverError``, a ``LinAlgError``) raises
+    :class:`SolverError` with status ``solver_error``; a CVXPY ``infeasible_inaccurate`` is
+    reported as ``solver_error`` (an inaccurate certificate proves nothing). IPOPT's
+    ``Search_Direction_Becomes_Too_Small`` point is kept (``inaccurate``, the backend status says
+    so) only when it meets the equalities and the limit rows to IPOPT's ``tol``.
+    """
     M, m, bound, kinds = rows
     R, r = _compressed_energy(prog)
     p = prog.p
@@ -247,9 +269,16 @@ def _solve_program(prog, rows, objective, method, options):
         except cp.error.SolverError as exc:
             raise SolverError(str(exc), backend=f"cvxpy[{solver}]", backend_status="solver_error",
                               status=Status.SOLVER_ERROR) from None
+        except np.linalg.LinAlgError as exc:
+            raise SolverError(f"linear algebra failed in the solver: {exc}", backend=f"cvxpy[{solver}]",
+                              backend_status="LinAlgError", status=Status.SOLVER_ERROR) from None
         status = CVXPY_STATUS.get(problem.status, Status.SOLVER_ERROR)
+        if problem.status in _UNPROVEN_INFEASIBLE:
+            status = Status.SOLVER_ERROR
         value = None if c.value is None else np.asarray(c.value, float)
         sval = None if s is None or s.value is None else float(s.value)
+        if value is not None and not (np.all(np.isfinite(value)) and (sval is None or np.isfinite(sval))):
+            value, status = None, (status if not status.ok else Status.SOLVER_ERROR)
         return value, sval, status, f"cvxpy[{solver}]:{problem.status}", time.perf_counter() - t0
     if method == "casadi":
         import casadi as ca
@@ -281,10 +310,31 @@ def _solve_program(prog, rows, objective, method, options):
             sol = opti.solve()
             value = np.asarray(sol.value(c), float).ravel()
             sval = None if s is None else float(sol.value(s))
-        except RuntimeError:
+        except RuntimeError:  # a failure exit (or an evaluation error): IPOPT's word says which
             value, sval = None, None
-        ret = opti.stats().get("return_status", "unknown")
-        return value, sval, IPOPT_STATUS.get(ret, Status.SOLVER_ERROR), f"casadi[ipopt]:{ret}", time.perf_counter() - t0
+            try:
+                value = np.asarray(opti.debug.value(c), float).ravel()
+                sval = None if s is None else float(opti.debug.value(s))
+            except RuntimeError:
+                value, sval = None, None
+        except np.linalg.LinAlgError as exc:
+            raise SolverError(f"linear algebra failed in the solver: {exc}", backend="casadi[ipopt]",
+                              backend_status="LinAlgError", status=Status.SOLVER_ERROR) from None
+        ret = str(opti.stats().get("return_status", "unknown"))
+        residual = None
+        if value is not None and np.all(np.isfinite(value)) and (sval is None or np.isfinite(sval)):
+            # the residual check of a stalled search direction: equalities and limit rows, as posed
+            viol = [np.abs(prog.A_eq @ value - prog.b_eq)]
+            if len(kinds):
+                lim = np.where(scaled, sval if sval is not None else 1.0, 1.0) * bound
+                viol.append(np.abs(M @ value + m) - lim)
+            residual = float(max(np.max(v) if v.size else 0.0 for v in viol))
+        status, accepted = ipopt_status(ret, residual, float(ipopt.get("constr_viol_tol", ipopt["tol"])),
+                                        IPOPT_STATUS)
+        bstat = f"casadi[ipopt]:{ret}" + (f" ({accepted})" if accepted else "")
+        if not status.ok:
+            value = None
+        return value, sval, status, bstat, time.perf_counter() - t0
     raise InvalidInputError("inversion.method", f"limited designs need one of {', '.join(LIMITED_METHODS)}, "
                                                 f"got {method!r}")
 
@@ -300,7 +350,7 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
         rows = lp.rows(pts, sim_idx)
         c, sval, status, bstat, dt = _solve_program(prog, rows, objective, method, options)
         total += dt
-        if status == Status.INFEASIBLE or c is None:
+        if c is None or not status.ok:  # proven infeasible, or a backend that left no usable point
             return None, status, bstat, total, rnd, None, None, len(pts), history, sval
         worst, viol, extra_t, extra_sim = lp.verify(c)
         history.append({"round": rnd, "points": len(pts), "worst_violation": max(viol.values(), default=0.0)})
@@ -351,8 +401,13 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
     Raises
     ------
     NoSolutionError
-        When the limits cannot be met at this ``tf`` (status ``infeasible``); below the rigid-body
-        bound ``2 sqrt(|yf| / (g tau_max))`` the message gives that bound.
+        When the limits are proven impossible to meet at this ``tf`` (status ``infeasible``): below
+        the rigid-body bound ``2 sqrt(|yf| / (g tau_max))`` (the message gives that bound), or a
+        backend's certificate of infeasibility.
+    SolverError
+        When the backend failed or stopped without a usable answer (status ``solver_error`` or
+        ``iteration_limit``; the problem may have a solution), and
+        :class:`~flexopt.errors.SingularConditionsError` when the conditions are numerically singular.
     """
     plant = _check(plant, plan, limits, objective, method)
     if objective == "time":
@@ -362,20 +417,29 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
         raise NoSolutionError(f"tf = {plan.tf:g} s is below the rigid-body bound {bound:.6g} s for |tau| <= "
                               f"{limits.torque:g} N m (2 sqrt(|yf| / (g tau_max))): no design can meet it",
                               status=Status.INFEASIBLE, bound=bound)
-    prog = make_program(InversionSpec(plant, plan))
+    prog = _program(plant, plan, method)
     arm = arm if arm is not None else FlexibleArm()
     c, status, bstat, total, rounds, worst, viol, npts, history, _ = _design(
         prog, limits, arm, objective, method, dict(options or {}), n_points, max_rounds)
-    if c is None or status == Status.INFEASIBLE:
+    if status == Status.INFEASIBLE:
         raise NoSolutionError(f"the limits cannot be met at tf = {plan.tf:g} s with p = {prog.p} coefficients "
                               f"({bstat}); try a longer tf, more coefficients or looser limits"
                               + (f"; the rigid-body bound is {bound:.6g} s" if bound else ""),
                               status=Status.INFEASIBLE, bound=bound)
-    if not status.ok:
-        raise SolverError("no usable solution", backend=method, backend_status=bstat, status=status)
+    if c is None or not status.ok:
+        raise SolverError(f"no usable solution at tf = {plan.tf:g} s with p = {prog.p} coefficients ({status.value}); "
+                          "the limits may still be met: try other solver options or the other method",
+                          backend=method, backend_status=bstat, status=status)
     res = make_result(prog, c, method, status, bstat, total, float(np.linalg.cond(prog.A_eq)))
     return LimitedDesign(result=res, limits=limits, objective=objective, worst=worst, violations=viol,
                          iterations=rounds, constraint_points=npts, solve_time_s=total, history=history)
+
+
+def _program(plant, plan, method):
+    """The inversion program of ``plan``, its conditions checked (singular: SingularConditionsError)."""
+    prog = make_program(InversionSpec(plant, plan))
+    check_conditions(EqualityQP(R=np.zeros((0, prog.p)), r=np.zeros(0), A=prog.A_eq, b=prog.b_eq), method)
+    return prog
 
 
 def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy", arm: FlexibleArm | None = None,
@@ -385,9 +449,14 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
 
     Each feasibility program minimises ``s`` with every limit scaled by ``s`` (verified densely);
     ``tf`` is feasible when ``s <= 1``. The search starts at the rigid-body bound (infeasible for a
-    flexible plant) and doubles an upper bound until feasible, then bisects to ``rel_tol``.
-    ``plan.tf`` is ignored (any positive value). Returns the energy-optimal design at the
-    feasible end of the final bracket.
+    flexible plant) and grows an upper bound until feasible, then bisects to ``rel_tol``. Without
+    a torque limit (no rigid-body bound) the starting ``lo`` is checked to be infeasible, and
+    lowered until it is. ``plan.tf`` is ignored (any positive value). Returns the energy-optimal
+    design at the feasible end of the final bracket.
+
+    The feasibility program always has a solution (``s`` is free), so a backend that answers
+    anything but a usable point on it has failed: :class:`SolverError` (never "infeasible at
+    this tf"), with the mapped status (``solver_error`` for an "infeasible" answer).
     """
     plant = _check(plant, plan, limits, "time", method)
     if not limits.any:
@@ -400,21 +469,37 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
 
     def ratio_at(tf):
         pl = OutputPlan(**{**plan.__dict__, "tf": tf})
-        prog = make_program(InversionSpec(plant, pl))
+        prog = _program(plant, pl, method)
         c, status, bstat, _, rounds, worst, viol, npts, _, s = _design(prog, limits, arm, "ratio", method, options,
                                                                        n_points, 12)
-        if c is None:
-            raise SolverError("feasibility program failed", backend=method, backend_status=bstat, status=status)
+        if c is None or not status.ok or s is None or not np.isfinite(s):
+            why = (" (an 'infeasible' answer on a program that always has a solution)"
+                   if status == Status.INFEASIBLE else "")
+            raise SolverError(f"the feasibility program at tf = {tf:.6g} s failed{why}; the minimum-time search "
+                              "cannot go on", backend=method, backend_status=bstat,
+                              status=Status.SOLVER_ERROR if status in (Status.INFEASIBLE, Status.OPTIMAL,
+                                                                       Status.INACCURATE) else status)
         history.append({"tf": tf, "ratio": s})
         return s
 
     lo = bound if bound is not None else 0.05 * max(plan.tf, 1.0)
-    hi = max(lo * 1.25, 1e-3)
-    limit_hi = tf_max if tf_max is not None else 100.0 * hi
-    while ratio_at(hi) > 1.0:
-        lo, hi = hi, hi * 1.6
-        if hi > limit_hi:
-            raise NoSolutionError(f"no feasible tf found up to {limit_hi:g} s", status=Status.INFEASIBLE, bound=bound)
+    hi = None  # the bracket's feasible end, once one is known
+    if bound is None:  # lo is the bracket's infeasible end: check it, and lower it until it is
+        floor = 1e-3 * lo
+        while ratio_at(lo) <= 1.0:
+            hi, lo = lo, lo / 1.6
+            if lo < floor:
+                raise InvalidInputError("limits", f"the limits are met at every tf tried down to {hi:.3g} s: they do "
+                                                  "not bound the motion time; tighten them or use objective "
+                                                  "'energy' with a given tf")
+    if hi is None:
+        hi = max(lo * 1.25, 1e-3)
+        limit_hi = tf_max if tf_max is not None else 100.0 * hi
+        while ratio_at(hi) > 1.0:
+            lo, hi = hi, hi * 1.6
+            if hi > limit_hi:
+                raise NoSolutionError(f"no feasible tf found up to {limit_hi:g} s", status=Status.INFEASIBLE,
+                                      bound=bound)
     while (hi - lo) > rel_tol * hi:
         mid = 0.5 * (lo + hi)
         if ratio_at(mid) <= 1.0:

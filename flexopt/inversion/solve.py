@@ -60,8 +60,9 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
     InvalidInputError
         Bad plant, plan or method (the field is named).
     SolverError
-        The backend failed (its status is kept); an inaccurate solution is returned with
-        ``status = inaccurate``.
+        The backend failed (its status is kept; CLI exit 4); an inaccurate solution is returned
+        with ``status = inaccurate``. :class:`~flexopt.errors.SingularConditionsError` (a
+        ``SolverError``) when the conditions are numerically singular, whichever the method.
     """
     from flexopt.arm.model import FlexibleArm
 
@@ -75,10 +76,16 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
     qp = EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq)
     sol = solve_qp(qp, method, options)
     if not sol.status.ok:
-        raise SolverError(f"no usable solution ({sol.status.value})", backend=sol.backend,
+        why = ""
+        if "infeasible" in sol.backend_status.lower():  # mapped to solver_error by the backend
+            why = "; the backend answered infeasible, but full-rank conditions always have a solution"
+        raise SolverError(f"no usable solution ({sol.status.value}{why})", backend=sol.backend,
                           backend_status=sol.backend_status, status=sol.status)
     cond = sol.info.get("condition_number", float(np.linalg.cond(prog.A_eq)))
-    return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
+    backend_status = sol.backend_status
+    if sol.info.get("accepted_after"):  # a stalled IPOPT point kept after its residual check
+        backend_status = f"{backend_status}; accepted: {sol.info['accepted_after']}"
+    return make_result(prog, sol.c, method, sol.status, backend_status, sol.solve_time_s, cond)
 
 
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,
