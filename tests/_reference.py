@@ -72,3 +72,57 @@ def monomial_condition(num, den, tf, yf, **kw) -> float:
         A, _ = monomial_system(num, den, tf, yf, **kw)
         s = mp.svd_r(A, compute_uv=False)
         return float(max(s) / min(s))
+
+
+def regulator_derivatives(A, B, C, D, S, Q, v, order=3, dps=DPS):
+    """``X = [Pi; Gamma]`` of the regulator equations (27) at speed ``v`` and its ``v``-derivatives
+    ``X', ..., X^(order)``, with ``dps`` significant digits (a list of mpmath matrices, shape (n + m, q)).
+
+    The equations ``v Pi S = A Pi + B Gamma``, ``C Pi + D Gamma = Q`` are posed column by column
+    (the Kronecker form ``(v M1 + M0) x = b`` with ``M1 = [S^T kron I_n, 0; 0, 0]``) from the double
+    entries taken as exact; differentiating ``k`` times in ``v`` gives ``M x^(k) = -k M1 x^(k-1)``.
+    """
+    import numpy as np
+
+    A, B, C, D, S, Q = (np.atleast_2d(np.asarray(a, float)) for a in (A, B, C, D, S, Q))
+    n, m, q, p = A.shape[0], B.shape[1], S.shape[0], C.shape[0]
+    N = (n + m) * q
+    with mp.workdps(dps):
+        M = mp.zeros(N, N)
+        M1 = mp.zeros(N, N)
+        b = mp.zeros(N, 1)
+        for j in range(q):  # column j of Pi: unknowns j*n .. j*n+n-1; of Gamma: n*q + j*m ...
+            for i in range(n):
+                row = j * n + i
+                for jj in range(q):  # (v Pi S)_{ij} = v sum_jj Pi_{i jj} S_{jj j}
+                    if S[jj, j]:
+                        M1[row, jj * n + i] += mp.mpf(S[jj, j])
+                for k in range(n):  # - (A Pi)_{ij}
+                    if A[i, k]:
+                        M[row, j * n + k] -= mp.mpf(A[i, k])
+                for k in range(m):  # - (B Gamma)_{ij}
+                    if B[i, k]:
+                        M[row, n * q + j * m + k] -= mp.mpf(B[i, k])
+            for i in range(p):
+                row = n * q + j * p + i
+                for k in range(n):
+                    if C[i, k]:
+                        M[row, j * n + k] += mp.mpf(C[i, k])
+                for k in range(m):
+                    if D[i, k]:
+                        M[row, n * q + j * m + k] += mp.mpf(D[i, k])
+                b[row] = mp.mpf(Q[i, j])
+        Mv = M + mp.mpf(v) * M1
+        xs = [mp.lu_solve(Mv, b)]
+        for k in range(1, order + 1):
+            xs.append(-k * mp.lu_solve(Mv, M1 * xs[-1]))
+        out = []
+        for x in xs:
+            X = mp.zeros(n + m, q)
+            for j in range(q):
+                for i in range(n):
+                    X[i, j] = x[j * n + i]
+                for k in range(m):
+                    X[n + k, j] = x[n * q + j * m + k]
+            out.append(X)
+        return out

@@ -254,19 +254,16 @@ def test_scheduled_gain_derivative_matches_finite_differences(plant, exo):
 
 
 # ------------------------------------------------------------------ rational schedule
-def _implicit_derivatives(plant, exo, v):
-    """``X, X', X'', X'''`` of ``[Pi; Gamma]`` by differentiating the Kronecker system ``(v M1 + M0) x = b``:
-    ``x^(k) = -k M^-1 M1 x^(k-1)`` (exact, independent of any fit)."""
-    from flexopt.pathfollow.regulator import _kron_system
+EPS = np.finfo(float).eps
 
-    M, b = _kron_system(plant, exo, v)
-    M1 = _kron_system(plant, exo, v + 1.0)[0] - M
-    xs = [np.linalg.solve(M, b)]
-    for k in range(1, 4):
-        xs.append(-k * np.linalg.solve(M, M1 @ xs[-1]))
-    n, m, q = plant.n, plant.m, exo.n_states
-    return np.array([np.vstack([x[:n * q].reshape((n, q), order="F"), x[n * q:].reshape((m, q), order="F")])
-                     for x in xs])
+
+def _markov(N: int, j: int, half_width: float) -> float:
+    """Markov brothers' inequality: ``max |p^(j)| <= T_N^(j)(1) / h^j max |p|`` on an interval of
+    half-width ``h`` for every polynomial ``p`` of degree ``N``; ``T_N^(j)(1) = prod_{i<j} (N^2 - i^2)/(2i + 1)``."""
+    out = 1.0
+    for i in range(j):
+        out *= (N * N - i * i) / (2 * i + 1)
+    return out / half_width**j
 
 
 def _general_plant():
@@ -278,9 +275,32 @@ def _general_plant():
     return plant, exo
 
 
+def _reference_x(plant, exo, v, order=3):
+    from _reference import regulator_derivatives
+
+    return [np.array(R.tolist(), dtype=float)
+            for R in regulator_derivatives(plant.A, plant.B, plant.C, plant.D, exo.S, exo.Q, v, order=order, dps=40)]
+
+
 @pytest.mark.parametrize("case", ["arm", "general"])
 def test_rational_schedule_is_exact_with_its_derivatives(plant, exo, case):
-    """d(v) [Pi; Gamma](v) is a polynomial: the fit terminates, and X..X''' match implicit differentiation."""
+    """d(v) [Pi; Gamma](v) is a polynomial: the fit terminates, and X to X''' match a 40-digit reference.
+
+    Reference: the Kronecker system of (27) solved in mpmath, ``M x^(k) = -k M1 x^(k-1)``
+    (tests/_reference.py, independent of flexopt). Tolerance, from the method's error: the fit is
+    ``X_fit = P_fit / d`` with ``P_fit - P = dP`` a polynomial of degree ``N`` (the numerator's) and
+    ``max |dP| <= eps_fit max |P|``; ``eps_fit`` is twice the larger of the fit's validated accuracy
+    and its value error measured here (the validation samples 257 points of a degree-N polynomial)
+    plus the evaluation round-off ``(N + 1) eps``. By Leibniz and Markov's inequality
+    ``|X_fit^(k) - X^(k)| <= eps_fit max|P| sum_j C(k, j) Markov_j |(1/d)^(k-j)(v)|``, the derivatives
+    of ``1/d`` taken from its roots ``z_i / lambda_j`` (30 digits). Markov's factor is attained at the
+    ends of the interval, and ``X^(k)`` can be small there against ``X`` (the arm's second derivative
+    at v = 0 is 7e-3 of ``2 |M^-1 M1|^2 |X|``), so a fixed relative bound per derivative (a digit per
+    order, 1e-10 for the second) is machine luck: 1.41e-10 was seen on another CPU, 7.7e-11 here.
+    Measured here: error / bound <= 0.16 (arm) and 0.09 (general).
+    """
+    import mpmath as mp
+
     from flexopt.pathfollow import RationalSchedule
 
     if case == "general":
@@ -289,8 +309,9 @@ def test_rational_schedule_is_exact_with_its_derivatives(plant, exo, case):
     else:
         v_hi = 2.2
     rs = RationalSchedule.fit(plant, exo, 0.0, v_hi)
-    n_lam = int(np.sum(np.abs(np.linalg.eigvals(exo.S)) > 1e-12))
-    assert rs.degree[1] == n_lam * plant.zeros.size  # d = prod over nonzero eigenvalues and plant zeros
+    lam = np.linalg.eigvals(exo.S)
+    lam = lam[np.abs(lam) > 1e-12]
+    assert rs.degree[1] == lam.size * plant.zeros.size  # d = prod over nonzero eigenvalues and plant zeros
     # Cramer: deg adj <= (n + m) q - 1; the arm's terminates at 10 (the plain Chebyshev fit needs ~40 terms)
     assert rs.degree[0] <= (plant.n + plant.m) * exo.n_states - 1
     if case == "arm":
@@ -298,14 +319,30 @@ def test_rational_schedule_is_exact_with_its_derivatives(plant, exo, case):
     assert rs.accuracy <= 1e-12
     v = np.concatenate([[0.0, v_hi], np.random.default_rng(2).uniform(0.0, v_hi, 12)])
     D = rs.derivatives(v)
+    refs = [_reference_x(plant, exo, vi) for vi in v]
+    nf = np.linalg.norm
+    roots = [mp.mpc(complex(z / lj)) for z in plant.zeros for lj in lam]
+
+    def d(x):
+        return mp.fprod([x - r for r in roots]).real
+
+    grid = np.linspace(0.0, v_hi, 257)
+    p_max = max(abs(float(d(g))) * nf(X) for g, X in zip(grid, rs.derivatives(grid, order=0)[0]))
+    N, half = rs.degree[0], 0.5 * v_hi
+    value_err = max(nf(D[0, i] - refs[i][0]) / nf(refs[i][0]) for i in range(v.size))
+    eps_fit = 2.0 * max(rs.accuracy, value_err) + (N + 1) * EPS
     for i, vi in enumerate(v):
-        ref = _implicit_derivatives(plant, exo, vi)
+        with mp.workdps(30):
+            inv_d = [abs(float(mp.diff(lambda x: 1 / d(x), mp.mpf(vi), j))) for j in range(4)]
         for k in range(4):
-            err = np.linalg.norm(D[k, i] - ref[k]) / np.linalg.norm(ref[k])
-            assert err <= 10.0 ** (-12 + k), (vi, k, err)  # each derivative loses about a digit
+            bound = eps_fit * p_max * sum(math.comb(k, j) * _markov(N, j, half) * inv_d[k - j] for j in range(k + 1))
+            err = nf(D[k, i] - refs[i][k])
+            assert err <= bound, (vi, k, err, bound)
+            # the bound is a claim worth testing: at most 2e-8 relative, even for X''' at an end
+            assert bound <= 2e-8 * nf(refs[i][k]), (vi, k, bound / nf(refs[i][k]))
     Pi, Gam = rs.evaluate(1.0)
-    sol = solve_regulator(plant, exo, 1.0)
-    np.testing.assert_allclose(np.vstack([Pi, Gam]), np.vstack([sol.Pi, sol.Gamma]), rtol=1e-12, atol=1e-14)
+    ref1 = _reference_x(plant, exo, 1.0, order=0)[0]
+    assert nf(np.vstack([Pi, Gam]) - ref1) <= eps_fit * p_max / abs(float(d(mp.mpf(1.0))))
 
 
 def test_rational_schedule_refuses_a_singular_speed_and_bad_input(plant, exo):
