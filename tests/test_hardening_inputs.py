@@ -291,17 +291,26 @@ def test_finite_form_needs_n_final_at_least_relative_degree():
     assert info.value.field == "inversion.n_final"
 
 
-def test_finite_form_with_small_n_final_does_not_hold_the_output():
-    """The evidence for the bug above (kept as a normal test so the fix is visible): simulated
-    from rest, the output after tf is far from yf."""
+@pytest.mark.parametrize("n_final,holds", [(1, False), (2, True)])
+def test_finite_form_with_small_n_final_does_not_hold_the_output(n_final, holds):
+    """Why the refusal above is right: built past the spec's check, the finite form with n_final
+    below the relative degree (2) gives a torque whose output from rest leaves yf after tf (it
+    would need an impulse at tf), while n_final = 2 holds it."""
     import scipy.signal as sig
 
+    from flexopt.inversion.backends import EqualityQP, solve_qp
+    from flexopt.inversion.program import InversionProgram
+    from flexopt.inversion.solve import make_result
+    from flexopt.inversion.spec import InversionSpec
+
     plant = TransferFunctionPlant([1.0, -1.0806046117362795, 1.0], [1.0, 0.0, 1.0, 0.0, 0.0])
-    plan = OutputPlan(tf=2.0, yf=1.0, n_initial=2, n_final=1, cancellation="finite", initial_conditions="rest")
-    try:
-        res = stable_inversion(plant, plan)
-    except InvalidInputError:
-        return  # fixed: refused
+    plan = OutputPlan(tf=2.0, yf=1.0, n_initial=2, n_final=2, cancellation="finite", initial_conditions="rest")
+    spec = InversionSpec(plant, plan)  # checked with n_final = 2, then n_final set past the check
+    object.__setattr__(spec, "plan", _unchecked(plan, n_final=n_final))
+    prog = InversionProgram(spec)
+    R, r = prog.energy_operator
+    sol = solve_qp(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq), "analytic")
+    res = make_result(prog, sol.c, "analytic", sol.status, sol.backend_status, sol.solve_time_s, 1.0)
     sys_ = plant.statespace()
     ss = sig.StateSpace(np.asarray(sys_.A), np.asarray(sys_.B), np.asarray(sys_.C), np.asarray(sys_.D))
     t = np.linspace(0.0, 2.0, 8001)
@@ -310,4 +319,17 @@ def test_finite_form_with_small_n_final_does_not_hold_the_output():
     _, y, x = sig.lsim(ss, u, t)
     t2 = np.linspace(2.0, 2.5, 2001)
     _, y2, _ = sig.lsim(ss, res.torque(t2), t2 - 2.0, X0=x[-1])
-    assert np.max(np.abs(y2 - 1.0)) > 0.1
+    # the first-order hold over 1e-4 s steps errs by ~(omega dt)^2 |y|: 1e-3 is far above that
+    # and far below the 0.1 the missing impulse leaves
+    assert (np.max(np.abs(y2 - 1.0)) < 1e-3) == holds
+    assert holds or np.max(np.abs(y2 - 1.0)) > 0.1
+
+
+def _unchecked(plan, **changes):
+    """A copy of an OutputPlan with fields changed past its validation (to show what it prevents)."""
+    import copy
+
+    out = copy.copy(plan)
+    for k, v in changes.items():
+        object.__setattr__(out, k, v)
+    return out

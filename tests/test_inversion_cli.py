@@ -71,7 +71,31 @@ def test_methods_from_problem_file(tmp_path, method):
     f = _write(tmp_path, GOOD + f'method = "{method}"\ncoefficients = 14\n')
     assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert s["method"] == method and s["p"] == 14 and s["status"] in ("optimal", "inaccurate")
+    assert s["method"] == method and s["p"] == 14 and s["status"] == "optimal"
+    assert s["precondition"] is True
+
+
+@pytest.mark.parametrize("value", [False, True])
+@pytest.mark.parametrize("method", ["analytic", "casadi", "cvxpy"])
+def test_precondition_key_reaches_the_backend(tmp_path, monkeypatch, method, value):
+    """``precondition = false|true`` is passed to the backend's options and echoed in the summary."""
+    from flexopt.inversion import backends
+
+    seen = []
+    inner = backends.BACKENDS[method]
+    monkeypatch.setitem(backends.BACKENDS, method, lambda qp, options: seen.append(dict(options)) or inner(qp, options))
+    f = _write(tmp_path, GOOD + f'method = "{method}"\ncoefficients = 14\nprecondition = {str(value).lower()}\n')
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["precondition"] is value and s["method"] == method
+    assert seen and seen[0]["precondition"] is value
+    assert s["status"] in ("optimal", "inaccurate")  # the raw path is allowed to be less accurate
+
+
+def test_precondition_key_is_refused_under_limits(tmp_path, capsys):
+    f = _write(tmp_path, GOOD + "precondition = false\n[limits]\ntorque = 0.01\n")
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "inversion.precondition" in capsys.readouterr().err
 
 
 def test_printed_form_from_problem_file(tmp_path):
@@ -80,6 +104,34 @@ def test_printed_form_from_problem_file(tmp_path):
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["cancellation_residual"] > 1e-6 and s["energy"] is None
     assert (tmp_path / "o" / "torque.png").exists()
+    # the optimization succeeded, the design did not: its torque diverges (~1e255 N m at tf)
+    assert s["status"] == "inaccurate" and s["reason"].startswith("divergent torque")
+    div = s["torque_divergence"]
+    assert div["mode_amplitude"] == s["cancellation_residual"]
+    assert div["growth_rate_per_s"] == pytest.approx(225.29, rel=1e-3)  # the fastest zero of eq. (17)
+    # log10 |alpha| e^{z tf} / peak: the divergent part at tf, measured by the written peak itself
+    assert div["log10_ratio_at_tf"] > 200
+    assert abs(div["log10_ratio_at_tf"] - np.log10(s["peak_torque"] / 6.139e-3)) < 1.0
+    assert s["max_deflection_m"] is None and s["deflection_source"] is None  # nothing simulated
+
+
+def test_deflection_fields_from_the_closed_loop(paper_run):
+    s = json.loads((paper_run / "summary.json").read_text())
+    assert s["deflection_source"] == "closed_loop"
+    worst = max(s["closed_loop"][m]["max_tip_deflection"] for m in ("nonlinear", "linear"))
+    assert s["max_deflection_m"] == worst and s["deflection_ratio"] == pytest.approx(worst / 0.5, rel=1e-12)
+    assert not any("small-deflection" in w for w in s.get("warnings", []))  # 0.3% of the link
+
+
+def test_deflection_fields_open_loop_on_the_arm_and_the_warning(tmp_path):
+    """The arm's own plant, no closed loop: the open-loop linear arm gives the deflection; a soft
+    arm (EI / 40) deflects beyond 5% of the link and the summary says so."""
+    f = _write(tmp_path, '[plant]\npreset = "ist"\n[arm]\nei_factor = 0.025\n[inversion]\ntf = 2.7\nyf = -0.35\n')
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["deflection_source"] == "open_loop_linear_arm"
+    assert s["deflection_ratio"] == pytest.approx(s["max_deflection_m"] / 0.5, rel=1e-12)
+    assert (s["deflection_ratio"] > 0.05) == any("small-deflection" in w for w in s.get("warnings", []))
 
 
 BAD = [

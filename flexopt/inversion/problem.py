@@ -6,7 +6,9 @@ Keys (see README, "Problem files")::
     [arm]         (optional) arm for the closed-loop simulation, see flexopt.io.problem.read_arm
     [inversion]   tf, yf, n_initial = 4, n_final = 6, coefficients (p, optional),
                   method = "analytic" | "casadi" | "cvxpy", cancellation = "laplace" | "finite" | "printed",
-                  initial_conditions = "torque" | "rest"
+                  initial_conditions = "torque" | "rest",
+                  precondition = true | false (unconstrained designs: solve in the QR-preconditioned
+                  variable, default, or on the raw conditions)
     [closed_loop] (optional) kp = 4.0, kv = 0.33, duration (s, default tf + 1),
                   models = ["nonlinear", "linear"]
                   basis = "polynomial" | "spline", spline_degree = 7 (spline: p = pieces + degree)
@@ -29,10 +31,12 @@ from flexopt.inversion.limited import LIMITED_METHODS, design_with_limits
 from flexopt.io.problem import MISSING, TableReader, read_header
 from flexopt.limits import read_limits, read_objective
 from flexopt.io.results import SolveOutput
+from flexopt.inversion.result import MONOMIAL_TOLERANCE
 from flexopt.plant import TransferFunctionPlant
 from flexopt.simulate import MODELS
+from flexopt.validity import add_warning, deflection_fields
 
-__all__ = ["run", "read_plant", "simulate_plant"]
+__all__ = ["run", "read_plant", "simulate_plant", "simulate_arm_deflection"]
 
 _TABLES = ("plant", "inversion", "closed_loop", "limits", "objective")
 
@@ -72,9 +76,29 @@ def simulate_plant(plant: TransferFunctionPlant, plan, t: np.ndarray) -> np.ndar
     return np.asarray(y, float)
 
 
+def simulate_arm_deflection(arm: FlexibleArm, plan, t: np.ndarray) -> np.ndarray:
+    """Tip deflection ``eta1`` [m] of the arm's linear (modal) model under the plan's torque, open loop.
+
+    The same exact discretisation as :func:`simulate_plant` (the torque linear between samples);
+    used for the ``max_deflection_m`` report when the plant is the arm's own model and no closed
+    loop is simulated.
+    """
+    import scipy.signal as sig
+
+    from flexopt.direct.modal import ModalModel
+
+    A, B, C, names = ModalModel.from_arm(arm).statespace()
+    row = C[[names.index("eta1")]]
+    ss = sig.StateSpace(A, B, row, np.zeros((1, 1)))
+    _, y, _ = sig.lsim(ss, plan.torque(t), t)
+    return np.asarray(y, float).ravel()
+
+
 def run(doc: dict, source: Path) -> SolveOutput:
     root, arm_params = read_header(doc, _TABLES)
-    plant = read_plant(root.table("plant", None), arm_params)
+    own_plant = read_plant_table(root.table("plant", None))
+    plant_is_arm = own_plant is None  # the [arm]'s own transfer function: its simulation is the arm's
+    plant = own_plant if own_plant is not None else TransferFunctionPlant.from_arm(FlexibleArm(arm_params))
     limits = read_limits(root.table("limits", None))
     objective = read_objective(root.table("objective", None))
     constrained = limits.any or objective != "energy"
@@ -98,7 +122,13 @@ def run(doc: dict, source: Path) -> SolveOutput:
     method = inv.string("method", "cvxpy" if constrained else "analytic", choices=tuple(BACKENDS))
     basis = inv.string("basis", "polynomial", choices=BASES)
     degree = inv.integer("spline_degree", 7, minimum=1)
+    precondition_given = inv.has("precondition")
+    precondition = inv.boolean("precondition", True)
     inv.finish()
+    if constrained and precondition_given:
+        raise InvalidInputError("inversion.precondition", "applies to designs without [limits] and with the "
+                                                          "'energy' objective (the limited programs are posed in the "
+                                                          "coefficients directly); remove the key")
     if basis == "spline" and plan.coefficients is None:
         raise InvalidInputError("inversion.coefficients", "a spline output needs coefficients (p = pieces + "
                                                           "spline_degree), e.g. 40")
@@ -124,7 +154,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         result = design.result
         plan = result.spec.plan
     else:
-        result = stable_inversion(plant, plan, method)
+        result = stable_inversion(plant, plan, method, options={"precondition": precondition})
     if closed is not None and closed["duration"] is None:
         closed["duration"] = plan.tf + 1.0
     summary = {
@@ -151,7 +181,20 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "plant": plant.describe(),
         "objective": objective,
         "basis": basis,
+        "plan": result.plan_record(),
     }
+    if result.reason is not None:
+        summary["reason"] = result.reason
+    if result.torque_divergence is not None:
+        summary["torque_divergence"] = result.torque_divergence
+    if not constrained:
+        summary["precondition"] = precondition
+    if basis == "polynomial":
+        summary["monomial_error"] = result.monomial_error()
+        if summary["monomial_error"] > MONOMIAL_TOLERANCE:
+            add_warning(summary, f"the monomial coefficients, evaluated in double precision, miss the boundary "
+                                 f"conditions by {summary['monomial_error']:.2g} of |yf| (scaled derivatives "
+                                 f"|y^(k)| tf^k): rebuild y_d from 'plan' (Legendre basis) instead")
     if basis == "spline":  # "coefficients" are then the B-spline coefficients on these knots
         summary["spline_degree"] = degree
         summary["knots_s"] = (result.program.knots * plan.tf).tolist()
@@ -204,6 +247,23 @@ def run(doc: dict, source: Path) -> SolveOutput:
                                   for m, tr in tracking.items()}
         summary["closed_loop"]["kp"] = closed["kp"]
         summary["closed_loop"]["kv"] = closed["kv"]
+    # the small-deflection validity check, on the arm simulations this run makes: the closed loop
+    # (every model), else the open-loop linear arm when the plant is the arm's own model; a
+    # num/den plant without a closed loop (and the printed form) simulates no arm: null
+    deflection, source = None, None
+    if tracking:
+        deflection = max(float(np.max(np.abs(tr.sim.eta1))) for tr in tracking.values())
+        source = "closed_loop"
+    elif plant_is_arm and not diverges:
+        deflection = float(np.max(np.abs(simulate_arm_deflection(FlexibleArm(arm_params), result, t))))
+        source = "open_loop_linear_arm"
+    summary["deflection_source"] = source
+    if deflection is None:
+        summary.update({"max_deflection_m": None, "deflection_ratio": None})
+    else:
+        fields, warns = deflection_fields(deflection, arm_params.link_length)
+        summary.update(fields)
+        add_warning(summary, *warns)
 
     def figures(d: Path):
         from flexopt.inversion.plots import plot_inversion, plot_torque_only

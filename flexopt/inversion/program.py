@@ -314,6 +314,75 @@ class InversionProgram:
         return Phi * sw[:, None], phi * sw * self.yf
 
     # ---------------------------------------------------------------- reports
+    def polish(self, c, digits: int = 60, steps: int = 2) -> np.ndarray:
+        """The coefficients with their conditions re-imposed in exact arithmetic, rounded to double.
+
+        The solvers meet ``A_eq c = b_eq`` to round-off *of the row-scaled system*; the highest
+        derivatives at the ends amplify that (``L_k^(m)(1)`` grows like ``k^(2m)``), so the
+        doubles of a solve with ``p = 20`` can miss ``y^(5)(tf) tf^5`` by ~1e-6 ``|yf|``. Here the
+        residual of every boundary and cancellation condition is computed in ``digits``-digit
+        arithmetic (mpmath; the zeros refined by Newton on the written ``num``, the conditions
+        in their full Form I / Form II transforms) and removed by minimum-norm corrections
+        (``steps`` of iterative refinement; the correction is solved in double, to ``cond(A) u``
+        relative, so two steps leave ~``(cond(A) u)^2`` of the residual). Only the final rounding
+        to double remains: each condition then holds to ``u sum_j |w_j c_j|``, ``w_j`` the
+        condition on basis function ``j``. The change is of the solver's own round-off.
+        """
+        import mpmath as mp
+
+        c = np.asarray(c, float)
+        p, tf, yf = self.p, self.tf, self.yf
+        pl = self.plant
+        with mp.workdps(digits):
+            T, Y = mp.mpf(tf), mp.mpf(yf)
+            fact = [mp.factorial(k) for k in range(2 * p)]
+            # L_k^(m)(1) = (k+m)! / (m! (k-m)!), L_k^(m)(0) = (-1)^(k+m) L_k^(m)(1); per second: / tf^m
+            at1 = [[fact[k + m] / (fact[m] * fact[k - m]) / T**m if k >= m else mp.mpf(0) for k in range(p)]
+                   for m in range(p)]
+            at0 = [[(-1) ** (k + m) * at1[m][k] for k in range(p)] for m in range(p)]
+            rows, rhs = [], []
+            for i in range(self.plan.n_initial):
+                rows.append(at0[i]), rhs.append(mp.mpf(0))
+            for i in range(self.plan.n_final):
+                rows.append(at1[i]), rhs.append(Y if i == 0 else mp.mpf(0))
+            num = [mp.mpf(float(v)) for v in pl.num[::-1]]  # ascending powers
+            dnum = [i * v for i, v in enumerate(num)][1:]
+            den_low = [mp.mpf(float(v)) for v in pl.den[::-1]]
+            for zd, _, _ in self._cancel:
+                z = mp.mpc(zd.z)
+                for _ in range(8):  # Newton on the written num
+                    z -= mp.polyval(num, z, asc=True) / mp.polyval(dnum, z, asc=True)
+                Dz = sum(d * z**i for i, d in enumerate(den_low))
+                if self.plan.initial_conditions == "rest":
+                    Dm = [Dz] * p
+                else:
+                    Dm = [sum(d * z**i for i, d in enumerate(den_low) if i <= m) for m in range(p)]
+                if self.form == "printed":
+                    row = [sum(at0[m][k] / fact[m] / z ** (m + 1) for m in range(self.plan.n_initial, p))
+                           for k in range(p)]
+                    ryf = mp.mpc(0)
+                else:
+                    row = [sum(at0[m][k] * Dm[m] / z ** (m + 1) for m in range(p)) for k in range(p)]
+                    ryf = mp.mpc(0)
+                    if self.form == "finite":
+                        e = mp.exp(-z * T)
+                        row = [row[k] - Dz * e * sum(at1[m][k] / z ** (m + 1) for m in range(p)) for k in range(p)]
+                        ryf = Dz * e / z
+                parts = [mp.re] if zd.z.imag == 0 else [mp.re, mp.im]
+                for part in parts:
+                    rows.append([part(v) for v in row]), rhs.append(-part(ryf) * Y)
+            A = mp.matrix(rows)
+            b = mp.matrix(rhs)
+            scale = np.array([float(max(abs(v) for v in r)) or 1.0 for r in rows])
+            As = np.array([[float(v) for v in r] for r in rows]) / scale[:, None]
+            x = mp.matrix([mp.mpf(float(v)) for v in c])
+            for _ in range(steps):
+                res = b - A * x
+                rs = np.array([float(v) for v in res]) / scale
+                dx = np.linalg.lstsq(As, rs, rcond=None)[0]
+                x = x + mp.matrix([mp.mpf(float(v)) for v in dx])
+            return np.array([float(v) for v in x])
+
     def monomial_coefficients(self, c) -> np.ndarray:
         """``a_1..a_p`` of ``y_d(t) = sum a_i t^(i-1)``, t in seconds."""
         fact = np.array([float(factorial(m)) for m in range(self.p)])

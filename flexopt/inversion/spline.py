@@ -291,6 +291,23 @@ class SplineProgram:
         sw = np.sqrt(w)
         return Phi * sw[:, None], phi * sw * self.yf
 
+    def polish(self, c) -> np.ndarray:
+        """The coefficients with the boundary conditions made exact.
+
+        On a clamped B-spline ``y^(k)(0)`` depends only on ``c_0..c_k`` and ``y^(k)(tf)`` only on
+        the last ``k + 1`` coefficients, so ``y^(k)(0) = 0`` for ``k < n_initial`` and ``y(tf) =
+        yf``, ``y^(k)(tf) = 0`` for ``k < n_final`` are exactly ``c_0 = .. = c_{n_initial-1} = 0``
+        and the last ``n_final`` coefficients ``= yf``. The solvers meet them to round-off of the
+        scaled rows only, which the derivative scale ``(degree pieces / tf)^k`` amplifies (1e-5
+        ``|yf|`` in ``y^(5)(tf) tf^5`` for 33 pieces of degree 7); written exactly, the end
+        derivatives vanish exactly in any arithmetic. The change is of the solver's round-off.
+        """
+        c = np.asarray(c, float).copy()
+        d = self.degree
+        c[:min(self.plan.n_initial, d + 1)] = 0.0
+        c[self.p - min(self.plan.n_final, d + 1):] = self.yf
+        return c
+
     def monomial_coefficients(self, c):
         """Not defined for a spline: returns the B-spline coefficients (see ``knots``)."""
         return np.asarray(c, float).copy()
