@@ -1,6 +1,18 @@
 """Time simulation of the flexible arm, linear or nonlinear, open or closed loop.
 
 Layout convention (as python-control's ``TimeResponseData``): time along the last axis.
+
+A simulation that diverges or leaves the model's domain raises
+:class:`~flexopt.errors.SimulationDivergedError` (status ``"diverged"``) with the time and the
+state where it happened; numpy's floating-point warnings never reach the caller:
+
+* the nonlinear model ends where its mass matrix turns singular (see
+  :meth:`FlexibleArm.mass_matrix_margin`): a terminal event stops the integration when the margin
+  falls to :data:`DOMAIN_MARGIN`;
+* an overflow, a division by zero or an invalid operation while the right-hand side or the
+  integrator runs (numpy's floating-point errors are raised, not warned, during the integration);
+* the integrator's step size collapsing (the solution blows up or is too stiff for the method);
+* a non-finite state.
 """
 
 from __future__ import annotations
@@ -13,7 +25,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from flexopt.arm.model import FlexibleArm, STATE_NAMES
-from flexopt.errors import InvalidInputError, SolverError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.status import Status
 
 __all__ = [
@@ -23,9 +35,18 @@ __all__ = [
     "FeedbackLaw",
     "JointPD",
     "MODELS",
+    "DOMAIN_MARGIN",
 ]
 
 MODELS = ("linear", "nonlinear")
+
+#: the nonlinear simulation stops (diverged) when ``FlexibleArm.mass_matrix_margin`` falls to this:
+#: the Schur complement of the mass matrix at 1e-6 of its undeformed value, i.e. the accelerations
+#: amplified a million-fold over the undeformed arm's for the same forces. The margin reaches 0 (the
+#: mass matrix singular) within microseconds after it in the cases measured (the margin falls
+#: from 1e-3 to 1e-6 in about 10 us on a 0.8 m link), so the reported time and state are those of
+#: the edge of the domain.
+DOMAIN_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -262,9 +283,11 @@ def simulate(
     Raises
     ------
     InvalidInputError
-        For an unknown model, a badly shaped ``x0`` or a bad ``t_eval``.
-    SolverError
-        When the integrator fails (its message is kept).
+        For an unknown model, a badly shaped ``x0`` (or, on the nonlinear model, one outside its
+        domain) or a bad ``t_eval``.
+    SimulationDivergedError
+        When the simulation diverges or leaves the model's domain (see the module docstring);
+        ``t`` and ``state`` (the plant state, then the feedback law's states) say where.
     """
     if not isinstance(arm, FlexibleArm):
         raise InvalidInputError("arm", f"must be a FlexibleArm, got {type(arm).__name__}")
@@ -281,6 +304,10 @@ def simulate(
     x0 = np.zeros(arm.n_x) if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (arm.n_x,) or not np.all(np.isfinite(x0)):
         raise InvalidInputError("x0", f"must be a finite array of shape ({arm.n_x},), got shape {x0.shape}")
+    if model == "nonlinear" and not arm.mass_matrix_margin(x0) > DOMAIN_MARGIN:
+        raise InvalidInputError("x0", f"deformation (eta1, eta2) = ({x0[4]:.4g}, {x0[5]:.4g}) m is outside the "
+                                      f"nonlinear model's domain (mass matrix singular, margin "
+                                      f"{arm.mass_matrix_margin(x0):.3g}); start from a smaller deformation")
 
     ff = _as_torque(torque)
     law = _as_law(feedback)
@@ -295,14 +322,28 @@ def simulate(
             u = u + law.torque(t, x, z)
         return u
 
+    probe = [float(t_eval[0]), np.concatenate([x0, z0])]  # where the right-hand side was last evaluated
+
     if nz:
         def rhs(t, s):
+            probe[0], probe[1] = t, s
             x, z = s[:nx], s[nx:]
             u = total_torque(t, x, z)
             return np.concatenate([plant(x, u), law.dz(t, x, z)])
     else:
         def rhs(t, s):
+            probe[0], probe[1] = t, s
             return plant(s, total_torque(t, s, z0))
+
+    events = None
+    if model == "nonlinear":
+        def leaves_domain(t, s):
+            return arm.mass_matrix_margin(s[:nx]) - DOMAIN_MARGIN
+
+        leaves_domain.terminal = True
+        leaves_domain.direction = -1
+        events = leaves_domain
+    backend = f"scipy.solve_ivp[{method}]"
 
     bps = [float(b) for b in breakpoints]
     if isinstance(ff, SampledTorque):
@@ -318,20 +359,37 @@ def simulate(
     for a, b in zip(edges[:-1], edges[1:]):
         last = b == t1
         mask = (t_eval >= a) & ((t_eval <= b) if last else (t_eval < b))
-        sol = solve_ivp(rhs, (a, b), s, method=method, t_eval=np.union1d(t_eval[mask], [b]),
-                        rtol=rtol, atol=atol, max_step=max_step)
+        try:
+            with np.errstate(over="raise", divide="raise", invalid="raise"):
+                sol = solve_ivp(rhs, (a, b), s, method=method, t_eval=np.union1d(t_eval[mask], [b]),
+                                rtol=rtol, atol=atol, max_step=max_step, events=events)
+        except (FloatingPointError, ZeroDivisionError, OverflowError) as exc:
+            raise SimulationDivergedError(f"{model} simulation diverged: floating-point error ({exc}) while "
+                                          "evaluating the model", backend=backend, t=probe[0],
+                                          state=np.array(probe[1], dtype=float)) from None
+        if sol.status == 1:
+            te, se = sol.t_events[0][0], sol.y_events[0][0]
+            raise SimulationDivergedError(
+                f"nonlinear simulation diverged: it left the model's domain, its mass matrix is singular (margin "
+                f"{DOMAIN_MARGIN:g} of the undeformed arm's reached at the tip deflection eta1 = {se[4]:.4g} m; "
+                "the model quadratic in the deformation does not hold there: reduce the speed or the torque, "
+                "or use a stiffer arm)", backend=backend, t=te, state=se, backend_status="left_domain")
         if sol.status != 0:
-            raise SolverError(sol.message, backend=f"scipy.solve_ivp[{method}]", backend_status=sol.status,
-                              status=Status.SOLVER_ERROR)
+            raise SimulationDivergedError(
+                f"{model} simulation diverged: the integrator stopped ({sol.message.rstrip('.')}; the solution "
+                "blows up or is too stiff for the method)", backend=backend, t=probe[0],
+                state=np.array(probe[1], dtype=float), backend_status=sol.status)
         nfev += sol.nfev
         k = int(mask.sum())
         states[:, filled:filled + k] = sol.y[:, :k]
         filled += k
         s = sol.y[:, -1]
     wall = time.perf_counter() - start
-    if not np.all(np.isfinite(states)):
-        raise SolverError("non-finite state", backend=f"scipy.solve_ivp[{method}]", backend_status="nan",
-                          status=Status.SOLVER_ERROR)
+    bad = np.nonzero(~np.all(np.isfinite(states), axis=0))[0]
+    if bad.size:
+        k = int(bad[0])
+        raise SimulationDivergedError(f"{model} simulation diverged: non-finite state", backend=backend,
+                                      t=t_eval[max(k - 1, 0)], state=states[:, max(k - 1, 0)], backend_status="nan")
 
     x, z = states[:nx], states[nx:]
     tau = np.array([total_torque(t, x[:, i], z[:, i]) for i, t in enumerate(t_eval)])

@@ -92,3 +92,68 @@ def test_bad_samples(t, v, hold):
 def test_pd_gains_validated():
     with pytest.raises(InvalidInputError, match="kp"):
         JointPD(-1.0, 0.3)
+
+
+# ------------------------------------------------------------------ divergence and the model's domain
+def _user_arm():
+    """A 0.8 m link with a 0.05 kg payload: H = M_ee - G is negative definite, so the nonlinear
+    mass matrix loses definiteness at a finite deflection."""
+    from flexopt import FlexibleArm
+    from flexopt.arm.params import IST_ARM
+
+    return FlexibleArm(IST_ARM.replace(link_length=0.8, tip_mass=0.05))
+
+
+def _no_runtime_warning(fn):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            fn()
+        finally:
+            bad = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+            assert not bad, bad
+
+
+def test_nonlinear_model_leaving_its_domain_is_diverged():
+    """A 1 N m step on the user's arm: the deflection grows until the mass matrix is singular; the
+    simulation stops there with the time and the state (no numpy warning, no integrator grind)."""
+    from flexopt.errors import SimulationDivergedError
+    from flexopt.simulate import DOMAIN_MARGIN
+    from flexopt.status import Status
+
+    arm = _user_arm()
+    with pytest.raises(SimulationDivergedError) as info:
+        _no_runtime_warning(lambda: simulate(arm, 0.3, 1.0, model="nonlinear"))
+    exc = info.value
+    assert exc.status is Status.DIVERGED and exc.exit_code == 4 and exc.backend_status == "left_domain"
+    assert 0.0 < exc.t < 0.3 and len(exc.state) == 6
+    assert f"t = {exc.t:.6g} s" in str(exc) and "mass matrix is singular" in str(exc)
+    # independent check: det of the nonlinear mass matrix [[J0 + e'He, m'], [m, M_ee]] over the undeformed one
+    e = np.array(exc.state[4:6])
+    Me = arm.M.copy()
+    Me[0, 0] += e @ (arm.M[1:, 1:] - arm.G) @ e
+    assert np.linalg.det(Me) / np.linalg.det(arm.M) == pytest.approx(DOMAIN_MARGIN, rel=1e-3)
+    # the linear model has no such boundary: the same step runs to the end
+    assert simulate(arm, 0.05, 1.0, model="linear").t[-1] == pytest.approx(0.05)
+
+
+def test_overflowing_simulation_is_diverged_not_a_warning(arm):
+    """Positive feedback on the hub angle: the state grows like exp(1300 t) and overflows near 0.2 s."""
+    from flexopt.errors import SimulationDivergedError
+
+    with pytest.raises(SimulationDivergedError) as info:
+        _no_runtime_warning(lambda: simulate(arm, 1.0, feedback=lambda t, x: 1e4 * x[3] + 1e-3))
+    exc = info.value
+    assert str(exc.status) == "diverged" and 0.0 < exc.t < 1.0
+    assert "floating-point error" in str(exc) and all(np.isfinite(exc.state))
+
+
+def test_initial_state_outside_the_nonlinear_domain_is_refused():
+    arm = _user_arm()
+    x0 = np.array([0, 0, 0, 0, 0.4, 0.0])
+    assert arm.mass_matrix_margin(x0) < 0
+    with pytest.raises(InvalidInputError, match="x0"):
+        simulate(arm, 0.1, model="nonlinear", x0=x0)
+    simulate(arm, 0.01, model="linear", x0=x0)  # the linear model has no such domain

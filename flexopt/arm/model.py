@@ -266,6 +266,38 @@ class FlexibleArm:
         edd = [minv_fe[i] - minv_m[i] * thdd for i in range(nm)]
         return [thdd, *edd]
 
+    @cached_property
+    def _schur0(self) -> float:
+        c = self._nl
+        return c.j0 - sum(c.m_te[i] * c.m_ee_inv[i][j] * c.m_te[j] for i in range(_N_MODES) for j in range(_N_MODES))
+
+    def mass_matrix_margin(self, x):
+        """Distance of a state from the edge of the nonlinear model's domain, 1 for the undeformed arm.
+
+        The nonlinear model's mass matrix ``[[J0 + e'He, m'], [m, M_ee]]`` (see :meth:`qdd`) is
+        positive definite exactly when its Schur complement ``s(e) = J0 + e'He - m' M_ee^-1 m`` is
+        positive (``M_ee`` is constant and positive definite). ``H = M_ee - G`` need not be positive:
+        for both the IST arm and longer links with a payload the geometric stiffness ``G`` exceeds
+        ``M_ee``, ``H`` is negative definite and ``s(e)`` falls with the deformation until it reaches
+        0 at a finite deflection (0.378 m of ``eta1`` for the IST arm): there the mass matrix is
+        singular, the accelerations are unbounded and the model ends. This returns ``s(e) / s(0)``;
+        the state is inside the domain while it is > 0.
+
+        Parameters
+        ----------
+        x : array_like, shape (6,) or (6, N)
+            State(s), velocities first (only ``eta1, eta2`` enter).
+
+        Returns
+        -------
+        float or ndarray, shape (N,)
+        """
+        x = np.asarray(x, dtype=float)
+        c = self._nl
+        e = x[self.n_q + 1:]
+        ehe = sum(e[i] * c.h_ee[i][j] * e[j] for i in range(_N_MODES) for j in range(_N_MODES))
+        return (self._schur0 + ehe) / self._schur0
+
     def nonlinear_rhs(self, x, tau) -> np.ndarray:
         """``dx/dt`` of the nonlinear model for a numpy state ``x`` (shape (6,)) and torque."""
         n = self.n_q
