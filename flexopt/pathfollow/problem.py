@@ -24,6 +24,16 @@ Keys (every one checked; unknown keys refused, errors name the dotted key)::
     [path.exosystem]          # optional, instead of yf/omega_d: any S (q x q), Q (1 x q), omega0 (q), gamma0
     [path.schedule]           # optional: speed_range = [0, 5], tol = 1e-10, singular_tol = 1e-3
     [arm]                     # optional, see flexopt.io.problem.read_arm
+
+Status (``summary.json``): ``optimal`` when the primary run converged, i.e. passed the path end and
+ended with ``|error| <= 1e-3 |yf|`` (see :mod:`flexopt.pathfollow.simulation`), and kept
+``gamma_dot`` outside the clearance band ``singular_tol`` around every singular speed; else
+``inaccurate`` with ``reason`` (a sentence) and ``reason_codes`` (``"not_converged"``,
+``"singular_clearance"``); the numbers judged are under ``convergence``. A simulation that diverges
+or leaves the model's domain writes a summary with status ``diverged`` (``message`` with the time
+and the state, ``diverged_at_s``, ``diverged_state``) and exits with code 4. ``max_deflection_m``
+and ``deflection_ratio`` (over the link length) are reported, with a ``warnings`` entry above 5 %
+(the small-deflection model's validity; :mod:`flexopt.validity`).
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.arm.model import STATE_NAMES, FlexibleArm
-from flexopt.errors import InvalidInputError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm
 from flexopt.io.results import SolveOutput
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
@@ -45,8 +55,9 @@ from flexopt.pathfollow.simulation import GAIN_SOURCES, PathSpec, design_path_co
 from flexopt.pathfollow.timing import SmoothTiming, SpeedAssigned
 from flexopt.simulate import MODELS
 from flexopt.status import Status
+from flexopt.validity import add_warning
 
-__all__ = ["run", "read_path_problem"]
+__all__ = ["run", "read_path_problem", "diverged_output"]
 
 
 def _prefixed(exc: InvalidInputError, prefix: str = "path") -> InvalidInputError:
@@ -153,11 +164,20 @@ def read_path_problem(doc: dict):
                         sample_rate=fs, singular_tol=sing_tol, schedule_tol=tol, allow_beyond_singular=beyond)
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
-    return spec, arm, model, {"compare": compare, "speed_range": speed_range, "k": k}
+    yf = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
+    return spec, arm, model, {"compare": compare, "speed_range": speed_range, "k": k, "yf": yf}
 
 
 def _pairs(z) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.atleast_1d(z)]
+
+
+def diverged_output(exc: SimulationDivergedError, problem: str, source: Path, model: str, extra: dict) -> SolveOutput:
+    """The result of a run whose simulation diverged: a summary with status ``diverged``, exit code 4."""
+    summary = {"status": Status.DIVERGED, "problem": problem, "source": str(source), "model": model, **extra,
+               "message": str(exc), "backend": exc.backend, "backend_status": exc.backend_status,
+               "diverged_at_s": exc.t, "diverged_state": exc.state}
+    return SolveOutput(summary=summary, exit_code=exc.exit_code)
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
@@ -171,26 +191,43 @@ def run(doc: dict, source: Path) -> SolveOutput:
     design_s = time.perf_counter() - t0
     report = conditioning_report(ctrl.plant, spec.exosystem, ctrl.K, opts["speed_range"], n_grid=201,
                                  singular_tol=spec.singular_tol)
-    primary = simulate_path_following(spec, arm, model, controller=ctrl)
+    try:
+        primary = simulate_path_following(spec, arm, model, controller=ctrl)
+    except SimulationDivergedError as exc:
+        return diverged_output(exc, "path", source, model, {"speed": spec.speed, "timing": spec.timing.params(),
+                                                              "duration": spec.duration})
     runs, skipped = [primary], []
+
+    def also(sp, m, c):
+        try:
+            runs.append(simulate_path_following(sp, arm, m, controller=c))
+        except SimulationDivergedError as exc:
+            skipped.append({"timing_law": sp.timing.kind, "model": m, "status": exc.status, "reason": str(exc)})
+
     if opts["compare"]:
         other_law = SpeedAssigned(spec.speed) if spec.timing.kind == "smooth" else SmoothTiming(spec.speed, opts["k"])
         other_model = "linear" if model == "nonlinear" else "nonlinear"
-        runs.append(simulate_path_following(spec, arm, other_model, controller=ctrl))
+        also(spec, other_model, ctrl)
         try:
             spec2 = dataclasses.replace(spec, timing=other_law, allow_beyond_singular=False)
             ctrl2 = design_path_controller(spec2, arm)
-            for m in (model, other_model):
-                runs.append(simulate_path_following(spec2, arm, m, controller=ctrl2))
         except InvalidInputError as exc:
             skipped.append({"timing_law": other_law.kind, "reason": str(exc)})
+        else:
+            for m in (model, other_model):
+                also(spec2, m, ctrl2)
 
+    judged = primary.assess(opts["yf"])
+    deflection, deflection_warnings = primary.deflection()
     m = primary.metrics()
     reg = ctrl.regulator
     exo = spec.exosystem
     lqr_k = ctrl.lqr.K[0]
     summary = {
-        "status": Status.OPTIMAL,
+        "status": judged["status"],
+        "reason": judged["reason"],
+        "reason_codes": judged["reason_codes"],
+        "convergence": {k: v for k, v in judged.items() if k not in ("status", "reason", "reason_codes")},
         "problem": "path",
         "source": str(source),
         "model": model,
@@ -225,13 +262,18 @@ def run(doc: dict, source: Path) -> SolveOutput:
         **{k: m[k] for k in ("peak_torque", "peak_torque_time", "initial_torque", "final_tracking_error",
                              "max_tracking_error", "rms_tracking_error", "final_deformation", "max_deformation",
                              "residual_vibration", "residual_window_s")},
+        **deflection,
         "samples": int(primary.t.size),
         "sample_rate": spec.sample_rate,
         "design_wall_time_s": design_s,
         "simulation_wall_time_s": primary.wall_time_s,
         "comparison": [r.metrics() for r in runs],
         "comparison_skipped": skipped,
+        "warnings": [],
     }
+    add_warning(summary, *deflection_warnings)
+    add_warning(summary, *(f"comparison run ({d['timing_law']} law, {d['model']} model) diverged: {d['reason']}"
+                           for d in skipped if d.get("status") == Status.DIVERGED))
 
     def figures(d: Path) -> None:
         from flexopt.pathfollow.plots import write_figures

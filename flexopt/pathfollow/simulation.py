@@ -3,6 +3,21 @@
 The law is ``u = K x + L(gamma_dot) omega(gamma)`` with ``L = Gamma - K Pi`` (eq. 26). It plugs
 into :func:`flexopt.simulate.simulate` as a :class:`~flexopt.simulate.FeedbackLaw` with states
 ``z = [gamma, gamma_dot]``; ``omega(gamma)`` is evaluated from the exosystem's flow.
+
+*Path end*: the time at which ``gamma`` reaches ``gamma_end``, the smallest path value after which
+``|y_d(gamma) - y_final| <= tol |y_final|`` (:func:`path_end_gamma`, :func:`crossing_time`).
+
+*Convergence* (:meth:`PathFollowingResult.assess`): a run has converged when it has passed the
+path end (``tol = CONVERGENCE_TOL = 1e-3``) and its final tracking error is at most
+``CONVERGENCE_TOL * |y_final|``. The bound is the one of the path end itself (the output within
+``2e-3 |yf|`` of ``yf`` at the end), and it separates converged runs from the rest by many orders:
+the error state of the internal-model law obeys ``x~' = (A + BK) x~ - dPi/dv gamma_ddot omega``;
+its forcing vanishes as the path settles (``omega`` decays with it), after which the error decays
+at the closed loop's slowest rate (41 1/s for the paper's gain). In the paper's case (v_d = 2) the
+tracking error is 2e-5 rad at the path end (0.33 s), 1.6e-8 rad at 0.5 s and 1e-15 rad at 1 s:
+below the bound by 1.5 orders at the path end and by 12 a little later. A larger final error means
+a loop that does not converge (an unstable or badly mismatched plant); a run that ends before the
+path end has not converged either, whatever its error.
 """
 
 from __future__ import annotations
@@ -15,6 +30,7 @@ import numpy as np
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
+from flexopt.validity import deflection_fields
 from flexopt.pathfollow.exosystem import Exosystem
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
 from flexopt.pathfollow.regulator import (
@@ -40,7 +56,49 @@ __all__ = [
     "design_path_controller",
     "simulate_path_following",
     "GAIN_SOURCES",
+    "CONVERGENCE_TOL",
+    "path_end_gamma",
+    "crossing_time",
 ]
+
+#: relative bound of the path end and of the final tracking error of a converged run (module docstring)
+CONVERGENCE_TOL = 1e-3
+
+def path_end_gamma(exo: Exosystem, y_final: float, tol: float = 1e-3, gamma_max: float = 1e3) -> float:
+    """Smallest ``gamma_end`` with ``|y_d(gamma) - y_final| <= tol |y_final|`` for all ``gamma >= gamma_end``
+    (checked on a grid up to the last exceedance found before ``gamma_max``, refined by bisection).
+
+    Raises
+    ------
+    InvalidInputError
+        (field ``path_end_tol``) when the path does not settle before ``gamma_max``.
+    """
+    from scipy.optimize import brentq
+
+    g = np.concatenate([np.linspace(exo.gamma0, exo.gamma0 + 10.0, 20001), np.linspace(10.0, gamma_max, 2000)[1:]])
+    dev = np.abs(exo.y_d(g)[0] - y_final) - tol * abs(y_final)
+    over = np.nonzero(dev > 0)[0]
+    if over.size == 0:
+        return float(g[0])
+    k = over[-1]
+    if k == g.size - 1:
+        raise InvalidInputError("path_end_tol", f"the path does not settle within {tol:g} of {y_final:g} "
+                                                f"before gamma = {gamma_max:g}")
+    fn = lambda s: abs(exo.y_d([s])[0, 0] - y_final) - tol * abs(y_final)  # noqa: E731
+    return float(brentq(fn, g[k], g[k + 1], xtol=1e-14))
+
+
+def crossing_time(t: np.ndarray, gamma: np.ndarray, gamma_end: float) -> float | None:
+    """First time ``gamma(t) >= gamma_end`` (linear interpolation), None if never."""
+    k = np.nonzero(gamma >= gamma_end)[0]
+    if k.size == 0:
+        return None
+    i = int(k[0])
+    if i == 0:
+        return float(t[0])
+    g0, g1 = gamma[i - 1], gamma[i]
+    return float(t[i - 1] + (gamma_end - g0) / (g1 - g0) * (t[i] - t[i - 1]))
+
 
 #: where the applied feedback gain comes from: the LQR (28) of the spec's weights, or eq. (30) verbatim
 GAIN_SOURCES = ("lqr", "eq30")
@@ -263,10 +321,13 @@ class PathFollowingResult:
     tip, theta, eta1 : ndarray, shape (N,)
         Tip position [m], joint angle [rad], end-effector deformation ``eta1`` [m].
     status : Status
+        Of the integration (``optimal``: it reached the end); :meth:`assess` judges the run.
     nfev : int
     wall_time_s : float
         Integration wall time.
     controller : PathController
+    arm : FlexibleArm or None
+        The simulated plant (its link length scales ``deflection_ratio``).
     """
 
     spec: PathSpec
@@ -286,6 +347,7 @@ class PathFollowingResult:
     nfev: int
     wall_time_s: float
     controller: PathController = field(repr=False)
+    arm: FlexibleArm | None = field(default=None, repr=False)
 
     @property
     def peak_torque(self) -> float:
@@ -316,8 +378,92 @@ class PathFollowingResult:
         mask = self.t >= self.t[-1] - self.residual_window
         return float(np.max(np.abs(self.eta1[mask])))
 
+    @property
+    def max_deflection(self) -> float:
+        """``max |eta1|`` over the samples: the largest tip deflection [m]."""
+        return float(np.max(np.abs(self.eta1)))
+
+    def deflection(self) -> tuple[dict, list[str]]:
+        """``max_deflection_m``, ``deflection_ratio`` and the small-deflection warning (:mod:`flexopt.validity`)."""
+        if self.arm is None:
+            raise InvalidInputError("arm", "this result does not carry its arm; simulate with simulate_path_following")
+        return deflection_fields(self.max_deflection, self.arm.params.link_length)
+
+    def singular_clearance(self) -> float | None:
+        """Smallest relative distance ``|gamma_dot lambda(S) - z| / |z|`` to a singular speed over the run.
+
+        ``0`` when ``gamma_dot`` crossed a singular speed between samples; None without singular
+        speeds. Compare with ``spec.singular_tol``, the band the design keeps clear.
+        """
+        gd = np.asarray(self.gamma_dot, dtype=float)
+        worst = None
+        for s in self.controller.singular_speeds:
+            d = np.abs(gd * s.eigenvalue - s.zero) / max(abs(s.zero), 1e-12)
+            side = np.sign(gd - s.speed)
+            m = 0.0 if np.any(side[1:] * side[:-1] < 0) else float(np.min(d))
+            worst = m if worst is None else min(worst, m)
+        return worst
+
+    def assess(self, y_final: float | None = None, tol: float = CONVERGENCE_TOL) -> dict:
+        """Judge the run: converged to the path's end, and clear of the singular speeds?
+
+        Parameters
+        ----------
+        y_final : float, optional
+            Final value of the path (``yf`` of the path (29)); default ``y_d`` at ``gamma0 + 1e3``.
+            A path that does not settle there has no path end: only the final error is judged.
+        tol : float
+            Relative bound of the path end and of the final tracking error (module docstring).
+
+        Returns
+        -------
+        dict
+            ``status`` (``optimal`` or ``inaccurate``), ``reason`` (None, or one sentence per problem
+            joined by "; "), ``reason_codes`` (``"not_converged"``, ``"singular_clearance"``) and the
+            numbers judged: ``converged``, ``final_error_bound``, ``gamma_end``, ``path_end_time_s``,
+            ``min_singular_clearance``, ``clearance_band``.
+        """
+        exo = self.spec.exosystem
+        if y_final is None:
+            y_final = float(exo.y_d([exo.gamma0 + 1e3])[0, 0])
+        scale = max(abs(float(y_final)), float(np.max(np.abs(self.y_d))))
+        try:
+            gamma_end = path_end_gamma(exo, y_final, tol)
+            end = crossing_time(self.t, self.gamma, gamma_end)
+        except InvalidInputError:
+            gamma_end = end = None
+        bound = tol * scale
+        final = self.final_tracking_error
+        codes, reasons = [], []
+        if gamma_end is not None and end is None:
+            codes.append("not_converged")
+            reasons.append(f"the path has not ended by t = {self.t[-1]:g} s (gamma = {self.gamma[-1]:.6g} < "
+                           f"gamma_end = {gamma_end:.6g}, where y_d is within {tol:g}*|yf| of yf): run longer")
+        elif final > bound:
+            codes.append("not_converged")
+            reasons.append(f"tracking error not converged: final |error| = {final:.3g} > {tol:g}*|yf| = "
+                           f"{bound:.3g} at t = {self.t[-1]:g} s")
+        clearance = self.singular_clearance()
+        band = self.spec.singular_tol
+        if clearance is not None and clearance <= band:
+            codes.append("singular_clearance")
+            reasons.append(f"gamma_dot came within {clearance:.3g} (relative) of a singular speed "
+                           f"{', '.join(f'{s.speed:.6g}' for s in self.controller.singular_speeds)}, inside the "
+                           f"clearance band singular_tol = {band:g}: L(gamma_dot) is unreliable there")
+        return {
+            "status": Status.INACCURATE if codes else Status.OPTIMAL,
+            "reason": "; ".join(reasons) if reasons else None,
+            "reason_codes": codes,
+            "converged": "not_converged" not in codes,
+            "final_error_bound": bound,
+            "gamma_end": gamma_end,
+            "path_end_time_s": end,
+            "min_singular_clearance": clearance,
+            "clearance_band": band,
+        }
+
     def metrics(self) -> dict:
-        """Scalar figures of merit (JSON-able)."""
+        """Scalar figures of merit (JSON-able); the deflection fields when the result carries its arm."""
         k = int(np.argmax(np.abs(self.tau)))
         e2 = self.error**2
         return {
@@ -331,7 +477,8 @@ class PathFollowingResult:
             "final_tracking_error": self.final_tracking_error,
             "rms_tracking_error": float(np.sqrt(np.sum(0.5 * (e2[1:] + e2[:-1]) * np.diff(self.t))
                                                 / (self.t[-1] - self.t[0]))),
-            "max_deformation": float(np.max(np.abs(self.eta1))),
+            "max_deformation": self.max_deflection,
+            **(self.deflection()[0] if self.arm is not None else {}),
             "final_deformation": self.final_deformation,
             "residual_vibration": self.residual_vibration,
             "residual_window_s": self.residual_window,
@@ -380,6 +527,11 @@ def simulate_path_following(spec: PathSpec, arm: FlexibleArm, model: str = "line
     Returns
     -------
     PathFollowingResult
+
+    Raises
+    ------
+    SimulationDivergedError
+        When the simulation diverges or leaves the model's domain (see :func:`flexopt.simulate.simulate`).
     """
     if model not in MODELS:
         raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
@@ -395,4 +547,4 @@ def simulate_path_following(spec: PathSpec, arm: FlexibleArm, model: str = "line
     y_d = exo.y_d(gamma)[0]
     return PathFollowingResult(spec=spec, model=model, t=sim.t, x=sim.x, tau=sim.tau, y=y, y_d=y_d, error=y - y_d,
                                gamma=gamma, gamma_dot=gamma_dot, tip=sim.tip, theta=sim.theta, eta1=sim.eta1,
-                               status=sim.status, nfev=sim.nfev, wall_time_s=wall, controller=ctrl)
+                               status=sim.status, nfev=sim.nfev, wall_time_s=wall, controller=ctrl, arm=arm)
