@@ -62,3 +62,52 @@ def test_unknown_key_exit_2(tmp_path, capsys):
     f = _write(tmp_path, umaxx="0.2")
     assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
     assert "mpc.umaxx" in "".join(capsys.readouterr())
+
+
+def test_summary_reports_the_deflection(tmp_path):
+    """The primary run's largest |eta1| and its ratio to the 0.5 m link, in the summary and per run."""
+    import tomllib
+
+    import numpy as np
+
+    from flexopt.mpc.problem import run
+    from flexopt.validity import DEFLECTION_WARNING_RATIO
+
+    f = _write(tmp_path, reference="false", both_models="false")
+    out = run(tomllib.loads(f.read_text()), f)
+    s = out.summary
+    peak = float(np.max(np.abs(out.columns["eta1"])))
+    assert s["max_deflection_m"] == peak and s["deflection_ratio"] == pytest.approx(peak / 0.5, rel=1e-15)
+    r = s["runs"]["linear"]
+    assert r["max_deflection_m"] == peak and r["deflection_ratio"] == s["deflection_ratio"]
+    warned = any("small-deflection" in w for w in s["warnings"])
+    assert warned == (s["deflection_ratio"] > DEFLECTION_WARNING_RATIO)
+
+
+USER_ARM = """
+[arm]
+link_length = 0.8
+tip_mass = 0.05
+""" + BASE.replace("speed = 2.0", "speed = 0.5").replace('model = "linear"', 'model = "nonlinear"')
+
+
+def test_diverging_closed_loop_is_diverged_exit_4(tmp_path, capsys):
+    """The user's arm (0.8 m link, 0.05 kg payload) on the nonlinear model: even with the torque
+    held to 0.2 N m the deflection reaches the edge of the model's domain (singular mass matrix)
+    within 0.3 s; the summary says diverged, the message gives the time and the state."""
+    import json
+    import warnings
+
+    f = tmp_path / "u.toml"
+    keys = {**GOOD, "vmax": "0.6", "horizon": "0.32", "reference": "false", "both_models": "false"}
+    f.write_text(USER_ARM.format(mpc="\n".join(f"{k} = {v}" for k, v in keys.items())))
+    out = tmp_path / "o"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code = main(["solve", str(f), "--out", str(out)])
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    err = capsys.readouterr().err
+    assert code == 4 and "diverged" in err and "at t = " in err and "(state " in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["problem"] == "mpc"
+    assert 0 < s["diverged_at_s"] < 0.3 and len(s["diverged_state"]) == 8

@@ -10,6 +10,11 @@ the torque limit is checked.
 ``|y_d(gamma) - y_final| <= path_end_tol |y_final|`` (default ``1e-3``; for the path (29)
 ``y_final = yf``), interpolated linearly between output samples.
 
+*Divergence*: a plant simulation that diverges or leaves the model's domain inside a sample
+interval stops the loop with :class:`~flexopt.errors.SimulationDivergedError` (status
+``"diverged"``; its time is the absolute time of the run, its state the plant's then ``gamma,
+gamma_dot``).
+
 *BLAS threads*: the loop runs inside ``threadpoolctl.threadpool_limits(limits=1, user_api="blas")``
 (entered once per run: 1-2 ms per entry with SciPy and CasADi loaded, more than a step). The MPC's
 and the integrator's products are small, and on a loaded machine OpenBLAS's thread hand-off costs
@@ -30,9 +35,10 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC, StepResult
-from flexopt.pathfollow.exosystem import Exosystem
+from flexopt.pathfollow.simulation import crossing_time, path_end_gamma
 from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
+from flexopt.validity import deflection_fields
 
 __all__ = ["MPCLaw", "MPCRun", "run_mpc", "path_end_gamma", "crossing_time", "time_over"]
 
@@ -52,36 +58,6 @@ class MPCLaw:
 
     def dz(self, t, x, z) -> np.ndarray:
         return np.array([z[1], self.accel])
-
-
-def path_end_gamma(exo: Exosystem, y_final: float, tol: float = 1e-3, gamma_max: float = 1e3) -> float:
-    """Smallest ``gamma_end`` with ``|y_d(gamma) - y_final| <= tol |y_final|`` for all ``gamma >= gamma_end``
-    (checked on a grid up to the last exceedance found before ``gamma_max``, refined by bisection)."""
-    from scipy.optimize import brentq
-
-    g = np.concatenate([np.linspace(exo.gamma0, exo.gamma0 + 10.0, 20001), np.linspace(10.0, gamma_max, 2000)[1:]])
-    dev = np.abs(exo.y_d(g)[0] - y_final) - tol * abs(y_final)
-    over = np.nonzero(dev > 0)[0]
-    if over.size == 0:
-        return float(g[0])
-    k = over[-1]
-    if k == g.size - 1:
-        raise InvalidInputError("path_end_tol", f"the path does not settle within {tol:g} of {y_final:g} "
-                                                f"before gamma = {gamma_max:g}")
-    fn = lambda s: abs(exo.y_d([s])[0, 0] - y_final) - tol * abs(y_final)  # noqa: E731
-    return float(brentq(fn, g[k], g[k + 1], xtol=1e-14))
-
-
-def crossing_time(t: np.ndarray, gamma: np.ndarray, gamma_end: float) -> float | None:
-    """First time ``gamma(t) >= gamma_end`` (linear interpolation), None if never."""
-    k = np.nonzero(gamma >= gamma_end)[0]
-    if k.size == 0:
-        return None
-    i = int(k[0])
-    if i == 0:
-        return float(t[0])
-    g0, g1 = gamma[i - 1], gamma[i]
-    return float(t[i - 1] + (gamma_end - g0) / (g1 - g0) * (t[i] - t[i - 1]))
 
 
 def time_over(t: np.ndarray, tau: np.ndarray, level: float) -> float:
@@ -112,6 +88,8 @@ class MPCRun:
         Reference-form steps on the same states (empty unless requested).
     gamma_end : float
     wall_time_s : float
+    arm : FlexibleArm or None
+        The simulated plant (its link length scales ``deflection_ratio``).
     """
 
     design: MPCDesign
@@ -130,6 +108,7 @@ class MPCRun:
     reference_steps: list = field(repr=False)
     gamma_end: float
     wall_time_s: float
+    arm: FlexibleArm | None = field(default=None, repr=False)
 
     @property
     def max_torque(self) -> float:
@@ -144,6 +123,16 @@ class MPCRun:
         """``optimal`` when every fast step solved, else the worst status met (the loop still ran)."""
         order = [Status.OPTIMAL, Status.INACCURATE, Status.ITERATION_LIMIT, Status.INFEASIBLE, Status.SOLVER_ERROR]
         return max((s.status for s in self.steps), key=order.index, default=Status.OPTIMAL)
+
+    @property
+    def max_deflection(self) -> float:
+        """``max |eta1|`` over the output samples: the largest tip deflection [m]."""
+        return float(np.max(np.abs(self.eta1)))
+
+    def deflection(self) -> tuple[dict, list[str]]:
+        """``max_deflection_m``, ``deflection_ratio`` and the small-deflection warning (:mod:`flexopt.validity`)."""
+        arm = self.design.arm if self.arm is None else self.arm
+        return deflection_fields(self.max_deflection, arm.params.link_length)
 
     def step_times(self) -> np.ndarray:
         return np.array([s.time_s for s in self.steps])
@@ -164,6 +153,7 @@ class MPCRun:
             "final_tracking_error": float(abs(self.error[-1])),
             "max_tracking_error": float(np.max(np.abs(self.error))),
             "final_deformation": float(abs(self.eta1[-1])),
+            **self.deflection()[0],
             "gamma_dot_min": float(np.min(self.gamma_dot)),
             "gamma_dot_max": float(np.max(self.gamma_dot)),
             "gamma_ddot_max_abs": float(np.max(np.abs(self.accel))),
@@ -243,6 +233,11 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     y_final : float, optional
         Final value of the path for the path-end definition; default ``y_d`` at a large ``gamma``.
     path_end_tol : float
+
+    Raises
+    ------
+    SimulationDivergedError
+        When the plant simulation diverges or leaves the model's domain (module docstring).
     """
     if model not in MODELS:
         raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
@@ -301,7 +296,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     y_d = exo.y_d(z[0])[0]
     return MPCRun(design=design, model=model, t=t, x=xs, tau=np.concatenate(TAU), y=y, y_d=y_d, error=y - y_d,
                   gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=xs[4], steps=steps,
-                  reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall)
+                  reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall, arm=plant_arm)
 
 
 def _median(xs):

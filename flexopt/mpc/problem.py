@@ -22,6 +22,13 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     [mpc.daqp]              # DAQP settings passed through (iter_limit, primal_tol, ...; names checked)
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
     [mpc.ipopt]             # IPOPT options passed through (tol, max_iter, ...)
+
+``summary.json`` reports ``max_deflection_m`` and ``deflection_ratio`` (over the link length) of
+the primary run, with a ``warnings`` entry above 5 % (:mod:`flexopt.validity`); every entry of
+``runs`` carries them too. When the primary MPC run's simulation diverges or leaves the model's
+domain, the summary has status ``diverged`` (``message`` with the time and the state,
+``diverged_at_s``, ``diverged_state``) and the exit code is 4; a diverging baseline or other-model
+run is left out (its keys ``null``, ``runs[model]`` says ``diverged``) with a ``warnings`` entry.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexopt.errors import InvalidInputError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput
 from flexopt.mpc.closedloop import crossing_time, run_mpc, time_over
@@ -39,9 +46,10 @@ from flexopt.mpc.design import design_mpc
 from flexopt.mpc.fast import FastMPC
 from flexopt.mpc.reference import ReferenceMPC
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
-from flexopt.pathfollow.problem import read_path_problem
+from flexopt.pathfollow.problem import diverged_output, read_path_problem
 from flexopt.pathfollow.simulation import simulate_path_following
 from flexopt.status import Status
+from flexopt.validity import add_warning
 
 __all__ = ["run", "read_mpc_problem"]
 
@@ -139,14 +147,26 @@ def run(doc: dict, source: Path) -> SolveOutput:
     init = reference if reference is not None else ReferenceMPC(design)
     init.reset()
     initial_plan = init.step(np.zeros(arm.n_x), exo.gamma0, 0.0).plan
+    diverged = []  # runs other than the primary MPC run that diverged: left out, with a warning
     for i, m in enumerate(models):
-        runs[m] = run_mpc(design, path_spec.duration, m, fast=fast, reference=reference if i == 0 else None,
-                          initial_plan=initial_plan,
-                          output_rate=opts["output_rate"], y_final=y_final, path_end_tol=opts["path_end_tol"])
-        baselines[m] = simulate_path_following(path_spec, arm, m, controller=design.baseline)
+        try:
+            runs[m] = run_mpc(design, path_spec.duration, m, fast=fast, reference=reference if i == 0 else None,
+                              initial_plan=initial_plan, output_rate=opts["output_rate"], y_final=y_final,
+                              path_end_tol=opts["path_end_tol"])
+        except SimulationDivergedError as exc:
+            if i == 0:
+                return diverged_output(exc, "mpc", source, model, {"torque_limit": spec.umax, "speed": path_spec.speed,
+                                                                     "duration": path_spec.duration})
+            diverged.append(("MPC", m, exc))
+        try:
+            baselines[m] = simulate_path_following(path_spec, arm, m, controller=design.baseline)
+        except SimulationDivergedError as exc:
+            baselines[m] = None
+            diverged.append(("baseline", m, exc))
     primary, base = runs[model], baselines[model]
     pm = primary.metrics()
-    b_end = crossing_time(base.t, base.gamma, primary.gamma_end)
+    deflection, deflection_warnings = primary.deflection()
+    b_end = None if base is None else crossing_time(base.t, base.gamma, primary.gamma_end)
     end = primary.path_end_time
     # the run's status: the loop always completes (failed steps fall back and are counted in
     # n_fallback / step_statuses); "optimal" only when no step fell back and the run met its spec
@@ -154,11 +174,22 @@ def run(doc: dict, source: Path) -> SolveOutput:
     status = Status.OPTIMAL if (met and primary.status.ok and primary.status == Status.OPTIMAL) else Status.INACCURATE
 
     def per_model(m):
+        if m not in runs:
+            return {"model": m, "status": Status.DIVERGED,
+                    "message": next(str(e) for kind, mm, e in diverged if kind == "MPC" and mm == m)}
         r, b = runs[m].metrics(), baselines[m]
+        if b is None:
+            r.update(dict.fromkeys(("baseline_max_torque", "baseline_time_over_limit_s", "baseline_path_end_time_s",
+                                    "baseline_final_tracking_error")))
+            r["baseline_status"] = Status.DIVERGED
+            return r
         r.update({"baseline_max_torque": b.peak_torque, "baseline_time_over_limit_s": time_over(b.t, b.tau, spec.umax),
                   "baseline_path_end_time_s": crossing_time(b.t, b.gamma, runs[m].gamma_end),
                   "baseline_final_tracking_error": b.final_tracking_error})
         return r
+
+    def of_base(fn):
+        return None if base is None else fn(base)
 
     summary = {
         "status": status,
@@ -171,9 +202,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "torque_limit_held": pm["torque_limit_held"],
         "time_over_limit_s": pm["time_over_limit_s"],
         "baseline": {"timing": path_spec.timing.params()},
-        "baseline_max_torque": base.peak_torque,
-        "baseline_time_over_limit_s": time_over(base.t, base.tau, spec.umax),
-        "baseline_time_over_110pct_limit_s": time_over(base.t, base.tau, 1.1 * spec.umax),
+        "baseline_max_torque": of_base(lambda b: b.peak_torque),
+        "baseline_time_over_limit_s": of_base(lambda b: time_over(b.t, b.tau, spec.umax)),
+        "baseline_time_over_110pct_limit_s": of_base(lambda b: time_over(b.t, b.tau, 1.1 * spec.umax)),
         "path_end_definition": f"first time gamma >= gamma_end, where |y_d(gamma) - yf| <= {opts['path_end_tol']:g}*|yf| "
                                "for all gamma >= gamma_end",
         "gamma_end": primary.gamma_end,
@@ -181,7 +212,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "baseline_path_end_time_s": b_end,
         "path_end_delay_s": None if end is None or b_end is None else end - b_end,
         "final_tracking_error": pm["final_tracking_error"],
-        "baseline_final_tracking_error": base.final_tracking_error,
+        "baseline_final_tracking_error": of_base(lambda b: b.final_tracking_error),
         "max_tracking_error": pm["max_tracking_error"],
         "speed": path_spec.speed,
         "vmax": spec.vmax,
@@ -225,12 +256,18 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "build_time_s": build_s,
         "reference_build_time_s": None if reference is None else reference.build_time_s,
         "solver_setups": fast.n_setups,
+        **deflection,
         "runs": {m: per_model(m) for m in models},
+        "warnings": [],
     }
+    add_warning(summary, *deflection_warnings)
+    add_warning(summary, *(f"{kind} run on the {m} model diverged (left out): {exc}" for kind, m, exc in diverged))
 
     def figures(d: Path) -> None:
         from flexopt.mpc.plots import write_figures
 
         write_figures(d, primary, base)
 
-    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures)
+    if base is None:
+        add_warning(summary, "no figures: they compare the MPC with the baseline, whose simulation diverged")
+    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None)
