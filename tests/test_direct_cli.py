@@ -30,8 +30,14 @@ def test_problem_files_run(tmp_path, name):
     assert main(["solve", str(ROOT / "problems" / f"{name}.toml"), "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     for key in ("status", "tf", "bracket", "peak_torque", "limit_violations", "residual_vibration", "solve_time_s",
-                "samples"):
+                "samples", "max_deflection_m", "deflection_ratio", "deflection_model"):
         assert key in s
+    # direct_min_time designs on the [plant] transfer function, which has no eta1 output: the deflection
+    # is the [arm]'s (IST, 0.5 m link); direct_robust designs on the arm itself
+    assert s["deflection_model"] == ("design model" if name == "direct_robust" else
+                                     "arm:ist (linear; the [plant] transfer function has no eta1 output)")
+    assert s["deflection_ratio"] == pytest.approx(s["max_deflection_m"] / 0.5, rel=1e-15)
+    assert 0 < s["deflection_ratio"] < 0.05 and s["warnings"] == []
     assert "coefficients" not in s
     assert s["status"] == "optimal"
     assert s["limit_violations"]["torque"]["ratio"] <= 1.001
@@ -78,3 +84,28 @@ def test_state_limit_with_tf_plant_is_refused(tmp_path, capsys):
     code, _ = _solve(tmp_path, BASE + "tip_deflection = 1e-3\n[direct]\nyf = -0.35\ntf = 2.0\n")
     assert code == 2
     assert "limits.tip_deflection" in capsys.readouterr().err
+
+
+def test_deflection_of_the_design_matches_an_independent_simulation(tmp_path):
+    """max_deflection_m of a design on the arm's own model (exact modal response at 10 kHz) against
+    flexopt.simulate (DOP853, rtol 1e-9) of the same zero-order-hold torque on the same grid."""
+    from flexopt import FlexibleArm, SampledTorque, simulate
+    from flexopt.arm.params import IST_ARM
+    from flexopt.direct.problem import DEFLECTION_RATE_HZ, max_deflection
+    from flexopt.direct.solve import direct_design
+    from flexopt.direct.spec import DirectSpec
+    from flexopt.limits import Limits
+
+    arm = FlexibleArm(IST_ARM)
+    res = direct_design(arm, DirectSpec(yf=-0.35, samples=60, tf=2.0, limits=Limits(), objective="energy"), "cvxpy",
+                        arm=IST_ARM)
+    d, where = max_deflection(res, IST_ARM)
+    assert where == "design model"
+    end = res.tf + 1.0
+    t = np.linspace(0.0, end, int(np.ceil(end * DEFLECTION_RATE_HZ)) + 1)
+    sim = simulate(arm, t, SampledTorque(res.edges, np.append(res.values, 0.0), hold="zoh"))
+    assert d == pytest.approx(float(np.max(np.abs(sim.eta1))), rel=1e-6)
+    code, out = _solve(tmp_path, "[direct]\nyf = -0.35\ntf = 2.0\nsamples = 60\n")
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["deflection_model"] == "design model" and s["max_deflection_m"] == pytest.approx(d, rel=1e-9)

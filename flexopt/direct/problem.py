@@ -9,16 +9,24 @@ Keys (see README, "Direct torque design")::
     [limits]    torque, torque_rate, tip_deflection, joint_speed (each optional)
     [objective] kind = "energy" | "peak" | "time"
     [robust]    ei = [0.95, 1.05], rho_a = [...] (factors, one at a time), max_residual (m, optional)
+
+``summary.json`` reports ``max_deflection_m``, the largest tip deflection ``|eta1|`` of the designed
+torque applied from rest (exact simulation on ``[0, tf + 1 s]``, sampled at 10 kHz), and
+``deflection_ratio`` (over the link length), with a ``warnings`` entry above 5 %
+(:mod:`flexopt.validity`). ``deflection_model`` says where it was simulated: the design model, or,
+for a ``[plant]`` transfer function (which has no ``eta1`` output), the linear model of the ``[arm]``.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
 from flexopt.arm import FlexibleArm
 from flexopt.direct.backends import BACKENDS
+from flexopt.direct.modal import ModalModel, simulate_pc
 from flexopt.direct.solve import direct_design
 from flexopt.direct.spec import DirectSpec, RobustSet
 from flexopt.errors import InvalidInputError, NoSolutionError
@@ -27,6 +35,7 @@ from flexopt.io.results import SolveOutput
 from flexopt.limits import read_limits, read_objective
 from flexopt.plant import TransferFunctionPlant
 from flexopt.robustness import MISMATCH_CASES, mismatch_residuals, residual
+from flexopt.validity import add_warning, deflection_fields
 
 __all__ = ["run", "read_robust"]
 
@@ -56,6 +65,23 @@ def _read_plant(table: TableReader | None, arm_params):
 
     plant = read_plant_table(table)
     return plant if plant is not None else FlexibleArm(arm_params)
+
+
+#: sampling of the deflection check [Hz]: the 37 Hz second mode's peak is missed by < 1e-4 (relative)
+DEFLECTION_RATE_HZ = 10_000.0
+
+
+def max_deflection(res, arm_params) -> tuple[float, str]:
+    """Largest ``|eta1|`` [m] of the design's torque from rest on ``[0, tf + 1 s]``, and where it was simulated."""
+    if "eta1" in res.model.outputs:
+        model, where = res.model, "design model"
+    else:
+        model = ModalModel.from_arm(FlexibleArm(arm_params))
+        where = f"arm:{arm_params.name} (linear; the [plant] transfer function has no eta1 output)"
+    end = res.tf + 1.0
+    t = np.linspace(0.0, end, int(math.ceil(end * DEFLECTION_RATE_HZ)) + 1)
+    eta1 = simulate_pc(model, res.edges, res.values, t, ("eta1",))["eta1"]
+    return float(np.max(np.abs(eta1))), where
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
@@ -89,6 +115,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
         cases.update(robust.case_names())
     resid = mismatch_residuals(res, res.tf, yf, base=arm_params, cases=cases, window=window, detail=True)
     nominal_design = residual(res, res.tf, res.model, yf, window)
+    deflection_m, deflection_model = max_deflection(res, arm_params)
+    deflection, deflection_warnings = deflection_fields(deflection_m, arm_params.link_length)
     summary = {
         **base,
         "status": res.status.value,
@@ -110,7 +138,11 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "refinements": res.refinements,
         "backend_status": res.backend_status,
         "rate_definition": "largest jump per sample (from 0 at t=0 and back to 0 at tf included) / sample period",
+        **deflection,
+        "deflection_model": deflection_model,
+        "warnings": [],
     }
+    add_warning(summary, *deflection_warnings)
     t = res.sample_times(1000.0, after=1.0)
     names = [n for n in ("tip", "eta1", "theta_dot") if n in res.model.outputs]
     ys = res.simulate(t, names)
