@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexopt import InvalidInputError, NoSolutionError
+from flexopt import InvalidInputError, NoSolutionError, SingularConditionsError
 from flexopt.cli import main
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.io import SolveOutput, write_results
@@ -269,18 +269,17 @@ def test_exactly_singular_tf_raises_typed_error():
     singular at tf = 2/z = 2 (hand calculation: a2 = -2 a3, a3 (tf^2 - 2 tf) = yf)."""
     plant = TransferFunctionPlant([1.0, -1.0], [1.0, 0.0, 0.0])
     plan = OutputPlan(tf=2.0, yf=1.0, n_initial=1, n_final=1, cancellation="laplace", initial_conditions="rest")
-    with pytest.raises((InvalidInputError, NoSolutionError)):
+    with pytest.raises(SingularConditionsError):
         stable_inversion(plant, plan)
 
 
 def test_numerically_singular_tf_is_not_reported_optimal():
+    """(s - 10)/s^2 at tf = 2/z = 0.2 s: the same singular set, scaled (condition ~1e16)."""
     plant = TransferFunctionPlant([1.0, -10.0], [1.0, 0.0, 0.0])
     plan = OutputPlan(tf=0.2, yf=1.0, n_initial=1, n_final=1, cancellation="laplace", initial_conditions="rest")
-    try:
-        res = stable_inversion(plant, plan)
-    except (InvalidInputError, NoSolutionError):
-        return
-    assert res.status.value != "optimal" or res.condition_number < 1e12
+    with pytest.raises(SingularConditionsError) as info:
+        stable_inversion(plant, plan)
+    assert info.value.exit_code == 4 and "condition" in str(info.value)
 
 
 def test_finite_form_needs_n_final_at_least_relative_degree():

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flexopt.errors import InvalidInputError, SolverError
-from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status
+from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
 __all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "CVXPY_STATUS", "HIGHS_STATUS",
            "IPOPT_STATUS"]
@@ -148,10 +148,17 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
                  lbx=prog.lbx, ubx=prog.ubx)
     dt = time.perf_counter() - t0
     word = str(solver.stats().get("return_status", "unknown"))
-    status = IPOPT_STATUS.get(word, Status.SOLVER_ERROR)
-    value = np.asarray(sol["x"], float).ravel() if status.ok else None
-    return ProgramResult(value, status=status, backend="casadi[ipopt]", backend_status=word, solve_time_s=dt,
-                         info={"iterations": solver.stats().get("iter_count")})
+    x_, g_ = np.asarray(sol["x"], float).ravel(), np.asarray(sol["g"], float).ravel()
+    residual = float(max(np.max(prog.lba - g_, initial=0.0), np.max(g_ - prog.uba, initial=0.0),
+                         np.max(prog.lbx - x_, initial=0.0), np.max(x_ - prog.ubx, initial=0.0)))
+    status, accepted = ipopt_status(word, residual, ipopt["constr_viol_tol"])
+    value = x_ if status.ok else None
+    info = {"iterations": solver.stats().get("iter_count"), "constraint_residual": residual}
+    if accepted:
+        info["accepted_after"] = accepted
+    return ProgramResult(value, status=status, backend="casadi[ipopt]",
+                         backend_status=word if not accepted else f"{word}; accepted: {accepted}",
+                         solve_time_s=dt, info=info)
 
 
 #: method name -> backend function

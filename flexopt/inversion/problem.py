@@ -115,7 +115,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         # turns into residual vibration
         cancellation=inv.string("cancellation", "finite" if constrained else "laplace", choices=CANCELLATION_FORMS),
         # "torque" is the paper's (20); under limits plans get short and its output error from rest
-        # shows (0.3 mm at 1.83 s with p = 24), so constrained designs default to "rest"
+        # shows (0.65 mm at 1.83 s with p = 24), so constrained designs default to "rest"
         initial_conditions=inv.string("initial_conditions", "rest" if constrained else "torque",
                                       choices=INITIAL_CONDITIONS),
     )
