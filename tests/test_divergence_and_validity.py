@@ -190,3 +190,37 @@ def test_assess_flags_an_unconverged_error_and_the_singular_band():
     across = dataclasses.replace(r, gamma_dot=r.gamma_dot / r.gamma_dot.max() * v_star * 1.5)
     assert across.assess(YF)["min_singular_clearance"] == 0.0  # crossed between samples
     assert a["min_singular_clearance"] == pytest.approx(1 - 0.5 / v_star, rel=1e-3)
+
+
+INVERSION_FAST_MOVE = """
+[plant]
+preset = "ist"
+[inversion]
+tf = 0.4
+yf = -3.0
+n_initial = 4
+n_final = 6
+cancellation = "finite"
+initial_conditions = "rest"
+[closed_loop]
+kp = 4.0
+kv = 0.33
+duration = 0.4
+models = ["nonlinear"]
+"""
+
+
+def test_inversion_closed_loop_that_leaves_the_model_domain_is_diverged(tmp_path, capsys):
+    """A 3 m tip move in 0.4 s under the joint PD: the nonlinear arm's mass matrix turns singular
+    during the move. The inversion runner reports status "diverged" (exit 4, time and state), not a
+    traceback, not "no solution", and still writes the summary of the design."""
+    f = tmp_path / "fast.toml"
+    f.write_text(INVERSION_FAST_MOVE)
+    out = tmp_path / "out"
+    assert main(["solve", str(f), "--out", str(out)]) == 4
+    err = capsys.readouterr().err
+    assert err.startswith("flexopt: solver failed") and "at t = " in err and "state" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["diverged_model"] == "nonlinear"
+    assert 0.0 < s["diverged_at_s"] < 0.4 and len(s["diverged_state"]) == 6
+    assert s["peak_torque"] > 0 and "plan" in s  # the design itself is kept

@@ -23,14 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.arm import FlexibleArm
-from flexopt.errors import InvalidInputError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.inversion.backends import BACKENDS
 from flexopt.inversion.solve import stable_inversion
 from flexopt.inversion.spec import BASES, CANCELLATION_FORMS, INITIAL_CONDITIONS, OutputPlan
 from flexopt.inversion.limited import LIMITED_METHODS, design_with_limits
 from flexopt.io.problem import MISSING, TableReader, read_header
 from flexopt.limits import read_limits, read_objective
-from flexopt.io.results import SolveOutput
+from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.inversion.result import MONOMIAL_TOLERANCE
 from flexopt.plant import TransferFunctionPlant
 from flexopt.simulate import MODELS
@@ -232,8 +232,11 @@ def run(doc: dict, source: Path) -> SolveOutput:
 
         arm = FlexibleArm(arm_params)
         for m in closed["models"]:
-            tracking[m] = reference_tracking(result, arm, kp=closed["kp"], kv=closed["kv"], model=m,
-                                             duration=t[-1])
+            try:
+                tracking[m] = reference_tracking(result, arm, kp=closed["kp"], kv=closed["kv"], model=m,
+                                                 duration=t[-1])
+            except SimulationDivergedError as exc:
+                return diverged_output(exc, {**summary, "diverged_model": m})
         columns["theta_d"] = next(iter(tracking.values())).theta_d
         for m, tr in tracking.items():
             columns[f"y_{m}"] = tr.sim.tip

@@ -15,7 +15,7 @@ import numpy as np
 
 from flexopt.errors import FlexoptError, InvalidInputError
 
-__all__ = ["SolveOutput", "write_results", "to_jsonable"]
+__all__ = ["SolveOutput", "write_results", "to_jsonable", "diverged_output"]
 
 
 @dataclass
@@ -33,7 +33,8 @@ class SolveOutput:
     extra_tables : dict of str -> dict of columns
         Additional CSV files, name (without ``.csv``) -> columns.
     exit_code : int
-        0, or 3 when the problem is well posed but has no solution (the summary says why).
+        0; 3 when the problem is well posed but has no solution; 4 when the solver or a simulation
+        failed (e.g. status ``diverged``). The summary says why.
     """
 
     summary: dict
@@ -41,6 +42,17 @@ class SolveOutput:
     figures: Callable[[Path], None] | None = None
     extra_tables: dict = field(default_factory=dict)
     exit_code: int = 0
+
+
+def diverged_output(exc, summary: dict) -> SolveOutput:
+    """The result of a run whose simulation diverged: ``summary`` plus status ``diverged``, exit code 4.
+
+    ``exc`` is a :class:`flexopt.errors.SimulationDivergedError`; the summary gains ``status``,
+    ``message``, ``backend``, ``backend_status``, ``diverged_at_s`` and ``diverged_state``.
+    """
+    summary = {**summary, "status": exc.status, "message": str(exc), "backend": exc.backend,
+               "backend_status": exc.backend_status, "diverged_at_s": exc.t, "diverged_state": exc.state}
+    return SolveOutput(summary=summary, exit_code=exc.exit_code)
 
 
 def to_jsonable(obj):

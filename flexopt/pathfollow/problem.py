@@ -48,6 +48,7 @@ from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm
 from flexopt.io.results import SolveOutput
+from flexopt.io.results import diverged_output as io_diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
 from flexopt.pathfollow.regulator import PATH_OUTPUTS, SingularRegulatorError, conditioning_report
@@ -174,10 +175,7 @@ def _pairs(z) -> list[list[float]]:
 
 def diverged_output(exc: SimulationDivergedError, problem: str, source: Path, model: str, extra: dict) -> SolveOutput:
     """The result of a run whose simulation diverged: a summary with status ``diverged``, exit code 4."""
-    summary = {"status": Status.DIVERGED, "problem": problem, "source": str(source), "model": model, **extra,
-               "message": str(exc), "backend": exc.backend, "backend_status": exc.backend_status,
-               "diverged_at_s": exc.t, "diverged_state": exc.state}
-    return SolveOutput(summary=summary, exit_code=exc.exit_code)
+    return io_diverged_output(exc, {"problem": problem, "source": str(source), "model": model, **extra})
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
