@@ -1,7 +1,10 @@
-"""The notebooks in notebooks/ execute headless on this interpreter, and are committed without outputs."""
+"""The notebooks in notebooks/ execute headless on this interpreter, check their headline numbers in
+``assert`` cells (a number that moves fails the run, not only a cell that raises), and are committed
+without outputs."""
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import sys
@@ -30,6 +33,20 @@ def test_committed_without_outputs(path):
         if cell["cell_type"] == "code":
             assert cell.get("outputs") == [], f"cell {k} has outputs"
             assert cell.get("execution_count") is None, f"cell {k} has an execution count"
+
+
+def _asserts(source: str) -> int:
+    """Number of ``assert`` statements in a code cell (IPython magics and shell lines dropped)."""
+    lines = [ln for ln in source.splitlines() if not ln.lstrip().startswith(("%", "!"))]
+    return sum(isinstance(node, ast.Assert) for node in ast.walk(ast.parse("\n".join(lines))))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_every_notebook_checks_a_headline_number(path):
+    """At least one cell asserts on a number the notebook computes (executed by test_notebook_executes)."""
+    nb = json.loads(path.read_text())
+    n = sum(_asserts("".join(c["source"])) for c in nb["cells"] if c["cell_type"] == "code")
+    assert n >= 1, f"{path.name} has no assert"
 
 
 @pytest.fixture(scope="module")
