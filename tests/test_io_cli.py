@@ -115,10 +115,3 @@ def test_console_script_runs_as_module():
     proc = subprocess.run([sys.executable, "-m", "flexopt", "model", "--json"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "natural_frequencies_rad_s" in json.loads(proc.stdout)
-
-
-def test_reproduce_writes_model_and_index(tmp_path):
-    # --fast: the same wiring as the full run without the 64-draw Monte Carlo (minutes of CI)
-    assert main(["reproduce", "--out", str(tmp_path / "res"), "--problems", str(tmp_path / "none"), "--fast"]) == 0
-    assert (tmp_path / "res" / "model" / "model.png").stat().st_size > 1000
-    assert "model/model.png" in (tmp_path / "res" / "README.md").read_text()

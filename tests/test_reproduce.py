@@ -51,6 +51,7 @@ def test_reproduce_fast_writes_every_listed_file(tmp_path):
     for rel in EXPECTED:
         if rel.endswith(".png"):
             assert f"]({rel})" in index, rel
+    assert (out / "model" / "model.png").stat().st_size > 1000 and "model/model.png" in index
     assert "| design |" in index and "rigid-body bound" in index  # the min-time table is shown
     assert "motion time [s]" in index and "torque ends [s]" in index
     assert "draws over the limit" in index  # the Monte Carlo outcomes are repeated in the index
