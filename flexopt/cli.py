@@ -21,6 +21,13 @@ _KIND = {2: "invalid input", 3: "no solution",
          4: "solver failed (the problem may have a solution)"}
 
 
+def _kind(code: int, status=None) -> str:
+    """The words before the message; a diverged simulation (exit 4 too) says so."""
+    if code == 4 and str(status) == "diverged":
+        return "simulation diverged (the problem may have a solution)"
+    return _KIND.get(code, "error")
+
+
 def _cmd_model(args) -> int:
     from flexopt.arm import FlexibleArm, preset
     from flexopt.report import format_model_report, model_report
@@ -52,7 +59,7 @@ def _cmd_solve(args) -> int:
     status = summary.get("status", "?")
     print(f"{args.file}: status {status}; results in {out}/")
     if code:
-        print(f"flexopt: {_KIND.get(code, 'error')}: {summary.get('message', status)}", file=sys.stderr)
+        print(f"flexopt: {_kind(code, status)}: {summary.get('message', status)}", file=sys.stderr)
     return code
 
 
@@ -86,7 +93,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except FlexoptError as exc:
-        print(f"flexopt: {_KIND.get(exc.exit_code, 'error')}: {exc}", file=sys.stderr)
+        print(f"flexopt: {_kind(exc.exit_code, getattr(exc, 'status', None))}: {exc}", file=sys.stderr)
         return exc.exit_code
 
 

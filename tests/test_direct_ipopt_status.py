@@ -35,7 +35,7 @@ def test_stalled_search_direction_is_a_failure_unless_the_point_is_feasible(monk
         def __call__(self, **kw):
             sol = self._s(**kw)
             if not residual_ok:
-                sol = dict(sol, g=sol["g"] - 1.0)  # the reported point violates x0 + 2 x1 >= 1 by 1
+                sol = dict(sol, x=0 * sol["x"])  # the reported point x = 0 violates x0 + 2 x1 >= 1 by 1
             return sol
 
         def stats(self):

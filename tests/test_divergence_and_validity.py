@@ -219,8 +219,9 @@ def test_inversion_closed_loop_that_leaves_the_model_domain_is_diverged(tmp_path
     out = tmp_path / "out"
     assert main(["solve", str(f), "--out", str(out)]) == 4
     err = capsys.readouterr().err
-    assert err.startswith("flexopt: solver failed") and "at t = " in err and "state" in err
+    assert err.startswith("flexopt: simulation diverged") and "at t = " in err and "state" in err
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "diverged" and s["diverged_model"] == "nonlinear"
+    assert s["status"] == "diverged" and s["diverged_model"] == "nonlinear" and s["models_not_run"] == []
+    assert s["design_status"] == "optimal"
     assert 0.0 < s["diverged_at_s"] < 0.4 and len(s["diverged_state"]) == 6
     assert s["peak_torque"] > 0 and "plan" in s  # the design itself is kept

@@ -131,7 +131,8 @@ def test_deflection_fields_open_loop_on_the_arm_and_the_warning(tmp_path):
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["deflection_source"] == "open_loop_linear_arm"
     assert s["deflection_ratio"] == pytest.approx(s["max_deflection_m"] / 0.5, rel=1e-12)
-    assert (s["deflection_ratio"] > 0.05) == any("small-deflection" in w for w in s.get("warnings", []))
+    assert s["deflection_ratio"] > 0.05  # EI / 40: the first mode at ~49/sqrt(40) rad/s
+    assert any("small-deflection" in w for w in s["warnings"])
 
 
 BAD = [

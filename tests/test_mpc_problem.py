@@ -80,8 +80,8 @@ def test_summary_reports_the_deflection(tmp_path):
     assert s["max_deflection_m"] == peak and s["deflection_ratio"] == pytest.approx(peak / 0.5, rel=1e-15)
     r = s["runs"]["linear"]
     assert r["max_deflection_m"] == peak and r["deflection_ratio"] == s["deflection_ratio"]
-    warned = any("small-deflection" in w for w in s["warnings"])
-    assert warned == (s["deflection_ratio"] > DEFLECTION_WARNING_RATIO)
+    assert s["deflection_ratio"] > DEFLECTION_WARNING_RATIO  # v_d = 2 on the IST arm (figs 5-7's speed)
+    assert any("small-deflection" in w for w in s["warnings"])
 
 
 USER_ARM = """

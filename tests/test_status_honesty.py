@@ -14,6 +14,7 @@ from flexopt.errors import NoSolutionError, SingularConditionsError, SolverError
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion import backends as inv_backends
 from flexopt.inversion.limited import design_with_limits, minimum_time
+from flexopt.inversion.spec import InversionSpec, make_program
 from flexopt.limits import Limits
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import IPOPT_STALLED, IPOPT_STATUS, MPC_IPOPT_STATUS, Status, ipopt_status
@@ -54,6 +55,26 @@ def test_singular_conditions_are_one_typed_outcome_for_every_backend(plant, plan
     assert err.condition_number is not None and err.condition_number > inv_backends.SINGULAR_CONDITION
     assert "condition number" in err.cause and "change tf" in str(err)
     assert not isinstance(err, NoSolutionError)
+
+
+#: four unstable zeros within 0.3 % (10, 10.01, 10.02, 10.03 and mirrors): condition number ~1e14,
+#: between INACCURATE_CONDITION (1e12) and SINGULAR_CONDITION (1e15)
+_Z4 = [10.0 * (1 + 1e-3 * j) for j in range(4)]
+ILL_PLANT = TransferFunctionPlant(list(np.poly(_Z4 + [-z for z in _Z4]).real),
+                                  list(np.polymul([1.0, 0.0, 0.0],
+                                                  np.poly([30j * (i + 1) for i in range(4)]
+                                                          + [-30j * (i + 1) for i in range(4)]).real)))
+ILL_PLAN = OutputPlan(tf=2.0, yf=1.0, initial_conditions="rest")
+
+
+@pytest.mark.parametrize("method", ["analytic", "cvxpy", "casadi"])
+def test_ill_conditioned_conditions_are_inaccurate_whichever_backend(method):
+    """The same data, the same status: IPOPT converged there and said "optimal" (Solve_Succeeded)."""
+    cond = float(np.linalg.cond(make_program(InversionSpec(ILL_PLANT, ILL_PLAN)).A_eq))
+    assert inv_backends.INACCURATE_CONDITION < cond < inv_backends.SINGULAR_CONDITION
+    res = stable_inversion(ILL_PLANT, ILL_PLAN, method)
+    assert res.status is Status.INACCURATE
+    assert res.reason is not None
 
 
 def test_linalg_error_of_the_analytic_backend_is_singular_conditions(monkeypatch):

@@ -148,7 +148,8 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
                  lbx=prog.lbx, ubx=prog.ubx)
     dt = time.perf_counter() - t0
     word = str(solver.stats().get("return_status", "unknown"))
-    x_, g_ = np.asarray(sol["x"], float).ravel(), np.asarray(sol["g"], float).ravel()
+    x_ = np.asarray(sol["x"], float).ravel()
+    g_ = prog.A @ x_  # the constraints recomputed from the point, not IPOPT's own report
     residual = float(max(np.max(prog.lba - g_, initial=0.0), np.max(g_ - prog.uba, initial=0.0),
                          np.max(prog.lbx - x_, initial=0.0), np.max(x_ - prog.ubx, initial=0.0)))
     status, accepted = ipopt_status(word, residual, ipopt["constr_viol_tol"])

@@ -331,7 +331,7 @@ def _solve_program(prog, rows, objective, method, options):
             residual = float(max(np.max(v) if v.size else 0.0 for v in viol))
         status, accepted = ipopt_status(ret, residual, float(ipopt.get("constr_viol_tol", ipopt["tol"])),
                                         IPOPT_STATUS)
-        bstat = f"casadi[ipopt]:{ret}" + (f" ({accepted})" if accepted else "")
+        bstat = f"casadi[ipopt]:{ret}" + (f"; accepted: {accepted}" if accepted else "")
         if not status.ok:
             value = None
         return value, sval, status, bstat, time.perf_counter() - t0

@@ -158,6 +158,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
     if closed is not None and closed["duration"] is None:
         closed["duration"] = plan.tf + 1.0
     summary = {
+        "warnings": [],
         "status": result.status.value,
         "method": method,
         "tf": plan.tf,
@@ -236,7 +237,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
                 tracking[m] = reference_tracking(result, arm, kp=closed["kp"], kv=closed["kv"], model=m,
                                                  duration=t[-1])
             except SimulationDivergedError as exc:
-                return diverged_output(exc, {**summary, "diverged_model": m})
+                models = list(closed["models"])
+                return diverged_output(exc, {**summary, "design_status": result.status.value, "diverged_model": m,
+                                             "models_not_run": models[models.index(m) + 1:]})
         columns["theta_d"] = next(iter(tracking.values())).theta_d
         for m, tr in tracking.items():
             columns[f"y_{m}"] = tr.sim.tip
@@ -253,14 +256,14 @@ def run(doc: dict, source: Path) -> SolveOutput:
     # the small-deflection validity check, on the arm simulations this run makes: the closed loop
     # (every model), else the open-loop linear arm when the plant is the arm's own model; a
     # num/den plant without a closed loop (and the printed form) simulates no arm: null
-    deflection, source = None, None
+    deflection, deflection_src = None, None
     if tracking:
         deflection = max(float(np.max(np.abs(tr.sim.eta1))) for tr in tracking.values())
-        source = "closed_loop"
+        deflection_src = "closed_loop"
     elif plant_is_arm and not diverges:
         deflection = float(np.max(np.abs(simulate_arm_deflection(FlexibleArm(arm_params), result, t))))
-        source = "open_loop_linear_arm"
-    summary["deflection_source"] = source
+        deflection_src = "open_loop_linear_arm"
+    summary["deflection_source"] = deflection_src
     if deflection is None:
         summary.update({"max_deflection_m": None, "deflection_ratio": None})
     else:

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from flexopt.errors import InvalidInputError, SolverError
-from flexopt.inversion.backends import EqualityQP, solve_qp
+from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.spec import InversionSpec, OutputPlan, make_program
@@ -111,6 +111,12 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         energy = float(np.sum(w * prog.torque(c, x) ** 2))  # inf for the printed form's divergence
     viol = float(np.max(np.abs(prog.A_eq @ c - prog.b_eq))) if prog.A_eq.size else 0.0
     amplification = prog.term_size(c) / bounded_peak if bounded_peak > 0 else 0.0
+    cond_a = float(np.linalg.cond(prog.A_eq)) if prog.A_eq.size else 1.0
+    if cond_a > INACCURATE_CONDITION and status == Status.OPTIMAL:
+        # the same data gets the same status whichever backend solved it (the analytic backend
+        # flags this itself; IPOPT and Clarabel converge on such data and say "optimal")
+        status = Status.INACCURATE
+        backend_status = f"{backend_status}; ill-conditioned conditions (condition number {cond_a:.2g})"
     if np.finfo(float).eps * amplification > MAX_EVALUATION_LOSS and status == Status.OPTIMAL:
         status = Status.INACCURATE  # the closed form cancels: few digits of the torque survive
         backend_status = f"{backend_status}; torque terms {amplification:.2g} x its peak"

@@ -40,13 +40,13 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader
-from flexopt.io.results import SolveOutput
+from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.mpc.closedloop import crossing_time, run_mpc, time_over
 from flexopt.mpc.design import design_mpc
 from flexopt.mpc.fast import FastMPC
 from flexopt.mpc.reference import ReferenceMPC
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
-from flexopt.pathfollow.problem import diverged_output, read_path_problem
+from flexopt.pathfollow.problem import read_path_problem
 from flexopt.pathfollow.simulation import simulate_path_following
 from flexopt.status import Status
 from flexopt.validity import add_warning
@@ -155,8 +155,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
                               path_end_tol=opts["path_end_tol"])
         except SimulationDivergedError as exc:
             if i == 0:
-                return diverged_output(exc, "mpc", source, model, {"torque_limit": spec.umax, "speed": path_spec.speed,
-                                                                     "duration": path_spec.duration})
+                return diverged_output(exc, {"problem": "mpc", "source": str(source), "model": model,
+                                             "torque_limit": spec.umax, "speed": path_spec.speed,
+                                             "duration": path_spec.duration})
             diverged.append(("MPC", m, exc))
         try:
             baselines[m] = simulate_path_following(path_spec, arm, m, controller=design.baseline)

@@ -47,8 +47,7 @@ import numpy as np
 from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm
-from flexopt.io.results import SolveOutput
-from flexopt.io.results import diverged_output as io_diverged_output
+from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
 from flexopt.pathfollow.regulator import PATH_OUTPUTS, SingularRegulatorError, conditioning_report
@@ -58,7 +57,7 @@ from flexopt.simulate import MODELS
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_path_problem", "diverged_output"]
+__all__ = ["run", "read_path_problem"]
 
 
 def _prefixed(exc: InvalidInputError, prefix: str = "path") -> InvalidInputError:
@@ -173,11 +172,6 @@ def _pairs(z) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.atleast_1d(z)]
 
 
-def diverged_output(exc: SimulationDivergedError, problem: str, source: Path, model: str, extra: dict) -> SolveOutput:
-    """The result of a run whose simulation diverged: a summary with status ``diverged``, exit code 4."""
-    return io_diverged_output(exc, {"problem": problem, "source": str(source), "model": model, **extra})
-
-
 def run(doc: dict, source: Path) -> SolveOutput:
     """``flexopt solve`` entry point for a ``[path]`` problem (see the module docstring for keys)."""
     spec, arm, model, opts = read_path_problem(doc)
@@ -192,8 +186,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
     try:
         primary = simulate_path_following(spec, arm, model, controller=ctrl)
     except SimulationDivergedError as exc:
-        return diverged_output(exc, "path", source, model, {"speed": spec.speed, "timing": spec.timing.params(),
-                                                              "duration": spec.duration})
+        return diverged_output(exc, {"problem": "path", "source": str(source), "model": model,
+                                     "speed": spec.speed, "timing": spec.timing.params(),
+                                     "duration": spec.duration})
     runs, skipped = [primary], []
 
     def also(sp, m, c):
