@@ -5,7 +5,7 @@ import pytest
 import scipy.signal as sig
 
 from flexopt.arm import IST_ARM, FlexibleArm
-from flexopt.direct.modal import ModalModel, response_matrix, simulate_pc, terminal_state
+from flexopt.modal import ModalModel, response_matrix, simulate_pc, terminal_state
 from flexopt.errors import InvalidInputError
 from flexopt.plant import TransferFunctionPlant
 from flexopt.robustness import (PiecewiseConstantTorque, SmoothTorque, as_torque, mismatch_residuals, residual,

@@ -118,7 +118,8 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
         No feasible ``T`` found within ``max_expansions`` doublings.
     """
     from flexopt.limits import rigid_time_bound
-    from flexopt.robustness import SmoothTorque, modal_model
+    from flexopt.modal import modal_model
+    from flexopt.signals import SmoothTorque
 
     if not (isinstance(torque, (int, float)) and np.isfinite(torque) and torque > 0):
         raise InvalidInputError("torque", f"must be a finite number > 0, got {torque!r}")

@@ -25,7 +25,7 @@ def collocation_design(model, yf: float, torque: float, tf: float = 1.65, n_poin
     import control
     import control.optimal as opt
 
-    from flexopt.robustness import SmoothTorque
+    from flexopt.signals import SmoothTorque
 
     A, B, C = _system(model)
     sys = control.ss(A, B, C, 0)

@@ -20,7 +20,8 @@ import numpy as np
 from flexopt.baselines.result import BaselineResult
 from flexopt.errors import InvalidInputError
 from flexopt.limits import rigid_time_bound
-from flexopt.robustness import PiecewiseConstantTorque, modal_model
+from flexopt.modal import modal_model
+from flexopt.signals import PiecewiseConstantTorque
 
 __all__ = ["SHAPERS", "shaper_impulses", "shaped_bang_bang"]
 

@@ -26,13 +26,14 @@ import numpy as np
 
 from flexopt.arm import FlexibleArm
 from flexopt.direct.backends import BACKENDS
-from flexopt.direct.modal import ModalModel, simulate_pc
 from flexopt.direct.solve import direct_design
 from flexopt.direct.spec import DirectSpec, RobustSet
 from flexopt.errors import InvalidInputError, NoSolutionError
+from flexopt.io.plant import read_plant_table
 from flexopt.io.problem import TableReader, read_header
 from flexopt.io.results import SolveOutput
 from flexopt.limits import read_limits, read_objective
+from flexopt.modal import ModalModel, simulate_pc
 from flexopt.plant import TransferFunctionPlant
 from flexopt.robustness import MISMATCH_CASES, mismatch_residuals, residual
 from flexopt.validity import add_warning, deflection_fields
@@ -61,8 +62,6 @@ def read_robust(table: TableReader | None) -> RobustSet | None:
 
 def _read_plant(table: TableReader | None, arm_params):
     """The design plant: the arm model itself unless [plant] gives num/den (tip output only)."""
-    from flexopt.inversion.problem import read_plant_table
-
     plant = read_plant_table(table)
     return plant if plant is not None else FlexibleArm(arm_params)
 

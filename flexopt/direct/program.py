@@ -25,9 +25,9 @@ import math
 import numpy as np
 
 from flexopt.direct.backends import ConicProgram
-from flexopt.direct.modal import ModalModel, _phi1, response_matrix
 from flexopt.direct.spec import DirectSpec
 from flexopt.errors import InvalidInputError
+from flexopt.modal import ModalModel, phi1, response_matrix
 
 __all__ = ["DirectProgram", "LIMIT_OUTPUTS"]
 
@@ -86,7 +86,7 @@ class DirectProgram:
         b = model.b
         rows = [cp0 * b[0] * h * (T - c), cp0 * b[0] * h * T]
         lam = model.lam[:, None]
-        W = np.exp(lam * (T - edges[None, 1:])) * _phi1(lam, h[None]) * b[1:, None]
+        W = np.exp(lam * (T - edges[None, 1:])) * phi1(lam, h[None]) * b[1:, None]
         W = W * model.mode_amplitude_weights()[:, None]
         for i in range(W.shape[0]):
             rows.append(W[i].real)

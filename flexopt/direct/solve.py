@@ -10,12 +10,12 @@ import numpy as np
 
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
 from flexopt.direct.backends import BACKENDS, solve_program
-from flexopt.direct.modal import ModalModel, simulate_pc
 from flexopt.direct.program import LIMIT_OUTPUTS, DirectProgram
 from flexopt.direct.spec import DirectSpec
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.limits import LIMIT_TOLERANCE, rigid_time_bound
-from flexopt.robustness import PiecewiseConstantTorque
+from flexopt.modal import ModalModel, modal_model, simulate_pc
+from flexopt.signals import PiecewiseConstantTorque
 from flexopt.status import Status
 
 __all__ = ["DirectResult", "direct_design", "verify_limits"]
@@ -91,19 +91,6 @@ class DirectResult:
     def sample_times(self, rate_hz: float = 1000.0, after: float = 0.5) -> np.ndarray:
         end = self.tf + after
         return np.linspace(0.0, end, int(math.ceil(end * rate_hz)) + 1)
-
-
-def _design_model(plant) -> tuple[ModalModel, ArmParameters | None]:
-    if isinstance(plant, ModalModel):
-        return plant, None
-    if isinstance(plant, FlexibleArm):
-        return ModalModel.from_arm(plant), plant.params
-    if isinstance(plant, ArmParameters):
-        return ModalModel.from_arm(FlexibleArm(plant)), plant
-    if hasattr(plant, "num") and hasattr(plant, "den"):
-        return ModalModel.from_plant(plant), None
-    raise InvalidInputError("plant", f"cannot design for {type(plant).__name__}; give a FlexibleArm, "
-                                     "ArmParameters, TransferFunctionPlant or ModalModel")
 
 
 def verify_limits(model: ModalModel, spec: DirectSpec, edges, values, factor: int | None = None) -> dict:
@@ -198,7 +185,8 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
     if method == "ipopt" and spec.objective == "time":
         raise InvalidInputError("direct.method", "'ipopt' cannot certify infeasibility for the minimum-time "
                                                  "bisection; use 'cvxpy' or 'casadi'")
-    model, own = _design_model(plant)
+    model = modal_model(plant, "plant")
+    own = plant.params if isinstance(plant, FlexibleArm) else plant if isinstance(plant, ArmParameters) else None
     robust_models = []
     if spec.robust is not None:
         base = arm if arm is not None else (own if own is not None else IST_ARM)

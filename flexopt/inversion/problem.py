@@ -28,42 +28,19 @@ from flexopt.inversion.backends import BACKENDS
 from flexopt.inversion.solve import stable_inversion
 from flexopt.inversion.spec import BASES, CANCELLATION_FORMS, INITIAL_CONDITIONS, OutputPlan
 from flexopt.inversion.limited import LIMITED_METHODS, design_with_limits
-from flexopt.io.problem import MISSING, TableReader, read_header
+from flexopt.io.plant import read_plant_table
+from flexopt.io.problem import MISSING, read_header
 from flexopt.limits import read_limits, read_objective
+from flexopt.modal import ModalModel
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.inversion.result import MONOMIAL_TOLERANCE
 from flexopt.plant import TransferFunctionPlant
 from flexopt.simulate import MODELS
 from flexopt.validity import add_warning, deflection_fields
 
-__all__ = ["run", "read_plant", "simulate_plant", "simulate_arm_deflection"]
+__all__ = ["run", "simulate_plant", "simulate_arm_deflection"]
 
 _TABLES = ("plant", "inversion", "closed_loop", "limits", "objective")
-
-
-def read_plant_table(table: TableReader | None) -> TransferFunctionPlant | None:
-    """A ``[plant]`` table: ``num`` and ``den`` give a plant; absent or ``preset = "ist"`` give None
-    (the caller then uses the arm model)."""
-    if table is None:
-        return None
-    preset = table.string("preset", None)
-    if preset is not None:
-        if table.has("num") or table.has("den"):
-            raise InvalidInputError(table.key("preset"), "give either preset or num/den, not both")
-        if preset != "ist":
-            raise InvalidInputError(table.key("preset"), f"unknown preset {preset!r}; allowed: 'ist'")
-        table.finish()
-        return None
-    num = table.numbers("num")
-    den = table.numbers("den")
-    table.finish()
-    return TransferFunctionPlant(num, den, name="plant")
-
-
-def read_plant(table: TableReader | None, arm_params) -> TransferFunctionPlant:
-    """The plant from a ``[plant]`` table: ``preset`` (the arm's own TF) or ``num`` and ``den``."""
-    plant = read_plant_table(table)
-    return plant if plant is not None else TransferFunctionPlant.from_arm(FlexibleArm(arm_params))
 
 
 def simulate_plant(plant: TransferFunctionPlant, plan, t: np.ndarray) -> np.ndarray:
@@ -84,8 +61,6 @@ def simulate_arm_deflection(arm: FlexibleArm, plan, t: np.ndarray) -> np.ndarray
     loop is simulated.
     """
     import scipy.signal as sig
-
-    from flexopt.direct.modal import ModalModel
 
     A, B, C, names = ModalModel.from_arm(arm).statespace()
     row = C[[names.index("eta1")]]

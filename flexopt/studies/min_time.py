@@ -53,7 +53,7 @@ def torque_limit() -> float:
 def _design_torque(result):
     """A stable-inversion result as a torque signal with its whole tail (to e^-40, the program's
     ``tail_length``) for the finite form, cut at ``tf`` otherwise."""
-    from flexopt.robustness import SmoothTorque
+    from flexopt.signals import SmoothTorque
 
     stop = result.tf + (result.program.tail_length if result.has_tails else 0.0)
     return SmoothTorque(result.torque_function(), stop, (float(result.tf),))

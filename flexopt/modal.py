@@ -15,7 +15,8 @@ hold is exact in closed form. Each flexible block is handled through its complex
     w(t) = sum_j exp(lambda (t - e_{j+1})) (exp(lambda h_j) - 1)/lambda b u_j    (full intervals)
 
 so the response at any set of times is a matrix product (:func:`response_matrix`) and a
-simulation is vectorised (:func:`simulate_pc`), both exact up to round-off.
+simulation is vectorised (:func:`simulate_pc`), both exact up to round-off. :func:`modal_model`
+is the one constructor from an arm, its parameters or a transfer-function plant.
 
 Modal state layout used by every function here: ``z = [p_0, v_0, p_1, v_1, ...]``, shape
 ``(2 n_modes,)``, velocities ``v_i = p_i'``.
@@ -28,12 +29,13 @@ from types import MappingProxyType
 
 import numpy as np
 
+from flexopt.arm import ArmParameters, FlexibleArm
 from flexopt.errors import InvalidInputError
 
-__all__ = ["ModalModel", "response_matrix", "simulate_pc", "terminal_state", "free_response"]
+__all__ = ["ModalModel", "modal_model", "phi1", "response_matrix", "simulate_pc", "terminal_state", "free_response"]
 
 
-def _phi1(lam: np.ndarray, h: np.ndarray) -> np.ndarray:
+def phi1(lam: np.ndarray, h: np.ndarray) -> np.ndarray:
     """``(exp(lam h) - 1)/lam`` evaluated without cancellation (``h`` where ``lam = 0``)."""
     lam = np.asarray(lam, dtype=complex)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -226,6 +228,23 @@ class ModalModel:
         return A, B, C, names
 
 
+def modal_model(plant, key: str = "model") -> ModalModel:
+    """A :class:`ModalModel` from a FlexibleArm, ArmParameters, TransferFunctionPlant or ModalModel.
+
+    ``key`` names the input in the :class:`~flexopt.errors.InvalidInputError` raised for anything else.
+    """
+    if isinstance(plant, ModalModel):
+        return plant
+    if isinstance(plant, ArmParameters):
+        return ModalModel.from_arm(FlexibleArm(plant))
+    if isinstance(plant, FlexibleArm):
+        return ModalModel.from_arm(plant)
+    if hasattr(plant, "num") and hasattr(plant, "den"):
+        return ModalModel.from_plant(plant)
+    raise InvalidInputError(key, f"cannot build a modal model from {type(plant).__name__}; give a FlexibleArm, "
+                                 "ArmParameters, TransferFunctionPlant or ModalModel")
+
+
 def _rows_from_w(model: ModalModel, name: str, W: np.ndarray, P0: np.ndarray, V0: np.ndarray) -> np.ndarray:
     """Assemble an output from the rigid ``p_0, v_0`` parts and the flexible ``w`` parts.
 
@@ -277,7 +296,7 @@ def response_matrix(model: ModalModel, name: str, edges, t) -> np.ndarray:
     P0 = b[0] * (d * (tt - lo) - 0.5 * d**2)
     lam = model.lam[:, None, None]
     # w(t) contribution of u_j: exp(lam (t - lo - d)) * (exp(lam d) - 1)/lam * b
-    W = np.exp(lam * (tt - lo - d)[None]) * _phi1(lam, d[None]) * b[1:, None, None]
+    W = np.exp(lam * (tt - lo - d)[None]) * phi1(lam, d[None]) * b[1:, None, None]
     return _rows_from_w(model, name, W, P0, V0)
 
 
@@ -292,7 +311,7 @@ def terminal_state(model: ModalModel, edges, values) -> np.ndarray:
     z[1] = b[0] * np.sum(h * u)
     z[0] = b[0] * np.sum(h * u * (T - 0.5 * (e[:-1] + e[1:])))
     lam = model.lam[:, None]
-    w = np.sum(np.exp(lam * (T - e[None, 1:])) * _phi1(lam, h[None]) * b[1:, None] * u[None], axis=1)
+    w = np.sum(np.exp(lam * (T - e[None, 1:])) * phi1(lam, h[None]) * b[1:, None] * u[None], axis=1)
     p = w.imag / model.lam.imag
     z[2::2] = p
     z[3::2] = w.real + model.lam.real * p
@@ -339,7 +358,7 @@ def simulate_pc(model: ModalModel, edges, values, t, names=("tip",)) -> dict:
     # prefix sums at the edges, anchored at each edge time to stay well scaled (|exp(lam t)| = 1 undamped)
     imp = np.concatenate([[0.0], np.cumsum(h * u)])
     mom = np.concatenate([[0.0], np.cumsum(h * u * 0.5 * (e[:-1] + e[1:]))])
-    terms = np.exp(-lam * e[None, 1:]) * _phi1(lam, h[None]) * b[1:, None] * u[None]
+    terms = np.exp(-lam * e[None, 1:]) * phi1(lam, h[None]) * b[1:, None] * u[None]
     S = np.concatenate([np.zeros((lam.shape[0], 1), complex), np.cumsum(terms, axis=1)], axis=1)
     k = np.clip(np.searchsorted(e, t, side="right") - 1, 0, e.size - 1)  # edge at or before t
     before = t < e[0]
@@ -351,7 +370,7 @@ def simulate_pc(model: ModalModel, edges, values, t, names=("tip",)) -> dict:
     p_k = b[0] * (ek * imp[k] - mom[k])
     V0 = v_k + b[0] * uk * dt
     P0 = p_k + v_k * dt + 0.5 * b[0] * uk * dt**2
-    W = np.exp(lam * t[None]) * S[:, k] + _phi1(lam, dt[None]) * b[1:, None] * uk[None]
+    W = np.exp(lam * t[None]) * S[:, k] + phi1(lam, dt[None]) * b[1:, None] * uk[None]
     out = {}
     for name in names:
         y = _rows_from_w(model, name, W, P0, V0)
