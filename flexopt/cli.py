@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from flexopt.errors import FlexoptError
+from flexopt.registry import solve_file
 
 __all__ = ["main"]
 
@@ -35,23 +36,6 @@ def _cmd_model(args) -> int:
     rep = model_report(FlexibleArm(preset(args.preset)))
     print(json.dumps(rep, indent=2) if args.json else format_model_report(rep))
     return 0
-
-
-def solve_file(path, out_dir=None) -> tuple[Path, dict, int]:
-    """Solve one problem file into ``out_dir`` (default ``results/<stem>``).
-
-    Returns the directory, the summary and the exit code (0; 3 no solution; 4 solver failure).
-    """
-    from flexopt.io import load_problem, write_results
-    from flexopt.registry import runner_for
-
-    path = Path(path)
-    doc = load_problem(path)
-    _, run = runner_for(doc)
-    output = run(doc, path)
-    out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
-    write_results(out, output)
-    return out, output.summary, output.exit_code
 
 
 def _cmd_solve(args) -> int:

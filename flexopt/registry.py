@@ -1,4 +1,4 @@
-"""Problem kinds known to ``flexopt solve``, registered by name and imported lazily.
+"""Problem kinds known to ``flexopt solve``, registered by name and imported lazily; :func:`solve_file`.
 
 A problem file is dispatched on the first of these top-level tables it contains. Each target
 is ``"module:function"`` with the signature ``run(doc: dict, source: Path) -> SolveOutput``;
@@ -8,11 +8,13 @@ the function validates the document (raising ``InvalidInputError`` naming the ke
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from typing import Callable
 
 from flexopt.errors import InvalidInputError
+from flexopt.io import load_problem, write_results
 
-__all__ = ["PROBLEM_KINDS", "register", "runner_for"]
+__all__ = ["PROBLEM_KINDS", "register", "runner_for", "solve_file"]
 
 #: top-level table -> "module:function"
 PROBLEM_KINDS: dict[str, str] = {
@@ -42,3 +44,17 @@ def runner_for(doc: dict) -> tuple[str, Callable]:
             return table, getattr(mod, func)
     raise InvalidInputError("problem file", "no problem table found; expected one of "
                             + ", ".join(f"[{t}]" for t in PROBLEM_KINDS))
+
+
+def solve_file(path, out_dir=None) -> tuple[Path, dict, int]:
+    """Solve one problem file into ``out_dir`` (default ``results/<stem>``).
+
+    Returns the directory, the summary and the exit code (0; 3 no solution; 4 solver failure).
+    """
+    path = Path(path)
+    doc = load_problem(path)
+    _, run = runner_for(doc)
+    output = run(doc, path)
+    out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
+    write_results(out, output)
+    return out, output.summary, output.exit_code

@@ -86,10 +86,10 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
     from tqdm import tqdm
 
     from flexopt.arm import FlexibleArm
-    from flexopt.cli import solve_file
     from flexopt.errors import FlexoptError
     from flexopt.io import SolveOutput, write_results
     from flexopt.plotting import plot_model
+    from flexopt.registry import solve_file
     from flexopt.report import model_report
 
     out = Path(out)

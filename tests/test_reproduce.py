@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexopt.cli import main, solve_file
+from flexopt.cli import main
+from flexopt.registry import solve_file
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
