@@ -202,7 +202,8 @@ def _replace(plan, **kw):
 
 def _assume_well_posed(plant, plan):
     """Reject plans at (or within round-off of) a singular tf: cond(A_eq) > COND_MAX."""
-    from flexopt.inversion.spec import InversionSpec, make_program
+    from flexopt.inversion.factory import make_program
+    from flexopt.inversion.spec import InversionSpec
 
     cond = float(np.linalg.cond(make_program(InversionSpec(plant, plan)).A_eq))
     if cond > COND_MAX:

@@ -14,7 +14,8 @@ from flexopt.errors import NoSolutionError, SingularConditionsError, SolverError
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion import backends as inv_backends
 from flexopt.inversion.limited import design_with_limits, minimum_time
-from flexopt.inversion.spec import InversionSpec, make_program
+from flexopt.inversion.factory import make_program
+from flexopt.inversion.spec import InversionSpec
 from flexopt.limits import Limits
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import IPOPT_STALLED, IPOPT_STATUS, MPC_IPOPT_STATUS, Status, ipopt_status
@@ -153,7 +154,8 @@ def test_casadi_stalled_point_that_meets_the_equalities_is_accepted_and_says_so(
     prog_res = stable_inversion(PLANT, plan, "casadi")
     assert prog_res.status is Status.INACCURATE
     assert "accepted" in prog_res.backend_status and "residual check passed" in prog_res.backend_status
-    from flexopt.inversion.spec import InversionSpec, make_program
+    from flexopt.inversion.factory import make_program
+    from flexopt.inversion.spec import InversionSpec
 
     prog = make_program(InversionSpec(PLANT, plan))
     R, r = prog.energy_operator

@@ -34,7 +34,8 @@ from flexopt.inversion.backends import EqualityQP, check_conditions
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
-from flexopt.inversion.spec import InversionSpec, OutputPlan, make_program
+from flexopt.inversion.factory import make_program
+from flexopt.inversion.spec import InversionSpec, OutputPlan
 from flexopt.limits import LIMIT_TOLERANCE, OBJECTIVES, Limits, rigid_time_bound
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status, ipopt_status

@@ -31,7 +31,17 @@ from numpy.polynomial import legendre as npleg
 
 from flexopt.inversion.spec import InversionSpec
 
-__all__ = ["InversionProgram", "legendre_endpoint_derivatives"]
+__all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre"]
+
+
+def composite_gauss_legendre(a: float, b: float, intervals: int, nodes: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of ``nodes``-point Gauss-Legendre on ``intervals`` equal pieces of ``[a, b]``."""
+    xg, wg = np.polynomial.legendre.leggauss(nodes)
+    edges = np.linspace(a, b, intervals + 1)
+    h = np.diff(edges)
+    x = (edges[:-1, None] + 0.5 * h[:, None] * (xg[None, :] + 1.0)).ravel()
+    w = (0.5 * h[:, None] * wg[None, :]).ravel()
+    return x, w
 
 
 def legendre_endpoint_derivatives(p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +132,7 @@ class InversionProgram:
         if abs(z * tf) > 2.0 * self.p:
             return self._series_row(zd, keep) - Dz * ez * zd.Stf, Dz * ez / z
         # small |z tf|: the two series cancel; integrate int_0^tf y e^{-zt} dt by quadrature instead
-        x, w = self._composite_gl(0.0, 1.0, intervals=max(4, int(np.ceil(abs(z * tf)))), nodes=24)
+        x, w = composite_gauss_legendre(0.0, 1.0, intervals=max(4, int(np.ceil(abs(z * tf)))), nodes=24)
         V = npleg.legvander(2 * x - 1, self.p - 1)
         fin = tf * (V * (w * np.exp(-z * tf * x))[:, None]).sum(axis=0)
         d_gt = Dz - self._d_partial(z)  # D_{>m}(z): the initial-condition terms (0 at rest)
@@ -274,15 +284,6 @@ class InversionProgram:
         return np.where((t > self.tf) | (t < 0), 0.0, val)
 
     # ------------------------------------------------------------ quadrature
-    @staticmethod
-    def _composite_gl(a, b, intervals, nodes=16):
-        xg, wg = np.polynomial.legendre.leggauss(nodes)
-        edges = np.linspace(a, b, intervals + 1)
-        h = np.diff(edges)
-        x = (edges[:-1, None] + 0.5 * h[:, None] * (xg[None, :] + 1.0)).ravel()
-        w = (0.5 * h[:, None] * wg[None, :]).ravel()
-        return x, w
-
     @cached_property
     def tail_length(self) -> float:
         """Length after tf over which the stable tails are integrated (to e^-40)."""
@@ -295,9 +296,9 @@ class InversionProgram:
         """Nodes and weights for ``int tau^2 dt`` over ``[0, tf]`` (plus the tails for "finite")."""
         zmax = max([abs(zd.z) for zd in self.zero_data] + [1.0])
         nint = int(min(4000, max(16, np.ceil(self.tf * zmax / 2.0), 2 * self.p)))
-        x, w = self._composite_gl(0.0, self.tf, nint)
+        x, w = composite_gauss_legendre(0.0, self.tf, nint)
         if self.tail_length:
-            xt, wt = self._composite_gl(self.tf, self.tf + self.tail_length, 64)
+            xt, wt = composite_gauss_legendre(self.tf, self.tf + self.tail_length, 64)
             x, w = np.concatenate([x, xt]), np.concatenate([w, wt])
         return x, w
 

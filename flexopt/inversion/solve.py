@@ -9,7 +9,8 @@ from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
-from flexopt.inversion.spec import InversionSpec, OutputPlan, make_program
+from flexopt.inversion.factory import make_program
+from flexopt.inversion.spec import InversionSpec, OutputPlan
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status
 

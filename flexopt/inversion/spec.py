@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from flexopt.errors import InvalidInputError
 from flexopt.plant import TransferFunctionPlant
 
-__all__ = ["OutputPlan", "CANCELLATION_FORMS", "INITIAL_CONDITIONS", "BASES", "InversionSpec", "make_program"]
+__all__ = ["OutputPlan", "CANCELLATION_FORMS", "INITIAL_CONDITIONS", "BASES", "InversionSpec"]
 
 #: cancellation forms: "laplace" = corrected eq. (11) (FACTS §4 Form I, infinite polynomial),
 #: "finite" = Form II (output held at yf after tf, exact tails), "printed" = eq. (11) as printed.
@@ -131,14 +131,3 @@ class InversionSpec:
     @property
     def p(self) -> int:
         return self.plan.coefficients if self.plan.coefficients is not None else self.minimum_coefficients
-
-
-def make_program(spec: InversionSpec):
-    """The program for the plan's basis: polynomial (:class:`InversionProgram`) or spline."""
-    if spec.plan.basis == "spline":
-        from flexopt.inversion.spline import SplineProgram
-
-        return SplineProgram(spec)
-    from flexopt.inversion.program import InversionProgram
-
-    return InversionProgram(spec)

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.interpolate import BSpline, PPoly
 
 from flexopt.errors import InvalidInputError
+from flexopt.inversion.program import composite_gauss_legendre
 from flexopt.inversion.spec import InversionSpec
 
 __all__ = ["SplineProgram"]
@@ -270,17 +271,15 @@ class SplineProgram:
 
     @cached_property
     def quadrature(self):
-        from flexopt.inversion.program import InversionProgram
-
         zmax = max([abs(zr.z) for zr in self.zeros] + [1.0])
         per = max(2, int(np.ceil(self.tf / self.pieces * zmax / 2.0)))
         xs, ws = [], []
         edges = self.knots * self.tf
         for a, b in zip(edges[:-1], edges[1:]):
-            x, w = InversionProgram._composite_gl(a, b, per)
+            x, w = composite_gauss_legendre(a, b, per)
             xs.append(x), ws.append(w)
         if self.tail_length:
-            x, w = InversionProgram._composite_gl(self.tf, self.tf + self.tail_length, 64)
+            x, w = composite_gauss_legendre(self.tf, self.tf + self.tail_length, 64)
             xs.append(x), ws.append(w)
         return np.concatenate(xs), np.concatenate(ws)
 
