@@ -355,7 +355,7 @@ def _property_methods_agree(case, form):
         res = stable_inversion(plant, plan, method)  # a SolverError fails the property
         err = np.max(np.abs(res.torque(t) - tau_ref)) / ref.peak_torque
         if method == "cvxpy":
-            # preconditioned (backends._precondition), Clarabel was optimal on 1100 of 1100 random plants
+            # preconditioned (backends.qr_precondition), Clarabel was optimal on 1100 of 1100 random plants
             # with zeros down to |z| = 0.5 (raw: 80 %, and "optimal" answers up to 312 x the peak off)
             assert res.status is Status.OPTIMAL, (method, res.backend_status, err)
         assert res.status.ok, (method, res.backend_status)

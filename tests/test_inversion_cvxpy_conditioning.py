@@ -1,7 +1,7 @@
 """The CVXPY backend on badly scaled inversion programs (slow zeros): preconditioned, it is exact.
 
 ``min ||R c + r||^2  s.t.  A c = b`` is posed to CVXPY/Clarabel in the variable ``y`` of
-``c = P y`` (``flexopt.inversion.backends._precondition``; the objective and constraints are the
+``c = P y`` (``flexopt.inversion.backends.qr_precondition``; the objective and constraints are the
 same, on the same ``c``). Measured before/after on random plants generated as in
 tests/test_hardening_properties.py (both cancellation forms, ``cond(A_eq) <= 1e9``, agreement
 tolerance <= 1e-4), torque error relative to the peak against a 150-digit solution of the same
@@ -39,7 +39,7 @@ import numpy as np
 import pytest
 
 from flexopt.inversion import stable_inversion
-from flexopt.inversion.backends import EqualityQP, _precondition, compress, solve_qp
+from flexopt.inversion.backends import EqualityQP, compress, qr_precondition, solve_qp
 from flexopt.status import Status
 
 from test_hardening_properties import _replace, build
@@ -220,7 +220,7 @@ def test_analytic_raw_null_space_method_is_still_available_and_loses_digits():
 def test_preconditioned_data_are_well_scaled():
     """The substituted matrices have singular values near one where the raw ones span decades."""
     qp = _qp(_program(_SLOW_64))
-    P, s, w = _precondition(qp)
+    P, s, w = qr_precondition(qp)
     raw = np.linalg.svd(np.vstack([qp.R / np.linalg.norm(qp.R, 2), qp.A]), compute_uv=False)
     pre = np.linalg.svd(np.vstack([qp.R @ P / s, (qp.A @ P) / w[:, None]]), compute_uv=False)
     assert raw[0] / raw[-1] > 1e9
@@ -231,7 +231,7 @@ def test_preconditioned_data_are_well_scaled():
 def test_rank_deficient_program_falls_back_to_column_scaling_and_solves():
     """R = 0 and one constraint: [R; A] has rank 1, any c with A c = b is optimal."""
     qp = EqualityQP(R=np.zeros((4, 3)), r=np.zeros(4), A=np.array([[1.0, 2.0, 3.0]]), b=np.array([2.0]))
-    P, _, _ = _precondition(qp)
+    P, _, _ = qr_precondition(qp)
     assert np.count_nonzero(P - np.diag(np.diag(P))) == 0  # diagonal: the column-norm fallback
     sol = solve_qp(qp, "cvxpy")
     assert sol.status.ok and abs((qp.A @ sol.c)[0] - 2.0) <= 1e-9

@@ -19,13 +19,16 @@ import numpy as np
 
 from flexopt.baselines.result import BaselineResult
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
+from flexopt.limits import rigid_time_bound
+from flexopt.modal import modal_model
+from flexopt.signals import SmoothTorque
 from flexopt.status import Status
 
-__all__ = ["flatness_trajectory", "flatness_min_time"]
+__all__ = ["flatness_trajectory", "flatness_min_time", "tip_system", "rest_state"]
 
 
-def _system(model):
-    """``(A, B, C)`` of the torque-to-tip model: a FlexibleArm or a TransferFunctionPlant."""
+def tip_system(model):
+    """``(A, B, C)`` of the torque-to-tip model: a FlexibleArm or a TransferFunctionPlant (C of shape (1, n))."""
     import control
 
     if hasattr(model, "A") and hasattr(model, "C"):
@@ -36,7 +39,8 @@ def _system(model):
     raise InvalidInputError("model", f"flatness needs a FlexibleArm or TransferFunctionPlant, got {type(model).__name__}")
 
 
-def _rest_state(A, C, yf):
+def rest_state(A, C, yf):
+    """The rest state of ``x' = A x`` (one rigid mode: a 1-D null space of A) with output ``C x = yf``."""
     from scipy.linalg import null_space
 
     ns = null_space(A)
@@ -57,12 +61,12 @@ def flatness_trajectory(model, yf: float, T: float, basis_size: int | None = Non
     import control
     import control.flatsys as fs
 
-    A, B, C = _system(model)
+    A, B, C = tip_system(model)
     sys = control.ss(A, B, C, 0)
     fsys = fs.LinearFlatSystem(sys)
     n = A.shape[0]
     N = 2 * (n + 1) if basis_size is None else basis_size
-    xf = _rest_state(A, C, yf)
+    xf = rest_state(A, C, yf)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "minimal basis specified; optimization not possible"
         try:
@@ -117,10 +121,6 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
     NoSolutionError
         No feasible ``T`` found within ``max_expansions`` doublings.
     """
-    from flexopt.limits import rigid_time_bound
-    from flexopt.modal import modal_model
-    from flexopt.signals import SmoothTorque
-
     if not (isinstance(torque, (int, float)) and np.isfinite(torque) and torque > 0):
         raise InvalidInputError("torque", f"must be a finite number > 0, got {torque!r}")
     t0 = time.perf_counter()

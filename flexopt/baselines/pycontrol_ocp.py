@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 
-from flexopt.baselines.flatness import _rest_state, _system
+from flexopt.baselines.flatness import rest_state, tip_system
 from flexopt.baselines.result import BaselineResult
+from flexopt.signals import SmoothTorque
 from flexopt.status import Status
 
 __all__ = ["collocation_design"]
@@ -25,12 +26,10 @@ def collocation_design(model, yf: float, torque: float, tf: float = 1.65, n_poin
     import control
     import control.optimal as opt
 
-    from flexopt.signals import SmoothTorque
-
-    A, B, C = _system(model)
+    A, B, C = tip_system(model)
     sys = control.ss(A, B, C, 0)
     n = A.shape[0]
-    xf = _rest_state(A, C, yf)
+    xf = rest_state(A, C, yf)
     tp = np.linspace(0.0, tf, n_points)
     cost = opt.quadratic_cost(sys, None, np.eye(1))
     cons = [opt.input_range_constraint(sys, [-torque], [torque])]

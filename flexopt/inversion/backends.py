@@ -26,8 +26,8 @@ import numpy as np
 from flexopt.errors import InvalidInputError, SingularConditionsError, SolverError
 from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
-__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "CVXPY_STATUS", "IPOPT_STATUS",
-           "INACCURATE_CONDITION", "SINGULAR_CONDITION"]
+__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "qr_precondition",
+           "CVXPY_STATUS", "IPOPT_STATUS", "INACCURATE_CONDITION", "SINGULAR_CONDITION"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
 
     The KKT point of the equality-constrained least squares is computed by the null-space
     method (QR of A^T), which avoids squaring the condition number of R, in the variable ``y``
-    of ``c = P y`` (:func:`_precondition`, as the other backends) followed by one step of
+    of ``c = P y`` (:func:`qr_precondition`, as the other backends) followed by one step of
     iterative refinement there (``options={"precondition": False}``: the null-space method on
     the raw data, once). ``info["condition_number"]`` is that of the raw data either way. On the
     1100 random plants of :func:`_cvxpy`, the largest torque error relative to the peak against a
@@ -81,7 +81,7 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
             Z = Q[:, m:]
             cond = float(cond_a * max(1.0, np.linalg.cond(qp.R @ Z)))
             if options.get("precondition", True):
-                P, s, w = _precondition(qp)
+                P, s, w = qr_precondition(qp)
                 Rp, Ap = (qp.R @ P) / s, (A @ P) / w[:, None]
                 rp, bp = qp.r / s, b / w
                 y = _null_space_solve(Rp, rp, Ap, bp)
@@ -156,7 +156,7 @@ def _not_infeasible(status: Status) -> Status:
 CLARABEL_TOL = 1e-15
 
 
-def _precondition(qp: EqualityQP) -> tuple[np.ndarray, float, np.ndarray]:
+def qr_precondition(qp: EqualityQP) -> tuple[np.ndarray, float, np.ndarray]:
     """Change of variables ``c = P y`` under which the CVXPY program is well scaled.
 
     ``P = beta T^-1`` with ``T`` the R factor of the QR decomposition of ``[R / ||R||; A / ||A||]``
@@ -189,7 +189,7 @@ def _precondition(qp: EqualityQP) -> tuple[np.ndarray, float, np.ndarray]:
 
 def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
     """CVXPY (Clarabel by default) on ``min ||R c + r||^2 s.t. A c = b``, posed in the variable
-    ``y`` of ``c = P y`` (:func:`_precondition`; ``options={"precondition": False}``: ``c`` itself).
+    ``y`` of ``c = P y`` (:func:`qr_precondition`; ``options={"precondition": False}``: ``c`` itself).
 
     The objective stays ``sum_squares(R c + r)`` (scaled by a constant) and the constraints
     ``A c = b`` (rows scaled), with ``c`` the CVXPY expression ``P y``: the same program and
@@ -245,7 +245,7 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
         kw.setdefault("polishing", True)
     t0 = time.perf_counter()
     if precondition:
-        P, s, w = _precondition(qp)
+        P, s, w = qr_precondition(qp)
         y = cp.Variable(qp.n)
         c = P @ y
         prob = cp.Problem(cp.Minimize(cp.sum_squares((qp.R @ c + qp.r) / s)),
@@ -289,7 +289,7 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
 
 def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
     """CasADi/IPOPT on ``min ||R c + r||^2 s.t. A c = b``, posed in the variable ``y`` of
-    ``c = P y`` (:func:`_precondition`, as :func:`_cvxpy`; ``options={"precondition": False}``:
+    ``c = P y`` (:func:`qr_precondition`, as :func:`_cvxpy`; ``options={"precondition": False}``:
     ``c`` itself, objective scaled by ``max(||r||, max |R|)``). ``options["ipopt"]`` updates the
     IPOPT options.
 
@@ -318,7 +318,7 @@ def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
     check_conditions(qp, "casadi")
     precondition = bool(options.get("precondition", True))
     if precondition:
-        P, s, w = _precondition(qp)
+        P, s, w = qr_precondition(qp)
         Rm, rv = (qp.R @ P) / s, qp.r / s
         Am, bv = (qp.A @ P) / w[:, None], qp.b / w
     else:
