@@ -12,8 +12,11 @@ import json
 import sys
 from pathlib import Path
 
+from flexopt.arm import FlexibleArm, preset
 from flexopt.errors import FlexoptError
 from flexopt.registry import solve_file
+from flexopt.report import format_model_report, model_report
+from flexopt.reproduce import reproduce
 
 __all__ = ["main"]
 
@@ -30,9 +33,6 @@ def _kind(code: int, status=None) -> str:
 
 
 def _cmd_model(args) -> int:
-    from flexopt.arm import FlexibleArm, preset
-    from flexopt.report import format_model_report, model_report
-
     rep = model_report(FlexibleArm(preset(args.preset)))
     print(json.dumps(rep, indent=2) if args.json else format_model_report(rep))
     return 0
@@ -48,8 +48,6 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from flexopt.reproduce import reproduce
-
     return reproduce(Path(args.out), Path(args.problems), fast=args.fast)
 
 

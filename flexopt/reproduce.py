@@ -23,6 +23,18 @@ import sys
 import traceback
 from pathlib import Path
 
+from flexopt.arm import FlexibleArm
+
+from flexopt.errors import FlexoptError
+
+from flexopt.io import SolveOutput, write_results
+
+from flexopt.plotting import plot_model
+
+from flexopt.registry import solve_file
+
+from flexopt.report import model_report
+
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS"]
 
 #: the comparison studies, in run order
@@ -85,13 +97,6 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
     error that is not a flexopt error, e.g. a missing dependency)."""
     from tqdm import tqdm
 
-    from flexopt.arm import FlexibleArm
-    from flexopt.errors import FlexoptError
-    from flexopt.io import SolveOutput, write_results
-    from flexopt.plotting import plot_model
-    from flexopt.registry import solve_file
-    from flexopt.report import model_report
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tables = out / "tables"
@@ -153,6 +158,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
     outputs = [_rel(tables / f, out) for f in STUDY_OUTPUTS[name]]
     entry = {"study": name, "status": "ok", "outputs": outputs}
     if name == "analytic_vs_optimized":
+        # deferred: a study that cannot be imported fails alone, reported (module docstring)
         from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized, write_analytic_vs_optimized
 
         paths = write_analytic_vs_optimized(*analytic_vs_optimized(fast=fast), tables)
@@ -164,6 +170,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               "none).",
                       "figures": [_rel(paths[2], out)], "tables": [_rel(paths[1], out)]})
     elif name == "min_time":
+        # deferred: a study that cannot be imported fails alone, reported (module docstring)
         from flexopt.studies.min_time import min_time_table, write_table
 
         paths = write_table(min_time_table(fast=fast), tables)
@@ -175,6 +182,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               "after tf); residual vibration nominal and EI/rhoA +-5%.",
                       "figures": [], "tables": [_rel(paths[1], out)]})
     elif name == "tracking_vs_path":
+        # deferred: a study that cannot be imported fails alone, reported (module docstring)
         from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
 
         cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
@@ -192,6 +200,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         entry.update({"section": "Comparison tables", "title": "Reference tracking vs path following vs MPC",
                       "text": " ".join(texts), "figures": [], "tables": tabs})
     elif name == "montecarlo":
+        # deferred: a study that cannot be imported fails alone, reported (module docstring)
         from flexopt.studies.montecarlo import run_study
 
         written = run_study(n_samples=8 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,

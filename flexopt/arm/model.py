@@ -22,6 +22,7 @@ from functools import cached_property
 import numpy as np
 
 from flexopt.arm.params import IST_ARM, ArmParameters
+from flexopt.errors import InvalidInputError
 
 __all__ = ["FlexibleArm", "STATE_NAMES", "OUTPUT_NAMES", "even_poly_to_s"]
 
@@ -155,8 +156,6 @@ class FlexibleArm:
         try:
             return self.C[OUTPUT_NAMES.index(output)].copy()
         except ValueError:
-            from flexopt.errors import InvalidInputError
-
             raise InvalidInputError("output", f"unknown output {output!r}; allowed: {', '.join(OUTPUT_NAMES)}") from None
 
     @cached_property
@@ -321,8 +320,6 @@ class FlexibleArm:
         elif kind == "linear":
             xdot = ca.mtimes(ca.DM(self.A), x) + ca.DM(self.B) * u
         else:
-            from flexopt.errors import InvalidInputError
-
             raise InvalidInputError("kind", f"must be 'linear' or 'nonlinear', got {kind!r}")
         return ca.Function("rhs", [x, u], [xdot], ["x", "tau"], ["xdot"])
 

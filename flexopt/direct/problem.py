@@ -35,6 +35,7 @@ from flexopt.io.results import SolveOutput
 from flexopt.limits import read_limits, read_objective
 from flexopt.modal import ModalModel, simulate_pc
 from flexopt.plant import TransferFunctionPlant
+from flexopt.plotting import figure, save
 from flexopt.robustness import MISMATCH_CASES, mismatch_residuals, residual
 from flexopt.validity import add_warning, deflection_fields
 
@@ -150,8 +151,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
         columns[n] = ys[n]
 
     def figures(directory: Path):
-        from flexopt.plotting import figure, save
-
         fig, ax = figure(2, 1, sharex=True)
         ax[0].step(res.edges, np.append(res.values, 0.0), where="post")
         ax[0].set_ylabel("torque [N m]")

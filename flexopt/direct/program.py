@@ -3,7 +3,7 @@
 For a move time ``tf`` and ``N = samples`` intervals of length ``h = tf/N``, the torque is
 ``u_j`` on ``[j h, (j+1) h)`` and 0 after ``tf``. Decision variables are ``w = u / tau_s``
 (``tau_s`` the torque limit, or the rigid bang-bang level when there is none), so every row is
-O(1). Rows (all linear in ``w``, built by :func:`flexopt.direct.modal.response_matrix` style
+O(1). Rows (all linear in ``w``, built by :func:`flexopt.modal.response_matrix` style
 closed forms):
 
 * nominal model at ``tf``: tip at ``yf``, rigid velocity 0, every elastic mode at rest (the real

@@ -30,7 +30,7 @@ from scipy.linalg import expm
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
-from flexopt.inversion.backends import EqualityQP, check_conditions
+from flexopt.inversion.backends import CVXPY_STATUS, IPOPT_STATUS, EqualityQP, check_conditions, compress, solve_qp
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
@@ -200,8 +200,6 @@ class _LimitedProgram:
 
 def _compressed_energy(prog):
     """``(R~, r~)`` with ``||R~ c + r~|| = ||R c + r||`` and only p + 1 rows (QR of ``[R r]``)."""
-    from flexopt.inversion.backends import compress
-
     R, r = prog.energy_operator
     small = compress(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq))
     return small.R, small.r
@@ -209,8 +207,6 @@ def _compressed_energy(prog):
 
 def _energy_scale(prog) -> float:
     """sqrt of the energy of the unconstrained minimum-energy plan (objective scaling)."""
-    from flexopt.inversion.backends import solve_qp
-
     R, r = prog.energy_operator
     c = solve_qp(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq), "analytic").c
     return max(float(np.linalg.norm(R @ c + r)), 1e-300)
@@ -243,8 +239,6 @@ def _solve_program(prog, rows, objective, method, options):
         scaled = np.zeros(len(kinds), dtype=bool)
     if method == "cvxpy":
         import cvxpy as cp
-
-        from flexopt.inversion.backends import CVXPY_STATUS
 
         c = cp.Variable(p)
         cons = [prog.A_eq @ c == prog.b_eq]
@@ -283,8 +277,6 @@ def _solve_program(prog, rows, objective, method, options):
         return value, sval, status, f"cvxpy[{solver}]:{problem.status}", time.perf_counter() - t0
     if method == "casadi":
         import casadi as ca
-
-        from flexopt.inversion.backends import IPOPT_STATUS
 
         opti = ca.Opti()
         c = opti.variable(p)

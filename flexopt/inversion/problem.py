@@ -25,9 +25,11 @@ import numpy as np
 from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.inversion.backends import BACKENDS
+from flexopt.inversion.plots import plot_inversion, plot_torque_only
 from flexopt.inversion.solve import stable_inversion
 from flexopt.inversion.spec import BASES, CANCELLATION_FORMS, INITIAL_CONDITIONS, OutputPlan
 from flexopt.inversion.limited import LIMITED_METHODS, design_with_limits
+from flexopt.inversion.tracking import reference_tracking
 from flexopt.io.plant import read_plant_table
 from flexopt.io.problem import MISSING, read_header
 from flexopt.limits import read_limits, read_objective
@@ -35,6 +37,7 @@ from flexopt.modal import ModalModel
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.inversion.result import MONOMIAL_TOLERANCE
 from flexopt.plant import TransferFunctionPlant
+from flexopt.robustness import mismatch_residuals
 from flexopt.simulate import MODELS
 from flexopt.validity import add_warning, deflection_fields
 
@@ -187,8 +190,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
             summary["bracket"] = list(design.bracket)
     diverges = plan.cancellation == "printed"
     if not diverges:
-        from flexopt.robustness import mismatch_residuals
-
         t_stop = result.sample_times(1000.0)[-1]
         res = mismatch_residuals(result, t_stop, plan.yf, base=arm_params, detail=True)
         summary["residual_vibration"] = {k: r.vibration for k, r in res.items()}
@@ -204,8 +205,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
         summary["plant_tracking_error_max"] = float(np.max(np.abs(y_lin - columns["y_d"])))
     tracking = {}
     if closed is not None and not diverges:
-        from flexopt.inversion.tracking import reference_tracking
-
         arm = FlexibleArm(arm_params)
         for m in closed["models"]:
             try:
@@ -247,8 +246,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
         add_warning(summary, *warns)
 
     def figures(d: Path):
-        from flexopt.inversion.plots import plot_inversion, plot_torque_only
-
         if tracking:
             plot_inversion(d, result, tracking)
         else:

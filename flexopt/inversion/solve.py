@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
 from flexopt.inversion.program import InversionProgram
@@ -65,8 +66,6 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
         with ``status = inaccurate``. :class:`~flexopt.errors.SingularConditionsError` (a
         ``SolverError``) when the conditions are numerically singular, whichever the method.
     """
-    from flexopt.arm.model import FlexibleArm
-
     if isinstance(plant, FlexibleArm):
         plant = TransferFunctionPlant.from_arm(plant)
     if not isinstance(plan, OutputPlan):

@@ -11,6 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from flexopt.arm.params import preset
 from flexopt.errors import InvalidInputError
 
 __all__ = ["load_problem", "TableReader", "MISSING"]
@@ -217,8 +218,6 @@ def read_arm(table: "TableReader | None"):
     ``tip_mass`` (SI units), and multiplicative factors ``ei_factor``, ``rho_a_factor``,
     ``hub_inertia_factor`` for mismatch studies.
     """
-    from flexopt.arm.params import preset
-
     if table is None:
         return preset("ist")
     base = preset(table.string("preset", "ist"))

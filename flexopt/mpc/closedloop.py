@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from flexopt.arm.model import FlexibleArm
+from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC, StepResult
@@ -199,8 +199,6 @@ class MPCRun:
 
     def columns(self) -> dict:
         """CSV columns ``t, y, y_d, error, gamma, gamma_dot, gamma_ddot, tau, eta1`` and the states."""
-        from flexopt.arm.model import STATE_NAMES
-
         cols = {"t": self.t, "y": self.y, "y_d": self.y_d, "error": self.error, "gamma": self.gamma,
                 "gamma_dot": self.gamma_dot, "gamma_ddot": self.accel, "tau": self.tau, "eta1": self.eta1}
         cols.update({f"x_{n}": self.x[i] for i, n in enumerate(STATE_NAMES)})

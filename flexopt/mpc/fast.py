@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexopt.errors import SolverError
+from flexopt.errors import InvalidInputError, SolverError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.kernels import qp_data_kernel, warm_start_sense
 from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, OSQP_STATUS, Status
@@ -317,8 +317,6 @@ class FastMPC:
         self.sqp_iterations = int(sqp_iterations)
         name = spec.qp_solver if qp_solver is None else qp_solver
         if name not in QP_SOLVERS:
-            from flexopt.errors import InvalidInputError
-
             raise InvalidInputError("qp_solver", f"must be one of {', '.join(QP_SOLVERS)}, got {name!r}")
         N, nf, M = m.N, m.nf, m.M
         w = spec.weights

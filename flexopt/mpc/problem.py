@@ -44,6 +44,7 @@ from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.mpc.closedloop import crossing_time, run_mpc, time_over
 from flexopt.mpc.design import design_mpc
 from flexopt.mpc.fast import FastMPC
+from flexopt.mpc.plots import write_figures
 from flexopt.mpc.reference import ReferenceMPC
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
 from flexopt.pathfollow.problem import read_path_problem
@@ -265,8 +266,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
     add_warning(summary, *(f"{kind} run on the {m} model diverged (left out): {exc}" for kind, m, exc in diverged))
 
     def figures(d: Path) -> None:
-        from flexopt.mpc.plots import write_figures
-
         write_figures(d, primary, base)
 
     if base is None:

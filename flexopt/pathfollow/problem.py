@@ -50,6 +50,7 @@ from flexopt.io.problem import TableReader, read_arm
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
+from flexopt.pathfollow.plots import write_figures
 from flexopt.pathfollow.regulator import PATH_OUTPUTS, SingularRegulatorError, conditioning_report
 from flexopt.pathfollow.simulation import GAIN_SOURCES, PathSpec, design_path_controller, simulate_path_following
 from flexopt.pathfollow.timing import SmoothTiming, SpeedAssigned
@@ -269,8 +270,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
                            for d in skipped if d.get("status") == Status.DIVERGED))
 
     def figures(d: Path) -> None:
-        from flexopt.pathfollow.plots import write_figures
-
         write_figures(d, primary, runs, report, ctrl.schedule)
 
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures)

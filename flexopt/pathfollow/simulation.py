@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexopt.arm.model import FlexibleArm
+from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
 from flexopt.pathfollow.exosystem import Exosystem
@@ -488,8 +488,6 @@ class PathFollowingResult:
 
     def columns(self) -> dict[str, np.ndarray]:
         """CSV columns: ``t, y, y_d, error, gamma, gamma_dot, tau, eta1, tip, theta`` and the states."""
-        from flexopt.arm.model import STATE_NAMES
-
         cols = {"t": self.t, "y": self.y, "y_d": self.y_d, "error": self.error, "gamma": self.gamma,
                 "gamma_dot": self.gamma_dot, "tau": self.tau, "eta1": self.eta1, "tip": self.tip,
                 "theta": self.theta}

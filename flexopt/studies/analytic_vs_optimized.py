@@ -23,7 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from flexopt.errors import SolverError
+from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.inversion.backends import EqualityQP, compress
+from flexopt.inversion.limited import design_with_limits, minimum_time
 from flexopt.limits import Limits
+from flexopt.plotting import figure, save
 from flexopt.studies.min_time import PRINTED, TASK, torque_limit
 from flexopt.studies.tables import markdown_table, write_rows
 
@@ -48,8 +53,6 @@ def exact_kkt_solution(program, dps: int = EXACT_DPS) -> np.ndarray:
     """
     import mpmath
 
-    from flexopt.inversion.backends import EqualityQP, compress
-
     R, r = program.energy_operator
     qp = compress(EqualityQP(R=R, r=r, A=program.A_eq, b=program.b_eq))
     n, m = qp.n, qp.A.shape[0]
@@ -69,10 +72,6 @@ def exact_kkt_solution(program, dps: int = EXACT_DPS) -> np.ndarray:
 
 def analytic_vs_optimized(fast: bool = False) -> tuple[list[dict], dict]:
     """Rows of the table (keys :data:`COLUMNS`) and the plans (name -> InversionResult) for the figure."""
-    from flexopt.errors import SolverError
-    from flexopt.inversion import OutputPlan, stable_inversion
-    from flexopt.inversion.limited import design_with_limits, minimum_time
-
     yf = TASK["yf"]
     rows, plans = [], {}
     nan = float("nan")
@@ -130,8 +129,6 @@ def _g(v: float, spec: str) -> str:
 def write_analytic_vs_optimized(rows, plans, directory) -> list[Path]:
     """Write ``analytic_vs_optimized.csv`` (columns :data:`COLUMNS`, NaN as an empty cell), ``.md``
     (NaN as "–", torques in mN m) and ``.png``; return the three paths."""
-    from flexopt.plotting import figure, save
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     write_rows(rows, directory / "analytic_vs_optimized.csv", COLUMNS, nan="")

@@ -23,8 +23,15 @@ import time
 from pathlib import Path
 
 from flexopt.arm import FlexibleArm
+from flexopt.baselines import collocation_design, flatness_min_time, shaped_bang_bang
+from flexopt.direct import DirectSpec, RobustSet, direct_design
+from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.inversion.limited import minimum_time
 from flexopt.limits import Limits, rigid_time_bound
 from flexopt.plant import TransferFunctionPlant
+from flexopt.robustness import MOTION_TOL_M, as_torque, mismatch_residuals, motion_time, torque_end
+from flexopt.signals import SmoothTorque
+from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["min_time_table", "write_table", "exact_case", "torque_limit", "TASK", "CASES", "COLUMNS"]
 
@@ -40,8 +47,6 @@ COLUMNS = ("design", "designed_on", "tf_s", "peak_torque", *(f"residual_{k}" for
 
 def exact_case():
     """The paper's exact case on eq. (17): stable inversion, tf = 2.7 s, p = 12 (an InversionResult)."""
-    from flexopt.inversion import OutputPlan, stable_inversion
-
     return stable_inversion(PRINTED, OutputPlan(tf=2.7, yf=TASK["yf"]))
 
 
@@ -53,8 +58,6 @@ def torque_limit() -> float:
 def _design_torque(result):
     """A stable-inversion result as a torque signal with its whole tail (to e^-40, the program's
     ``tail_length``) for the finite form, cut at ``tf`` otherwise."""
-    from flexopt.signals import SmoothTorque
-
     stop = result.tf + (result.program.tail_length if result.has_tails else 0.0)
     return SmoothTorque(result.torque_function(), stop, (float(result.tf),))
 
@@ -65,12 +68,6 @@ def min_time_table(fast: bool = False, progress=None) -> list[dict]:
     ``fast`` uses fewer spline coefficients and skips python-control's collocation (slow).
     ``progress`` (optional) is called with each row name before it is computed.
     """
-    from flexopt.baselines import collocation_design, flatness_min_time, shaped_bang_bang
-    from flexopt.direct import DirectSpec, RobustSet, direct_design
-    from flexopt.inversion import OutputPlan
-    from flexopt.inversion.limited import minimum_time
-    from flexopt.robustness import MOTION_TOL_M, as_torque, mismatch_residuals, motion_time, torque_end
-
     yf = TASK["yf"]
     arm = FlexibleArm()
     models = {"eq.(17)": PRINTED, "arm": arm}
@@ -149,8 +146,6 @@ def _motion(v: float) -> str:
 def write_table(rows: list[dict], directory: Path, name: str = "min_time_table") -> tuple[Path, Path]:
     """Write ``name.csv`` (columns :data:`COLUMNS`; NaN as an empty cell, a tip that never settles
     as ``inf``) and ``name.md`` (residuals in µm, NaN as "–", ``inf`` as "never (leaves 1 µm)")."""
-    from flexopt.studies.tables import markdown_table, write_rows
-
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     csv_path = write_rows(rows, directory / f"{name}.csv", COLUMNS, nan="")

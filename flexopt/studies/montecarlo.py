@@ -55,6 +55,14 @@ import numpy as np
 
 from flexopt.arm import IST_ARM, FlexibleArm
 from flexopt.errors import InvalidInputError
+from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.inversion.tracking import reference_tracking
+from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc
+from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
+                                simulate_path_following)
+from flexopt.plant import TransferFunctionPlant
+from flexopt.plotting import figure, save
+from flexopt.simulate import MODELS
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = [
@@ -196,8 +204,6 @@ class StudyConfig:
     controllers: tuple = CONTROLLERS
 
     def __post_init__(self):
-        from flexopt.simulate import MODELS
-
         for name in ("tracking_duration", "path_duration", "mpc_duration", "window"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -257,21 +263,13 @@ def design_controllers(config: StudyConfig = FULL) -> Designs:
     nominal = FlexibleArm()
     out = {}
     if "tracking" in config.controllers:
-        from flexopt.inversion import OutputPlan, stable_inversion
-        from flexopt.plant import TransferFunctionPlant
-
         out["plan"] = stable_inversion(TransferFunctionPlant.from_arm(nominal), OutputPlan(tf=2.7, yf=config.yf))
     if "path" in config.controllers:
-        from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
-
         spec = PathSpec(exosystem=decaying_step_path(config.yf, 20.0), timing=SmoothTiming(speed=0.2, k=10.0),
                         lqr="eq30", duration=config.path_duration, output="tip")
         out["path_spec"] = spec
         out["path_controller"] = design_path_controller(spec, nominal)
     if "mpc" in config.controllers:
-        from flexopt.mpc import MPCSpec, ReferenceMPC, design_mpc
-        from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
-
         s = MPC_SHOWCASE
         ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]),
                       timing=SmoothTiming(speed=s["speed"], k=s["k"]), lqr="eq30", duration=config.mpc_duration,
@@ -318,8 +316,6 @@ def _metrics(t, y, ref, tau, y_final, window) -> dict:
 
 
 def _run_tracking(d: Designs, arm: FlexibleArm) -> dict:
-    from flexopt.inversion.tracking import reference_tracking
-
     c = d.config
     rt = reference_tracking(d.plan, arm, model=c.model, duration=c.tracking_duration, planning_arm=FlexibleArm())
     return {**_metrics(rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, c.yf, c.window), "status": str(rt.sim.status),
@@ -327,16 +323,12 @@ def _run_tracking(d: Designs, arm: FlexibleArm) -> dict:
 
 
 def _run_path(d: Designs, arm: FlexibleArm) -> dict:
-    from flexopt.pathfollow import simulate_path_following
-
     c = d.config
     pf = simulate_path_following(d.path_spec, arm, c.model, controller=d.path_controller)
     return {**_metrics(pf.t, pf.tip, pf.y_d, pf.tau, c.yf, c.window), "status": str(pf.status), "fallbacks": 0}
 
 
 def _run_mpc(d: Designs, arm: FlexibleArm) -> dict:
-    from flexopt.mpc import FastMPC, run_mpc
-
     c = d.config
     # a fresh solver per task: no warm-start state crosses tasks, so results do not depend on scheduling
     run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design),
@@ -631,8 +623,6 @@ def plot_montecarlo(result: MonteCarloResult, path) -> Path:
 
     Values below 1e-12 m (1e-6 µm) or 1e-6 N m are drawn at that floor (log axis). Returns the PNG path.
     """
-    from flexopt.plotting import figure, save
-
     units = {"residual_vibration": (1e6, "residual vibration, last window [µm]"),
              "final_error": (1e6, "final error [µm]"), "peak_torque": (1e3, "peak torque [mN m]")}
     ctrls = result.config.controllers

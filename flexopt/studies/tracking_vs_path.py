@@ -22,6 +22,12 @@ from __future__ import annotations
 import numpy as np
 
 from flexopt.arm import IST_ARM, FlexibleArm
+from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.inversion.tracking import reference_tracking
+from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
+                                simulate_path_following)
+from flexopt.plant import TransferFunctionPlant
+from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["compare_tracking_and_path", "MISMATCH_10", "write_comparison"]
 
@@ -35,12 +41,6 @@ PERTURBED_X0 = np.array([0.0, 0.0, 0.0, 0.0, 1e-3, 0.0])
 def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, model: str = "nonlinear",
                               yf: float = -0.35, speed: float = 0.2, progress=None) -> list[dict]:
     """One row per (case, method) with final error, residual vibration and peak torque."""
-    from flexopt.inversion import OutputPlan, stable_inversion
-    from flexopt.inversion.tracking import reference_tracking
-    from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
-    from flexopt.pathfollow import simulate_path_following
-    from flexopt.plant import TransferFunctionPlant
-
     cases = dict(MISMATCH_10, **{"tip deflected 1 mm at t=0": "perturbed"}) if cases is None else cases
     nominal = FlexibleArm()
     plan = stable_inversion(TransferFunctionPlant.from_arm(nominal), OutputPlan(tf=2.7, yf=yf))
@@ -68,8 +68,6 @@ def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, 
 def write_comparison(rows: list[dict], directory, name: str = "tracking_vs_path"):
     """CSV and a markdown table (errors in µm)."""
     from pathlib import Path
-
-    from flexopt.studies.tables import markdown_table, write_rows
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
