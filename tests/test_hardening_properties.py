@@ -233,7 +233,7 @@ def residual_scale(res):
     plan's derivatives at the ends."""
     prog, c = res.program, res.basis_coefficients
     worst = 0.0
-    for zd, row, ryf in prog._cancel:
+    for zd, row, ryf in prog.cancellation_rows:
         if prog.form == "finite":
             size = np.sum(np.abs(row * c)) + abs(ryf * prog.yf)
         else:

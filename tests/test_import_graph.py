@@ -4,7 +4,7 @@ Every ``import``/``from ... import`` of a flexopt module counts, at any depth (a
 function defers the cost, not the dependency). ``from flexopt.x import name`` is an edge to
 ``flexopt.x.name`` when that is a module, else to ``flexopt.x``. The registry's name-based
 dispatch (``importlib.import_module`` on a string) is not an import statement and is not counted.
-Also here: no module imports a private name of another, no lazy ``__getattr__`` import
+Also here: no module imports (or reads as an attribute) a private name of another, no lazy ``__getattr__`` import
 workaround, and an import of flexopt's own modules inside a function says why (``# deferred: ...``).
 """
 
@@ -137,6 +137,26 @@ def test_no_module_imports_a_private_name_of_another():
             if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("flexopt")):
                 found += [f"{name}:{node.lineno} {a.name}" for a in node.names if a.name.startswith("_")]
     assert not found, f"private names imported from other modules: {found}"
+
+
+def test_no_module_reads_a_private_attribute_defined_elsewhere():
+    """``obj._name`` only where ``_name`` is defined (def, class, assignment) in the same module."""
+    found = []
+    for name, tree in _trees().items():
+        own = set()
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                own.add(node.name)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+                own.add(node.attr)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                own.add(node.id)
+            elif isinstance(node, ast.Call) and any(isinstance(a, ast.Constant) for a in node.args[1:2]):
+                own.add(node.args[1].value)  # object.__setattr__(self, "_x", ...), setattr/getattr
+        found += [f"{name}:{node.lineno} .{node.attr}" for node in ast.walk(tree)
+                  if isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                  and not node.attr.startswith("__") and node.attr not in own]
+    assert not found, f"private attributes read from other modules: {found}"
 
 
 def test_no_lazy_import_in_a_module_getattr():

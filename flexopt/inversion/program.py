@@ -182,12 +182,13 @@ class InversionProgram:
             rows.append(self.D1[i])
             rhs.append(0.0)
             labels.append(f"y^({i})(tf) = 0")
-        self._cancel = []
+        #: one (zero, row, coefficient of yf) per cancelled zero (one of each conjugate pair): row @ c + coef * yf = 0
+        self.cancellation_rows = []
         for zd in self.cancelled:
             if zd.z.imag < 0:
                 continue  # the conjugate's condition is the same
             r, ryf = self._cancel_rows(zd)
-            self._cancel.append((zd, r, ryf))
+            self.cancellation_rows.append((zd, r, ryf))
             parts = [("", np.real)] if zd.z.imag == 0 else [("Re ", np.real), ("Im ", np.imag)]
             for tag, part in parts:
                 rows.append(part(r))
@@ -349,7 +350,7 @@ class InversionProgram:
             num = [mp.mpf(float(v)) for v in pl.num[::-1]]  # ascending powers
             dnum = [i * v for i, v in enumerate(num)][1:]
             den_low = [mp.mpf(float(v)) for v in pl.den[::-1]]
-            for zd, _, _ in self._cancel:
+            for zd, _, _ in self.cancellation_rows:
                 z = mp.mpc(zd.z)
                 for _ in range(8):  # Newton on the written num
                     z -= mp.polyval(num, z, asc=True) / mp.polyval(dnum, z, asc=True)
@@ -399,7 +400,7 @@ class InversionProgram:
         """
         c = np.asarray(c, float)
         out = []
-        for zd, r, ryf in self._cancel:
+        for zd, r, ryf in self.cancellation_rows:
             if self.form == "finite":
                 val = (r @ c + ryf * self.yf) / zd.dN
             else:

@@ -110,10 +110,10 @@ class InversionResult:
         the last key is still large when ``Re z tf`` is: the torque as written contains them.
         """
         prog = self.program
-        if self.spec.plan.cancellation != "printed" or not getattr(prog, "_cancel", None):
+        if self.spec.plan.cancellation != "printed" or not getattr(prog, "cancellation_rows", None):
             return None
         amps = prog.cancellation_amplitudes(self.basis_coefficients)
-        zs = np.array([zd.z for zd, _, _ in prog._cancel])
+        zs = np.array([zd.z for zd, _, _ in prog.cancellation_rows])
         top = float(np.max(amps))
         if top == 0.0 or self.cancellation_residual == 0.0:
             return {"mode_amplitude": 0.0, "growth_rate_per_s": None, "log10_ratio_at_tf": None}

@@ -173,7 +173,8 @@ class SplineProgram:
             rows.append(self.left[-1, i])
             rhs.append(0.0)
             labels.append(f"y^({i})(tf) = 0")
-        self._cancel = []
+        #: one (zero, row, coefficient of yf) per cancelled zero (one of each conjugate pair): row @ c + coef * yf = 0
+        self.cancellation_rows = []
         for zr in self.cancelled:
             if zr.z.imag < 0:
                 continue
@@ -183,7 +184,7 @@ class SplineProgram:
                 e = cmath.exp(-zr.z * kappa)
                 row += a * e
                 ryf += ay * e
-            self._cancel.append((zr, row, ryf))
+            self.cancellation_rows.append((zr, row, ryf))
             parts = [("", np.real)] if zr.z.imag == 0 else [("Re ", np.real), ("Im ", np.imag)]
             for tag, part in parts:
                 rows.append(part(row))
@@ -313,4 +314,4 @@ class SplineProgram:
 
     def cancellation_amplitudes(self, c) -> np.ndarray:
         c = np.asarray(c, float)
-        return np.array([abs(row @ c + ryf * self.yf) for _, row, ryf in self._cancel])
+        return np.array([abs(row @ c + ryf * self.yf) for _, row, ryf in self.cancellation_rows])

@@ -242,7 +242,7 @@ class PredictionModel:
         # numerator and denominator and their first three derivatives, zero-padded to nc terms (kernels)
         self._num = np.zeros((4, nc, n + 1, q))
         self._den = np.zeros((4, nc))
-        for k, (cn, cd) in enumerate(zip(rs._dnum, rs._dden)):
+        for k, (cn, cd) in enumerate(zip(rs.num_derivatives, rs.den_derivatives)):
             self._num[k, :cn.shape[0]] = cn
             self._den[k, :cd.size] = cd
         # constant right factors of the Jacobian of the forcing: [Bexp, Gv_j, Gg_j, Gv_{j+1}, Gg_{j+1}]

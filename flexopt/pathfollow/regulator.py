@@ -600,11 +600,13 @@ class RationalSchedule:
         return self.num.shape[0] - 1, self.den.shape[0] - 1
 
     @cached_property
-    def _dnum(self) -> list:
+    def num_derivatives(self) -> list:
+        """Chebyshev coefficients of the numerator and its first 3 derivatives in ``v`` (4 arrays like ``num``)."""
         return _cheb_derivatives(self.num, self.interval, 3)
 
     @cached_property
-    def _dden(self) -> list:
+    def den_derivatives(self) -> list:
+        """Chebyshev coefficients of the denominator and its first 3 derivatives in ``v`` (4 arrays like ``den``)."""
         return _cheb_derivatives(self.den, self.interval, 3)
 
     def derivatives(self, v, order: int = 3) -> np.ndarray:
@@ -615,8 +617,8 @@ class RationalSchedule:
         T = cheb_vander(v, self.interval, max(self.num.shape[0], self.den.shape[0]))
         shape = self.num.shape[1:]
         Pk = [(T[:, :c.shape[0]] @ c.reshape(c.shape[0], -1)).reshape((v.size,) + shape)
-              for c in self._dnum[:order + 1]]
-        dk = [T[:, :c.size] @ c for c in self._dden[:order + 1]]
+              for c in self.num_derivatives[:order + 1]]
+        dk = [T[:, :c.size] @ c for c in self.den_derivatives[:order + 1]]
         r = 1.0 / dk[0][:, None, None]
         g = [None] + [(dk[k] * r[:, 0, 0])[:, None, None] for k in range(1, order + 1)]  # d^(k) / d
         X = [Pk[0] * r]
