@@ -24,15 +24,10 @@ import traceback
 from pathlib import Path
 
 from flexopt.arm import FlexibleArm
-
 from flexopt.errors import FlexoptError
-
 from flexopt.io import SolveOutput, write_results
-
 from flexopt.plotting import plot_model
-
 from flexopt.registry import solve_file
-
 from flexopt.report import model_report
 
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS"]

@@ -47,7 +47,15 @@ def _imports(name: str, path: Path, known: set[str]) -> set[str]:
 def _graph() -> dict[str, set[str]]:
     mods = _modules()
     known = set(mods)
-    return {name: _imports(name, path, known) - {name} for name, path in mods.items()}
+    graph = {name: _imports(name, path, known) - {name} for name, path in mods.items()}
+    # the registry imports the problem runners by name ("module:function" strings): edges too
+    registry = ast.parse(mods["flexopt.registry"].read_text())
+    for node in ast.walk(registry):
+        if isinstance(node, ast.AnnAssign) and getattr(node.target, "id", "") == "PROBLEM_KINDS":
+            for v in node.value.values:
+                graph["flexopt.registry"].add(v.value.split(":")[0])
+    assert graph["flexopt.registry"] & {"flexopt.inversion.problem", "flexopt.pathfollow.problem"}
+    return graph
 
 
 def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -139,6 +147,21 @@ def test_no_module_imports_a_private_name_of_another():
     assert not found, f"private names imported from other modules: {found}"
 
 
+def _call_name(node) -> str | None:
+    if not isinstance(node, ast.Call):
+        return None
+    f = node.func
+    return f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+
+
+def _setter_name(node) -> str | None:
+    """The attribute name a ``setattr``/``__setattr__`` call defines, else None (getattr is a read)."""
+    if _call_name(node) in ("setattr", "__setattr__") and len(node.args) > 1 \
+            and isinstance(node.args[1], ast.Constant) and isinstance(node.args[1].value, str):
+        return node.args[1].value
+    return None
+
+
 def test_no_module_reads_a_private_attribute_defined_elsewhere():
     """``obj._name`` only where ``_name`` is defined (def, class, assignment) in the same module."""
     found = []
@@ -151,11 +174,17 @@ def test_no_module_reads_a_private_attribute_defined_elsewhere():
                 own.add(node.attr)
             elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
                 own.add(node.id)
-            elif isinstance(node, ast.Call) and any(isinstance(a, ast.Constant) for a in node.args[1:2]):
-                own.add(node.args[1].value)  # object.__setattr__(self, "_x", ...), setattr/getattr
+            elif _setter_name(node) is not None:
+                own.add(_setter_name(node))  # object.__setattr__(self, "_x", ...), setattr(obj, "_x", ...)
         found += [f"{name}:{node.lineno} .{node.attr}" for node in ast.walk(tree)
                   if isinstance(node, ast.Attribute) and node.attr.startswith("_")
                   and not node.attr.startswith("__") and node.attr not in own]
+        # getattr/hasattr(obj, "_x") reads a private attribute just as obj._x does
+        found += [f"{name}:{node.lineno} getattr {node.args[1].value!r}" for node in ast.walk(tree)
+                  if _call_name(node) in ("getattr", "hasattr") and len(node.args) > 1
+                  and isinstance(node.args[1], ast.Constant) and isinstance(node.args[1].value, str)
+                  and node.args[1].value.startswith("_") and not node.args[1].value.startswith("__")
+                  and node.args[1].value not in own]
     assert not found, f"private attributes read from other modules: {found}"
 
 

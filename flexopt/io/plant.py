@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.io.problem import TableReader
 from flexopt.plant import TransferFunctionPlant
 
-__all__ = ["read_plant_table", "read_plant"]
+__all__ = ["read_plant_table"]
 
 
 def read_plant_table(table: TableReader | None) -> TransferFunctionPlant | None:
@@ -27,9 +26,3 @@ def read_plant_table(table: TableReader | None) -> TransferFunctionPlant | None:
     den = table.numbers("den")
     table.finish()
     return TransferFunctionPlant(num, den, name="plant")
-
-
-def read_plant(table: TableReader | None, arm_params) -> TransferFunctionPlant:
-    """The plant from a ``[plant]`` table: ``preset`` (the arm's own TF) or ``num`` and ``den``."""
-    plant = read_plant_table(table)
-    return plant if plant is not None else TransferFunctionPlant.from_arm(FlexibleArm(arm_params))
