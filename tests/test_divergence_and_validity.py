@@ -225,3 +225,16 @@ def test_inversion_closed_loop_that_leaves_the_model_domain_is_diverged(tmp_path
     assert s["design_status"] == "optimal"
     assert 0.0 < s["diverged_at_s"] < 0.4 and len(s["diverged_state"]) == 6
     assert s["peak_torque"] > 0 and "plan" in s  # the design itself is kept
+
+
+def test_a_diverged_state_with_non_finite_components_is_written_as_null(tmp_path):
+    """The result files never hold NaN: a diverged state's non-finite entries become null."""
+    from flexopt.errors import SimulationDivergedError
+    from flexopt.io.results import diverged_output, write_results
+
+    exc = SimulationDivergedError("test", backend="b", t=0.5, state=[1.0, float("nan"), float("inf")])
+    out = diverged_output(exc, {"problem": "test"})
+    assert out.exit_code == 4
+    write_results(tmp_path / "o", out)
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["diverged_state"] == [1.0, None, None]

@@ -51,7 +51,10 @@ def diverged_output(exc, summary: dict) -> SolveOutput:
     ``message``, ``backend``, ``backend_status``, ``diverged_at_s`` and ``diverged_state``.
     """
     summary = {**summary, "status": exc.status, "message": str(exc), "backend": exc.backend,
-               "backend_status": exc.backend_status, "diverged_at_s": exc.t, "diverged_state": exc.state}
+               "backend_status": exc.backend_status, "diverged_at_s": exc.t,
+               # a component that is no longer finite is written as null (the files never hold NaN)
+               "diverged_state": None if exc.state is None else
+               [v if math.isfinite(v) else None for v in exc.state]}
     return SolveOutput(summary=summary, exit_code=exc.exit_code)
 
 
