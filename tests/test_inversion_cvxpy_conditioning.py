@@ -34,13 +34,13 @@ preconditioned, 1100 / 0 / 0 within 5.0e-7 (table in ``_casadi``'s docstring). T
 
 from __future__ import annotations
 
-import mpmath
 import numpy as np
 import pytest
 
 from flexopt.inversion import stable_inversion
 from flexopt.inversion.backends import EqualityQP, compress, qr_precondition, solve_qp
 from flexopt.status import Status
+from flexopt.studies.analytic_vs_optimized import exact_kkt_solution_qp
 
 from test_hardening_properties import _replace, build
 
@@ -122,21 +122,8 @@ def _qp(res):
 
 
 def _exact(qp, dps=150):
-    """The KKT point of the float program, solved with ``dps`` digits (``R^T R`` squares the
-    condition number, ~1e40 here: 150 digits leave > 100)."""
-    n, m = qp.n, qp.A.shape[0]
-    with mpmath.workdps(dps):
-        R, r, A = mpmath.matrix(qp.R.tolist()), mpmath.matrix(qp.r.tolist()), mpmath.matrix(qp.A.tolist())
-        H, g = R.T * R, -(R.T * r)
-        K = mpmath.zeros(n + m, n + m)
-        for i in range(n):
-            for j in range(n):
-                K[i, j] = H[i, j]
-        for i in range(m):
-            for j in range(n):
-                K[n + i, j] = K[j, n + i] = A[i, j]
-        sol = mpmath.lu_solve(K, mpmath.matrix([g[k] for k in range(n)] + [float(v) for v in qp.b]))
-        return np.array([float(sol[k]) for k in range(n)])
+    """The KKT point of the float program, solved with ``dps`` digits (mpmath LU of the KKT matrix)."""
+    return exact_kkt_solution_qp(qp, dps)
 
 
 def _torque_error(res, c):

@@ -32,7 +32,7 @@ from flexopt.plotting import figure, save
 from flexopt.studies.min_time import PRINTED, TASK, torque_limit
 from flexopt.studies.tables import markdown_table, write_rows
 
-__all__ = ["analytic_vs_optimized", "write_analytic_vs_optimized", "exact_kkt_solution", "COLUMNS", "EXACT_DPS"]
+__all__ = ["analytic_vs_optimized", "write_analytic_vs_optimized", "exact_kkt_solution", "exact_kkt_solution_qp", "COLUMNS", "EXACT_DPS"]
 
 #: CSV columns, in order
 COLUMNS = ("problem", "method", "tf_s", "p", "peak_torque", "energy", "max_diff_to_analytic", "solve_time_s",
@@ -51,10 +51,15 @@ def exact_kkt_solution(program, dps: int = EXACT_DPS) -> np.ndarray:
     first compressed to ``n + 1`` rows (an orthogonal transformation, exact up to double rounding
     of the compressed data, which is part of the program the backends see too).
     """
+    R, r = program.energy_operator
+    return exact_kkt_solution_qp(compress(EqualityQP(R=R, r=r, A=program.A_eq, b=program.b_eq)), dps)
+
+
+def exact_kkt_solution_qp(qp: EqualityQP, dps: int = EXACT_DPS) -> np.ndarray:
+    """:func:`exact_kkt_solution` of an :class:`~flexopt.inversion.backends.EqualityQP` as given
+    (``R^T R`` squares the condition number, ~1e40 on badly scaled plants: 150 digits leave > 100)."""
     import mpmath
 
-    R, r = program.energy_operator
-    qp = compress(EqualityQP(R=R, r=r, A=program.A_eq, b=program.b_eq))
     n, m = qp.n, qp.A.shape[0]
     with mpmath.workdps(dps):
         Rm, rm, Am = mpmath.matrix(qp.R.tolist()), mpmath.matrix(qp.r.tolist()), mpmath.matrix(qp.A.tolist())
