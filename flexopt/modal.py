@@ -185,9 +185,6 @@ class ModalModel:
         """Steady tip acceleration per unit torque of the rigid mode, ``g`` [m/(N m s^2)]."""
         return float(self.outputs["tip"][0][0] * self.b[0])
 
-    def output_names(self) -> tuple[str, ...]:
-        return tuple(self.outputs)
-
     def output(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(cp, cv)`` rows of one output."""
         try:
@@ -196,12 +193,6 @@ class ModalModel:
             raise InvalidInputError("output", f"this plant has no output {name!r}; available: "
                                               f"{', '.join(self.outputs)} (limits on eta1 or theta_dot need "
                                               "the arm model, not a num/den plant)") from None
-
-    def rest_state(self, yf: float) -> np.ndarray:
-        """Modal state at rest with the tip at ``yf``: only ``p_0`` nonzero, shape (2 n_modes,)."""
-        z = np.zeros(2 * self.n_modes)
-        z[0] = yf / self.outputs["tip"][0][0]
-        return z
 
     def mode_amplitude_weights(self) -> np.ndarray:
         """Tip amplitude per unit ``|w_i|`` of each flexible mode, shape (n_modes - 1,)."""

@@ -161,11 +161,6 @@ class TransferFunctionPlant:
         return self.zeros[self.zeros.real >= 0]
 
     @cached_property
-    def stable_zeros(self) -> np.ndarray:
-        """Zeros with Re < 0: their modes decay and stay in the torque."""
-        return self.zeros[self.zeros.real < 0]
-
-    @cached_property
     def poles(self) -> np.ndarray:
         return np.asarray(np.roots(self.den), dtype=complex)
 
@@ -182,11 +177,6 @@ class TransferFunctionPlant:
 
     def dN(self, s):
         return np.polyval(np.polyder(self.num), s)
-
-    @property
-    def static_gain_inverse(self) -> float:
-        """``D(0)/N(0)``: torque per unit constant output (0 for plants with integrators)."""
-        return float(self.den[-1] / self.num[-1])
 
     def inverse_taylor(self, order: int, time_scale: float = 1.0) -> np.ndarray:
         """Taylor coefficients ``h_0..h_{order-1}`` of ``D(s/T)/N(s/T)`` at ``s = 0`` (``T = time_scale``).

@@ -106,14 +106,12 @@ class SplineProgram:
     @cached_property
     def _tau_pp(self) -> PPoly:
         """tau_p = sum_r h_r y^(r) per basis function, as one PPoly in s with trailing axis p."""
-        d = self.degree
         c = np.zeros_like(self.pp.c)
         for r, hr in enumerate(self._h):
             if hr == 0.0:
                 continue
             dc = self.pp.derivative(r).c if r else self.pp.c
             c[r:] += hr * dc  # pad the derivative's coefficients on top
-        del d
         return PPoly(c, self.pp.x, extrapolate=False)
 
     # --------------------------------------------------------------- events
