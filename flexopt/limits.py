@@ -62,7 +62,7 @@ def rigid_time_bound(rigid_gain: float, yf: float, torque_limit: float) -> float
     """Shortest rest-to-rest time of the rigid mode under ``|tau| <= torque_limit``.
 
     Bang-bang on the double integrator ``y'' = g tau``: ``t_min = 2 sqrt(|yf| / (g tau_max))``
-    (FACTS §5: 1.601 s for the exact case's peak torque). No flexible design can be faster.
+    (1.601 s at the exact case's peak torque, tests/test_inversion_limits.py). No flexible design can be faster.
     """
     if not (rigid_gain > 0 and torque_limit > 0):
         raise InvalidInputError("limits.torque", "rigid gain and torque limit must be > 0")

@@ -153,7 +153,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
     outputs = [_rel(tables / f, out) for f in STUDY_OUTPUTS[name]]
     entry = {"study": name, "status": "ok", "outputs": outputs}
     if name == "analytic_vs_optimized":
-        # deferred: a study that cannot be imported fails alone, reported (module docstring)
+        # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized, write_analytic_vs_optimized
 
         paths = write_analytic_vs_optimized(*analytic_vs_optimized(fast=fast), tables)
@@ -165,7 +165,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               "none).",
                       "figures": [_rel(paths[2], out)], "tables": [_rel(paths[1], out)]})
     elif name == "min_time":
-        # deferred: a study that cannot be imported fails alone, reported (module docstring)
+        # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.min_time import min_time_table, write_table
 
         paths = write_table(min_time_table(fast=fast), tables)
@@ -177,7 +177,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               "after tf); residual vibration nominal and EI/rhoA +-5%.",
                       "figures": [], "tables": [_rel(paths[1], out)]})
     elif name == "tracking_vs_path":
-        # deferred: a study that cannot be imported fails alone, reported (module docstring)
+        # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
 
         cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
@@ -195,7 +195,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         entry.update({"section": "Comparison tables", "title": "Reference tracking vs path following vs MPC",
                       "text": " ".join(texts), "figures": [], "tables": tabs})
     elif name == "montecarlo":
-        # deferred: a study that cannot be imported fails alone, reported (module docstring)
+        # deferred: numba (MPC kernels) off the CLI start-up; an unimportable study fails alone (module docstring)
         from flexopt.studies.montecarlo import run_study
 
         written = run_study(n_samples=8 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,

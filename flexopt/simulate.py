@@ -43,9 +43,8 @@ MODELS = ("linear", "nonlinear")
 #: the nonlinear simulation stops (diverged) when ``FlexibleArm.mass_matrix_margin`` falls to this:
 #: the Schur complement of the mass matrix at 1e-6 of its undeformed value, i.e. the accelerations
 #: amplified a million-fold over the undeformed arm's for the same forces. The margin reaches 0 (the
-#: mass matrix singular) within microseconds after it in the cases measured (the margin falls
-#: from 1e-3 to 1e-6 in about 10 us on a 0.8 m link), so the reported time and state are those of
-#: the edge of the domain.
+#: mass matrix singular) microseconds later (docs/design-notes.md), so the reported time and state
+#: are those of the edge of the domain.
 DOMAIN_MARGIN = 1e-6
 
 

@@ -8,7 +8,7 @@ State ordering (one ordering everywhere in flexopt, the paper's, velocities firs
 
     x = [theta_dot, eta1_dot, eta2_dot, theta, eta1, eta2]
 
-Under this ordering the paper's LQR gain (30) stabilises the model (shared FACTS §3).
+Under this ordering the paper's LQR gain (30) stabilises the model (tests/test_pathfollow_lqr.py).
 
 Outputs of the linear model: tip position ``y = (r + L) theta + eta1`` [m] (``phi1(L) = 1``,
 ``phi2(L) = 0``), joint angle ``theta`` [rad] and tip deflection ``eta1`` [m].
@@ -68,7 +68,7 @@ class FlexibleArm:
         Mass and stiffness matrices for ``q = [theta, eta1, eta2]``.
     G : ndarray, shape (2, 2)
         Geometric-stiffness (foreshortening) matrix of the elastic coordinates per unit
-        ``theta_dot^2``; the nonlinear model uses it (FACTS §2).
+        ``theta_dot^2``; the nonlinear model (:meth:`qdd`) uses it.
     A, B, C, D : ndarray
         Linear state-space matrices for the state ordering :data:`STATE_NAMES` and outputs
         :data:`OUTPUT_NAMES`; shapes (6, 6), (6, 1), (3, 6), (3, 1).
@@ -227,10 +227,11 @@ class FlexibleArm:
 
     # -------------------------------------------------------- nonlinear model
     def qdd(self, q, qd, tau):
-        """Accelerations of the nonlinear model "quadratic in the deformation" (FACTS §2).
+        """Accelerations of the nonlinear model "quadratic in the deformation".
 
-        Written once in scalar arithmetic so that it works for floats and for CasADi
-        symbols alike::
+        The rotating inextensible beam with its foreshortening ``u(x) = -1/2 int_0^x v'^2`` kept to
+        second order in ``eta`` (checked in tests/test_nonlinear_model.py). Written once in scalar
+        arithmetic so that it works for floats and for CasADi symbols alike::
 
             [J0 + e'He] thdd + m'edd + 2 thd e'H ed = tau
             m thdd + M_ee edd + [K_ee - thd^2 H] e = 0,   H = M_ee - G

@@ -88,7 +88,7 @@ class ArmParameters:
 _NUMERIC_FIELDS = ("hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass")
 
 #: The IST flexible arm of Pires, Martins & Sa da Costa, with I_H, rho*A and EI fitted so that
-#: the torque-to-tip transfer function rounds to the printed eq. (17) (see shared FACTS §1).
+#: the torque-to-tip transfer function rounds to the printed eq. (17) (checked in tests/test_arm_model.py).
 IST_ARM = ArmParameters(
     hub_inertia=7.605e-4,
     hub_radius=0.075,

@@ -3,7 +3,7 @@
 Collocation on ``N`` time points (default 40) with a minimum-energy cost, ``|tau| <= torque`` and
 the terminal state fixed to rest at ``yf``. python-control reports success down to ~1.65 s for
 the task, but its grid aliases the 233 rad/s mode: simulating its torque (linear interpolation
-between the time points, 0 after ``tf``) exactly on the model leaves ~1 mm (FACTS §5).
+between the time points, 0 after ``tf``) exactly on the model leaves ~1 mm (tests/test_baselines.py).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ For an undamped mode of frequency ``omega`` [rad/s] (half period ``P = pi/omega`
 
 The multi-mode shaper is the convolution of the per-mode shapers; its impulses sum to 1, so the
 shaped bang-bang keeps ``|tau| <= torque`` and the rigid motion. Move time = bang-bang time
-``2 sqrt(|yf|/(g torque))`` + the shaper's length (FACTS §5: ZV.ZV 1.678 s, ZVD.ZVD 1.756 s).
+``2 sqrt(|yf|/(g torque))`` + the shaper's length (ZV.ZV 1.678 s, ZVD.ZVD 1.756 s, tests/test_baselines.py).
 """
 
 from __future__ import annotations

@@ -11,9 +11,11 @@ Torque in closed form. The plant ``N(d/dt) tau = D(d/dt) y`` with ``tau^(i)(0) =
 has, on ``[0, tf)``, the solution ``tau = tau_p + sum_z alpha_z e^{z t}`` over the zeros ``z`` of
 ``N``: ``tau_p = sum_r h_r y^(r)`` with ``h_r`` the Taylor coefficients of ``D(s)/N(s)`` at 0,
 and ``alpha_z = F(z) / N'(z)``, ``F(z) = sum_m y^(m)(0) z^(-m-1) D_{<=m}(z)`` the Laplace transform
-of ``D(d/dt) y`` with the initial-condition terms (FACTS §4, Form I). The cancellation conditions
-set ``alpha_z = 0`` for the zeros with ``Re z >= 0`` ("laplace"); in the "finite" form the output is
-held at ``yf`` after ``tf`` and the conditions instead cancel the mode after ``tf``:
+of ``D(d/dt) y`` with the initial-condition terms ("Form I": the paper's eq. (10)-(11) with the
+``(j-1)!`` and initial-condition terms that (11) as printed omits; checked against a 60-digit solve
+in tests/test_inversion_exact.py). The cancellation conditions set ``alpha_z = 0`` for the zeros
+with ``Re z >= 0`` ("laplace"); in the "finite" form ("Form II") the output is held at ``yf``
+after ``tf`` and the conditions instead cancel the mode after ``tf``:
 ``alpha_z e^{z tf} + beta_z = 0`` with ``beta_z = D(z) [yf / z - sum_m y^(m)(tf) z^(-m-1)] / N'(z)``;
 on ``[0, tf)`` such a mode is written ``-beta_z e^{z (t - tf)}`` (bounded) and after ``tf`` only the
 stable modes remain. The "printed" form imposes eq. (11) as printed, ``sum_j a_j / z^j = 0``.

@@ -37,7 +37,7 @@ def peak_abs(fun, t0: float, t1: float, n: int) -> tuple[float, float]:
 
 
 def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options: dict | None = None) -> InversionResult:
-    """Plan a rest-to-rest output whose inverse torque is bounded (stable inversion, §3).
+    """Plan a rest-to-rest output whose inverse torque is bounded (stable inversion, the paper's section 3).
 
     Parameters
     ----------

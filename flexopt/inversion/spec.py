@@ -10,8 +10,8 @@ from flexopt.plant import TransferFunctionPlant
 
 __all__ = ["OutputPlan", "CANCELLATION_FORMS", "INITIAL_CONDITIONS", "BASES", "InversionSpec"]
 
-#: cancellation forms: "laplace" = corrected eq. (11) (FACTS §4 Form I, infinite polynomial),
-#: "finite" = Form II (output held at yf after tf, exact tails), "printed" = eq. (11) as printed.
+#: cancellation forms (:mod:`flexopt.inversion.program`): "laplace" = corrected eq. (11) (Form I, infinite
+#: polynomial), "finite" = Form II (output held at yf after tf, exact tails), "printed" = eq. (11) as printed.
 CANCELLATION_FORMS = ("laplace", "finite", "printed")
 
 
@@ -56,7 +56,7 @@ class OutputPlan:
     cancellation : {"laplace", "finite", "printed"}
         Form of the zero-cancellation conditions (see :data:`CANCELLATION_FORMS`).
     initial_conditions : {"torque", "rest"}
-        ``"torque"`` (default, the paper's (20) and FACTS §4): the torque starts with
+        ``"torque"`` (default, the paper's (20)): the torque starts with
         ``tau^(i)(0) = 0`` for ``i < deg N``. This matches a plant at rest only when
         ``n_initial >= deg D``; otherwise the output from rest differs from the plan by the
         response to the initial-condition terms (tiny for eq. (17), ~5e-7 |yf|; not in general).

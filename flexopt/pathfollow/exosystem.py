@@ -191,7 +191,8 @@ def _decaying_step_omega(omega_d: float, gamma: float) -> np.ndarray:
 def decaying_step_path(yf: float, omega_d: float) -> Exosystem:
     """The paper's path (29): ``y_d(gamma) = (1 - exp(-omega_d gamma) (1 + omega_d gamma)) yf``.
 
-    Realisation (shared FACTS §6): ``omega = [1, exp(-omega_d gamma), gamma exp(-omega_d gamma)]``,
+    Realisation (checked in tests/test_pathfollow_regulator.py):
+    ``omega = [1, exp(-omega_d gamma), gamma exp(-omega_d gamma)]``,
     ``S = [[0, 0, 0], [0, -omega_d, 0], [0, 1, -omega_d]]``, ``Q = yf [1, -1, -omega_d]``,
     ``omega(0) = [1, 1, 0]``, so ``y_d(0) = 0`` and ``y_d -> yf``. ``S`` is not skew-symmetric:
     its eigenvalues are ``{0, -omega_d, -omega_d}`` (a 2x2 Jordan block).

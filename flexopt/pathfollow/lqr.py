@@ -19,8 +19,9 @@ __all__ = ["LQRWeights", "LQRDesign", "lqr_gain", "EQ30_GAIN", "EQ30_PRESET"]
 EQ30_GAIN = np.array([[-10.25, -16.85, -2.32, -181.83, -126.24, 8.12]])
 EQ30_GAIN.setflags(write=False)
 
-#: Weights of the ``"eq30"`` preset (shared FACTS §3): ``Q = q_tip C_tip' C_tip + q_theta_dot e1 e1'``,
-#: ``R = 1`` with the tip *position* output ``C_tip = [0, 0, 0, r + L, 1, 0]`` [m].
+#: Weights of the ``"eq30"`` preset: ``Q = q_tip C_tip' C_tip + q_theta_dot e1 e1'``, ``R = 1`` with
+#: the tip *position* output ``C_tip = [0, 0, 0, r + L, 1, 0]`` [m]; they reproduce every entry of
+#: (30) within about 1% (checked in tests/test_pathfollow_lqr.py).
 EQ30_PRESET = {"q_tip": 1e5, "q_diag": (0.085, 0.0, 0.0, 0.0, 0.0, 0.0), "R": 1.0}
 
 

@@ -5,12 +5,12 @@ The paper asks only for ``gamma_dot -> v_d``. Two laws are provided; both keep `
 
 * :class:`SpeedAssigned`: ``gamma_dot = v_d`` from ``t = 0``. From rest (``x(0) = 0``) the state
   starts off the invariant manifold ``x = Pi omega``: the initial error is ``x(0) - Pi omega(0)`` and
-  the torque jumps to ``L(v_d) omega(0)`` at ``t = 0`` (shared FACTS §6: 19.5 N m at ``v_d = 1``).
+  the torque jumps to ``L(v_d) omega(0)`` at ``t = 0`` (19.5 N m at ``v_d = 1``, tests/test_pathfollow_regulator.py).
 * :class:`SmoothTiming`: ``gamma_ddot = -k (gamma_dot - v_d)`` with ``gamma_dot(0) = 0``, a first-order
   speed filter, used with the gain schedule ``L(gamma_dot)``. At ``gamma_dot = 0`` the path does not
   move and ``L(0) omega(0)`` is the torque that holds the start of the path (zero from rest at
   ``y_d(0) = 0``), so the torque starts continuous. Source: the simplest law meeting the paper's
-  ``lim gamma_dot = v_d`` (section 4.1), as used for the numbers in shared FACTS §6; it is *not* one
+  ``lim gamma_dot = v_d`` (section 4.1), as used for the peaks in tests/test_pathfollow_simulation.py; it is *not* one
   of the optimised timing laws of Aguiar et al. [3-7], which were not reproduced. Note that it
   violates the forward-motion condition ``gamma_dot > c > 0`` at ``t = 0`` only.
 """

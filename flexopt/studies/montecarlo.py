@@ -659,7 +659,7 @@ def run_study(n_samples: int | None = None, seed: int = 0, n_jobs: int = -1, sch
               out_dir="results/montecarlo", fast: bool = False, progress: bool = True) -> dict:
     """Run the study and write ``montecarlo.csv``, ``montecarlo_summary.md``, ``montecarlo.png`` into ``out_dir``.
 
-    ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations, ~25 s on 2 cores).
+    ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations).
     Returns ``{"result": MonteCarloResult, "csv": Path, "summary": Path, "figure": Path}``.
     """
     out_dir = Path(out_dir)
