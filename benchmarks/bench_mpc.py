@@ -22,8 +22,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from flexopt import FlexibleArm
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc
-from flexopt.mpc.fast import StepResult
+from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, StepResult, design_mpc, run_mpc
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
 from flexopt.status import Status
 
@@ -179,7 +178,8 @@ def main() -> None:
                   f"{m['reference_step_time_p99_s'] * us:8.1f} us   ratio {m['reference_to_fast_ratio']:.1f}")
             print(f"first move |fast - ipopt|: median {m['first_move_median_diff']:.2e}, max "
                   f"{m['first_move_max_diff']:.2e} (amax {d.spec.amax:g}); IPOPT statuses {m['reference_statuses']}")
-        print(f"max torque {m['max_torque']:.5f} N m (limit {d.spec.umax:g}), path end {m['path_end_time_s']:.4f} s")
+        end = "not reached" if m["path_end_time_s"] is None else f"{m['path_end_time_s']:.4f} s"
+        print(f"max torque {m['max_torque']:.5f} N m (limit {d.spec.umax:g}), path end {end}")
     _kernel_against_numpy(d, run, us)
     _threadpool_entry_cost(us)
     if rec is not None:

@@ -1,4 +1,4 @@
-"""MPC on the path speed (issue 6): limits held through the plant, forms agree, failures reported."""
+"""MPC on the path speed: limits held through the plant, forms agree, failures reported."""
 
 import math
 
@@ -7,9 +7,8 @@ import pytest
 
 from flexopt import FlexibleArm
 from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc, time_over
-from flexopt.mpc.fast import DAQP_EXITFLAGS, DAQP_STATUS
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, simulate_path_following
-from flexopt.status import Status
+from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, Status
 
 YF = math.pi / 8
 UMAX = 0.2
@@ -133,7 +132,7 @@ RTI_FIRST_MOVE_TOL = 2e-4  # relative to amax
 
 @pytest.mark.parametrize("model", ["linear", "nonlinear"])
 def test_rti_first_move_agrees_with_ipopt_in_closed_loop(setup, model):
-    """Both forms on the same states at every step of a closed-loop run (the issue's first-move figure).
+    """Both forms on the same states at every step of a closed-loop run (the first-move figure of the summary).
 
     One QP per step does not converge the NLP where the measured state already sits past the tightened
     torque bound (the exact-penalty slack is active): there the move may differ by a few 1/s^2 (5.3 on

@@ -1,4 +1,4 @@
-"""The compiled kernels of the fast MPC step against their numpy references (issue 6, performance work).
+"""The compiled kernels of the fast MPC step against their numpy references.
 
 The kernels (:mod:`flexopt.mpc.kernels`) must compute the same linearisation and QP data as the
 vectorised numpy implementations, to rounding; a closed-loop run with each gives the same trajectory.

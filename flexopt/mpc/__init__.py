@@ -10,7 +10,7 @@ and ``|gamma_ddot| <= amax`` hold over a receding horizon.
 * :mod:`~flexopt.mpc.design`: :func:`design_mpc`.
 * :mod:`~flexopt.mpc.reference`: :class:`ReferenceMPC`, the CasADi NLP solved by IPOPT.
 * :mod:`~flexopt.mpc.fast`: :class:`FastMPC`, real-time iteration on one QP per step, solved by
-  DAQP (dual active set) or OSQP.
+  DAQP (dual active set) or OSQP behind one interface (:mod:`~flexopt.mpc.qp`).
 * :mod:`~flexopt.mpc.closedloop`: :func:`run_mpc`, closed loop through the linear or nonlinear plant.
 * :mod:`~flexopt.mpc.problem`: the ``[mpc]`` problem kind of ``flexopt solve``.
 """

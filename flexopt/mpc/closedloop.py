@@ -15,16 +15,15 @@ interval stops the loop with :class:`~flexopt.errors.SimulationDivergedError` (s
 ``"diverged"``; its time is the absolute time of the run, its state the plant's then ``gamma,
 gamma_dot``).
 
-*BLAS threads*: the loop runs inside ``threadpoolctl.threadpool_limits(limits=1, user_api="blas")``
-(entered once per run: 1-2 ms per entry with SciPy and CasADi loaded, more than a step). The MPC's
-and the integrator's products are small, and on a loaded machine OpenBLAS's thread hand-off costs
-milliseconds per step (see :mod:`flexopt.mpc.fast`).
+*BLAS threads*: the loop runs inside ``threadpoolctl.threadpool_limits(limits=1, user_api="blas")``,
+entered once per run (an entry costs more than a step). The MPC's and the integrator's products
+are small, and on a loaded machine OpenBLAS's thread hand-off costs more than a step (see
+:mod:`flexopt.mpc.fast`; timings in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from dataclasses import dataclass, field
 
@@ -34,7 +33,7 @@ from threadpoolctl import threadpool_limits
 from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
-from flexopt.mpc.fast import FastMPC, StepResult
+from flexopt.mpc.fast import FastMPC
 from flexopt.pathfollow.simulation import crossing_time, path_end_gamma
 from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
@@ -283,8 +282,8 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
             gamma, gdot = float(sim.z[0, -1]), float(sim.z[1, -1])
         wall = time.perf_counter() - start
         # the reference form on the same states, in the same order (it warm-starts from its own previous
-        # solution), after the loop: interleaved, its solves evicted the fast form's data from the caches
-        # and made the fast step ~30 % slower (225 against 170 us median on the showcase)
+        # solution), after the loop: interleaved, its solves evict the fast form's data from the caches
+        # and slow the fast step down (benchmarks/README.md)
         for st in states:
             ref_steps.append(reference.step(*st))
     t = np.concatenate(T)
@@ -295,7 +294,3 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     return MPCRun(design=design, model=model, t=t, x=xs, tau=np.concatenate(TAU), y=y, y_d=y_d, error=y - y_d,
                   gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=xs[4], steps=steps,
                   reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall, arm=plant_arm)
-
-
-def _median(xs):
-    return statistics.median(xs) if xs else None

@@ -1,50 +1,26 @@
-"""Fast form of the MPC: real-time iteration on the condensed QP (DAQP or OSQP).
+"""Fast form of the MPC: real-time iteration on the condensed QP.
 
 Each step linearises the torque ``u`` and the path error ``e`` of the error-coordinate prediction
-(:meth:`PredictionModel.linearise`, exact Jacobians, vectorised numpy) around the previous plan
-shifted by one sample and solves one QP in the ``N`` path accelerations (the plant state is
-eliminated with the constant matrices of :class:`~flexopt.mpc.model.PredictionModel`)::
-
-    u ~ u_bar + J_u (a - a_bar),   e ~ e_bar + J_e (a - a_bar)   (Gauss-Newton on the error cost)
-
-The QP is scaled (``a / amax``, torques in ``umax``, speeds in ``vmax``, cost normalised once at
-setup). Two QP solvers, registered by name in :data:`QP_SOLVERS` and built once:
-
-* ``"daqp"`` (default): `DAQP <https://github.com/darnstrom/daqp>`_, a dual active-set solver
-  for MPC (C core), held in one persistent :class:`daqp.Model` workspace (``setup`` once, then
-  ``update(H=, f=, A=, bupper=, blower=, sense=)`` and ``solve`` each step; its memory is
-  allocated once). ``daqp.solve`` would build a new workspace per call: on the showcase's QPs that
-  costs only ~2-3 us more (35-41 us against 33-39 us per cold QP, ``benchmarks/bench_mpc.py``), but
-  the persistent model is what DAQP recommends for MPC and what the "built once" rule asks for.
-  The ``|a| <= amax`` rows and ``s >= 0`` are the QP's first rows, passed as DAQP's simple bounds.
-  Warm start: the previous working set (active rows and their side, read from the signs of the
-  multipliers), shifted by one sample, passed as ``sense`` (``1`` active, ``| 2`` at the lower
-  bound); the median step then needs 1 iteration (the check), 3 cold. Exact for its active set;
-  along a saturated torque arc many nearly parallel rows are active at once, where ADMM needs
-  thousands of iterations. ``x`` is checked finite even on exit flag 1 (a warm start with wrong
-  sides was seen to return NaN with flag 1; the step then falls back).
-* ``"osqp"``: OSQP set up once with a fixed sparsity pattern (every entry of the dense Hessian and
-  of the torque rows stored explicitly), re-solved through ``update(Px=, q=, Ax=, l=, u=)``,
-  warm-started in the primal (shifted plan) and the dual (multipliers shifted by one sample).
+(:meth:`PredictionModel.linearise`, exact Jacobians) around the previous plan shifted by one sample,
+``u ~ u_bar + J_u (a - a_bar)``, ``e ~ e_bar + J_e (a - a_bar)`` (Gauss-Newton on the error cost),
+and solves one QP in the ``N`` path accelerations ``a`` (the plant state eliminated by the constant
+matrices of :class:`~flexopt.mpc.model.PredictionModel`; scaled: ``a / amax``, torques in ``umax``,
+speeds in ``vmax``, cost normalised once) with a :class:`~flexopt.mpc.qp.QPBackend` of
+:data:`QP_SOLVERS`, built once and warm-started from the previous step.
 
 Soft torque bound: ``|u_j| <= ub + s_1`` for the first ``subdivisions`` prediction points and
 ``|u_j| <= ub + s_2`` for the others, with an exact (L1) penalty :data:`SLACK_PENALTY` on
-``s_1, s_2 >= 0`` (the measured state may already sit just past the tightened bound
+``s_1, s_2 >= 0``: the measured state may already sit just past the tightened bound
 ``ub = (1 - torque_margin) umax``, or a linearisation far from the solution may admit no move that
-keeps it; the hard QP would then be infeasible). So every QP is feasible, and the slacks are zero
-whenever the hard problem is. A step whose slack stays within the margin
-(``ub + s <= umax``) is ``optimal`` with ``info["softened"]``; beyond the margin it is reported
-``infeasible`` and the least-violating move is applied. A step that the QP solver does not solve
-reports its status (:data:`~flexopt.status.DAQP_STATUS`, :data:`~flexopt.status.OSQP_STATUS`) and
-applies the shifted previous plan.
+keeps it, and the hard QP would then be infeasible. So every QP is feasible, and the slacks are
+zero whenever the hard problem is. A step whose slack stays within the margin (``ub + s <= umax``)
+is ``optimal`` with ``info["softened"]``; beyond the margin it is ``infeasible`` and the
+least-violating move is applied. A step the QP solver does not solve reports the solver's status
+and applies the shifted previous plan.
 
-BLAS threads: the step's products are small, and on a loaded machine OpenBLAS's thread hand-off
-costs milliseconds (measured on 2 shared cores: step median 8-10 ms with the default threads under
-heavy load, and p99 ~9 ms against ~1 ms at a load of ~4). :func:`~flexopt.mpc.closedloop.run_mpc`
-therefore holds ``threadpoolctl.threadpool_limits(limits=1, user_api="blas")`` around its whole
-loop; entering and leaving it costs 0.2 ms with numpy alone and 1-2 ms once SciPy and CasADi are
-loaded (it inspects every loaded library), more than a step, so :meth:`FastMPC.step` does not do it
-itself (a caller running its own loop should hold it the same way).
+BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
+(the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
+:meth:`FastMPC.step` does not, so a caller running its own loop should hold it the same way.
 """
 
 from __future__ import annotations
@@ -54,16 +30,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flexopt.errors import InvalidInputError, SolverError
+from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
-from flexopt.mpc.kernels import qp_data_kernel, warm_start_sense
+from flexopt.mpc.kernels import qp_data_kernel
+from flexopt.mpc.qp import QP_SOLVERS
 from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, OSQP_STATUS, Status
 
-# DAQP_EXITFLAGS, DAQP_STATUS and OSQP_STATUS live in flexopt.status (one home for every status
-# map) and are re-exported here as the same objects
-
-__all__ = ["FastMPC", "StepResult", "OSQP_STATUS", "OSQP_DEFAULTS", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT",
-           "QP_SOLVERS", "DAQP_STATUS", "DAQP_EXITFLAGS", "DAQP_DEFAULTS", "slack_quadratic"]
+# the status maps live in flexopt.status; re-exported here as the same objects (read by the status tests)
+__all__ = ["FastMPC", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic",
+           "DAQP_STATUS", "DAQP_EXITFLAGS", "OSQP_STATUS"]
 
 #: exact (L1) penalty on the torque slack ``s`` [cost per N m]: well above the torque multipliers met
 #: (~1e1 here), so the slack is zero whenever the hard problem is feasible
@@ -81,21 +56,6 @@ def slack_quadratic(umax: float) -> float:
 
 #: a slack above this fraction of umax is reported (``info["softened"]``)
 SLACK_REPORT = 1e-7
-
-
-def _daqp_words(flag: int) -> str:
-    return f"{DAQP_EXITFLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"
-
-
-#: DAQP settings (merged under ``spec.daqp``); the rest are DAQP's defaults. The iteration cap keeps
-#: a bad step bounded (it then falls back); on the showcase a warm-started QP needs 1-6, a cold one up to ~25
-DAQP_DEFAULTS = {"iter_limit": 1000}
-
-#: on the scaled QP; polishing recovers the active-set solution to ~1e-12, so the first move agrees with
-#: IPOPT's (see tests); the iteration cap keeps a bad step bounded (it then falls back)
-OSQP_DEFAULTS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-6, "eps_dual_inf": 1e-6, "max_iter": 1000,
-                 "polishing": True, "polish_refine_iter": 3, "adaptive_rho": True, "verbose": False,
-                 "warm_starting": True, "check_termination": 5}
 
 
 @dataclass(frozen=True)
@@ -168,130 +128,6 @@ def finish_step(spec, plan, gamma_dot: float, status: Status, backend_status: st
                       predicted_max_torque=predicted_max_torque, info=info)
 
 
-class _DAQPBackend:
-    """DAQP behind the backend interface: one :class:`daqp.Model`, ``update`` + ``solve`` each step.
-
-    The first ``n`` rows of FastMPC's QP are the variables' simple bounds (identity rows), so they
-    are DAQP's simple bounds as they stand and only ``A[n:]`` is passed (a view, no copy).
-    """
-
-    name = "daqp"
-
-    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
-        import daqp
-
-        self._n = n = P.shape[0]
-        if not np.array_equal(A[:n], np.eye(n)):
-            raise SolverError("the first rows of the QP must be the variables' simple bounds", backend="daqp",
-                              backend_status="layout", status=Status.SOLVER_ERROR)
-        self._next = row_next
-        self.settings = {**DAQP_DEFAULTS, **settings}
-        self._model = daqp.Model()
-        try:
-            self._model.settings = self.settings
-            flag, _ = self._model.setup(P, q, A[n:], u, l, np.zeros(A.shape[0], dtype=np.int32))
-        except Exception as exc:  # noqa: BLE001 - keep DAQP's words
-            raise SolverError(f"setup failed: {exc}", backend="daqp", backend_status=type(exc).__name__,
-                              status=Status.SOLVER_ERROR) from exc
-        if flag < 0:
-            raise SolverError(f"setup failed: {_daqp_words(flag)}", backend="daqp", backend_status=str(flag),
-                              status=DAQP_STATUS.get(flag, Status.SOLVER_ERROR))
-        self._lam = None  # multipliers of the last successful solve (the warm start of the next)
-        self._sense = np.zeros(A.shape[0], dtype=np.int32)
-        self._A_src = self._A_gen = None
-
-    needs_x0 = False  # an active-set method: the working set is its warm start, not a primal point
-
-    def reset(self):
-        self._lam = None
-
-    def solve(self, P, q, A, l, u, x0, shifted: bool):
-        sense = self._sense  # DAQP copies it
-        if self._lam is None:
-            sense[:] = 0
-        elif warm_start_sense is not None:
-            warm_start_sense(self._lam, self._next, shifted, sense)
-        else:  # pragma: no cover - numpy fallback of the kernel
-            sense[:] = 0
-            act = np.flatnonzero(self._lam)
-            rows = self._next[act] if shifted else act
-            keep = rows >= 0
-            sense[rows[keep]] = np.where(self._lam[act[keep]] < 0, 3, 1)
-        if A is not self._A_src:  # the general rows (a view of FastMPC's buffer, made once)
-            self._A_src, self._A_gen = A, A[self._n:]
-        flag = int(self._model.update(H=P, f=q, A=self._A_gen, bupper=u, blower=l, sense=sense))
-        if flag < 0:  # e.g. H not positive definite: the model keeps its old data, so do not solve
-            return None, DAQP_STATUS.get(flag, Status.SOLVER_ERROR), _daqp_words(flag), 0
-        x, _, flag, info = self._model.solve()
-        flag = int(flag)
-        status = DAQP_STATUS.get(flag, Status.SOLVER_ERROR)
-        if status.ok:
-            self._lam = np.array(info["lam"], dtype=float)
-        return (np.asarray(x, dtype=float) if status.ok else None), status, _daqp_words(flag), \
-            int(info["iterations"])
-
-    def drop_warm_start(self):
-        self._lam = None
-
-
-class _OSQPBackend:
-    """OSQP behind the backend interface (fixed dense pattern, ``update`` each step)."""
-
-    name = "osqp"
-
-    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
-        import osqp
-        import scipy.sparse as sp
-
-        nv = P.shape[0]
-        iu = np.triu_indices(nv)
-        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
-        self._iu = (iu[0][order], iu[1][order])
-        ones_P = sp.csc_matrix(np.triu(np.ones((nv, nv))))
-        ones_A = sp.csc_matrix(np.ones_like(A))
-        ones_P.data[:] = P[self._iu]
-        ones_A.data[:] = A.ravel(order="F")
-        self.settings = {**OSQP_DEFAULTS, **settings}
-        self._solver = osqp.OSQP()
-        try:
-            self._solver.setup(ones_P, q, ones_A, l, u, **self.settings)
-        except Exception as exc:  # noqa: BLE001 - keep OSQP's words
-            raise SolverError(f"setup failed: {exc}", backend="osqp", backend_status=type(exc).__name__,
-                              status=Status.SOLVER_ERROR) from exc
-        old = np.full(A.shape[0], -1)
-        ok = row_next >= 0
-        old[row_next[ok]] = np.nonzero(ok)[0]
-        self._row_prev = old  # new row -> old row (-1: none)
-        self._y = None
-
-    needs_x0 = True  # ADMM: warm-started in the primal (and the dual)
-
-    def reset(self):
-        self._y = None
-
-    def solve(self, P, q, A, l, u, x0, shifted: bool):
-        s = self._solver
-        s.update(Px=P[self._iu], q=q, Ax=A.ravel(order="F"), l=l, u=u)
-        y = self._y
-        if y is not None and shifted:
-            y = np.where(self._row_prev >= 0, y[np.maximum(self._row_prev, 0)], 0.0)
-        s.warm_start(x=x0, y=y)
-        res = s.solve(raise_error=False)
-        status = str(res.info.status)
-        ok = status in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x))
-        if ok:
-            self._y = np.array(res.y)
-        return (np.array(res.x) if ok else None), OSQP_STATUS.get(status, Status.SOLVER_ERROR), status, \
-            int(res.info.iter)
-
-    def drop_warm_start(self):
-        self._y = None
-
-
-#: QP solvers of the fast form, by name
-QP_SOLVERS = {"daqp": _DAQPBackend, "osqp": _OSQPBackend}
-
-
 class FastMPC:
     """RTI/SQP form, built once; :meth:`step` re-solves by updating the QP data in place.
 
@@ -301,10 +137,9 @@ class FastMPC:
     sqp_iterations : int
         QPs per step. 1 (the default): real-time iteration. More: full-step SQP (no line search)
         until the plan moves by at most ``1e-10 amax`` or the cap is reached (``info["sqp_converged"]``
-        says which); for checks from given states (converged, it agrees with the reference form to
-        ~1e-9). A capped, unconverged SQP in closed loop is *not* safer than RTI: on the showcase 3
-        capped iterations oscillated between steps and the nonlinear plant's torque reached
-        0.2105 N m against the 0.2 N m limit (the final linearisation no longer described the plan).
+        says which); for checks from given states (converged, it agrees with the reference form).
+        A capped, unconverged SQP in closed loop is *not* safer than RTI: it may oscillate between
+        steps, and its final linearisation no longer describes the plan it applies.
     qp_solver : str
         A key of :data:`QP_SOLVERS` (default ``design.spec.qp_solver``); its settings come from
         ``spec.osqp`` for ``"osqp"`` and ``spec.daqp`` for ``"daqp"``.
@@ -321,13 +156,13 @@ class FastMPC:
         N, nf, M = m.N, m.nf, m.M
         w = spec.weights
         self._am, self._um, self._vm = spec.amax, spec.umax, spec.vmax  # variable / row scales
-        Ms = self._Ms = M  # torque rows of the first MPC sample (slack s1; the others: s2)
+        Ms = M  # torque rows of the first MPC sample (slack s1; the others: s2)
         nv = N + 2
-        self._Gv = m.Gv[1:]
-        self._Gv_colsum = self._Gv.sum(axis=0)
+        Gv = m.Gv[1:]
+        self._Gv_colsum = Gv.sum(axis=0)
         am = self._am
         Pc = np.zeros((nv, nv))
-        Pc[:N, :N] = 2.0 * am**2 * (w.speed * m.dt * self._Gv.T @ self._Gv + w.accel * m.Ts * np.eye(N))
+        Pc[:N, :N] = 2.0 * am**2 * (w.speed * m.dt * Gv.T @ Gv + w.accel * m.Ts * np.eye(N))
         Pc[N, N] = Pc[N + 1, N + 1] = 2.0 * slack_quadratic(self._um) * self._um**2
         # cost normalisation, fixed once: the largest diagonal of the constant part
         self._cs = 1.0 / float(np.max(np.diag(Pc)[:N]))
@@ -374,10 +209,6 @@ class FastMPC:
         P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
         self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt)
-        if warm_start_sense is not None:
-            # load every compiled kernel now (the first call of one reads it from Numba's disk cache: ~3 ms,
-            # which showed up as a 2.8 ms p99 in a fresh process when the warm-start kernel first ran at step 1)
-            warm_start_sense(np.zeros(self._n_con), nxt, True, np.zeros(self._n_con, dtype=np.int32))
         self.backend = name
         self.settings = self._backend.settings
         self.n_setups = 1
@@ -385,7 +216,7 @@ class FastMPC:
     def reset(self, plan=None) -> None:
         """Start again: the next step linearises around ``plan`` (not shifted; default zeros)."""
         self._plan = np.zeros(self.model.N) if plan is None else np.asarray(plan, float).copy()
-        self._backend.reset()
+        self._backend.drop_warm_start()
         self._slack = np.zeros(2)
         self._fresh = True
 
@@ -481,7 +312,7 @@ class FastMPC:
             xs, status, backend_status, k = backend.solve(P, q, A, l, u, x0, shift_rows and it == 0)
             solver_time += time.perf_counter() - t0
             iters += k
-            if not status.ok or xs is None or not np.isfinite(xs).all():
+            if not status.ok or xs is None or not np.isfinite(xs).all():  # x checked even on success
                 if status.ok:
                     status, backend_status = Status.SOLVER_ERROR, backend_status + " (non-finite x)"
                 sol = None

@@ -5,9 +5,8 @@ prediction, cost and constraints as the fast form, but solved as the full nonlin
 interior-point method run to ``tol = 1e-10``) instead of one QP per step. The torque and the path
 error along a plan come from :meth:`~flexopt.mpc.model.PredictionModel.linearise` wrapped in a
 CasADi :class:`casadi.Callback` (value and exact Jacobian; the Jacobians are checked against finite
-differences in the tests), and IPOPT uses a limited-memory Hessian. A symbolic SX form of the same
-prediction (Chebyshev series by Clenshaw at every point, lifted path variables) was tried: its exact
-Hessian took ~100 s to build and ~1.5 s per solve, the limited-memory variant 28 s and 0.7 s.
+differences in the tests), and IPOPT uses a limited-memory Hessian (a symbolic form of the
+prediction was far slower to build and to solve: ``benchmarks/README.md``).
 
 Built once; the state is set on the callback before each solve, warm-started from the shifted
 previous solution.

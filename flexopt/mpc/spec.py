@@ -19,7 +19,7 @@ from flexopt.errors import InvalidInputError
 
 __all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES"]
 
-#: QP solvers of the fast form (see :data:`flexopt.mpc.fast.QP_SOLVERS`)
+#: QP solvers of the fast form (see :data:`flexopt.mpc.qp.QP_SOLVERS`)
 QP_SOLVER_NAMES = ("daqp", "osqp")
 #: keys of ``daqp.Model.settings`` (DAQP 0.11)
 DAQP_SETTING_NAMES = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol", "iter_limit",
@@ -102,10 +102,10 @@ class MPCSpec:
         QP solver of the fast form, ``"daqp"`` (default, the dual active-set solver DAQP) or
         ``"osqp"``.
     osqp : dict
-        OSQP settings for the fast form (merged over :data:`flexopt.mpc.fast.OSQP_DEFAULTS`).
+        OSQP settings for the fast form (merged over :data:`flexopt.mpc.qp.OSQP_DEFAULTS`).
     daqp : dict
         DAQP settings (keys of :data:`DAQP_SETTING_NAMES`, merged over
-        :data:`flexopt.mpc.fast.DAQP_DEFAULTS`).
+        :data:`flexopt.mpc.qp.DAQP_DEFAULTS`).
     ipopt : dict
         IPOPT options for the reference form (``"ipopt."`` prefix added; merged over defaults).
     """
@@ -154,11 +154,6 @@ class MPCSpec:
     def n_steps(self) -> int:
         """``N``, MPC samples in the horizon."""
         return int(math.ceil(self.horizon / self.sample_time - 1e-9))
-
-    @property
-    def n_fine(self) -> int:
-        """Prediction points after the current one, ``N * subdivisions``."""
-        return self.n_steps * self.subdivisions
 
     @property
     def fine_step(self) -> float:

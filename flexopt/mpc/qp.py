@@ -1,0 +1,178 @@
+"""QP solvers of the fast MPC form behind one interface, :class:`QPBackend`.
+
+``"daqp"`` (DAQP, dual active set: exact for its active set where many nearly parallel torque rows
+are active at once) or ``"osqp"`` (OSQP, ADMM). Built once on the first QP of
+:class:`~flexopt.mpc.fast.FastMPC`, re-solved each step with new data, warm-started from the
+previous solution moved by one MPC sample (``row_next[i]``: the row old row ``i`` becomes, ``-1``
+when it leaves the horizon). Measurements: ``benchmarks/README.md`` (Design notes: MPC).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from flexopt.errors import SolverError
+from flexopt.mpc.kernels import warm_start_sense
+from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, OSQP_STATUS, Status
+
+__all__ = ["QPBackend", "DAQPBackend", "OSQPBackend", "QP_SOLVERS", "DAQP_DEFAULTS", "OSQP_DEFAULTS"]
+
+#: DAQP settings (merged under ``spec.daqp``; the rest are DAQP's): the cap bounds a bad step (it then falls back)
+DAQP_DEFAULTS = {"iter_limit": 1000}
+
+#: on the scaled QP; polishing recovers the active-set solution to ~1e-12, so the first move agrees with
+#: IPOPT's (see tests); the iteration cap keeps a bad step bounded (the step then falls back)
+OSQP_DEFAULTS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-6, "eps_dual_inf": 1e-6, "max_iter": 1000,
+                 "polishing": True, "polish_refine_iter": 3, "adaptive_rho": True, "verbose": False,
+                 "warm_starting": True, "check_termination": 5}
+
+
+@runtime_checkable
+class QPBackend(Protocol):
+    """What :class:`~flexopt.mpc.fast.FastMPC` needs of a QP solver ``min x'Px/2 + q'x, l <= A x <= u``.
+
+    Built as ``cls(P, q, A, l, u, settings, row_next)`` (``settings`` merged over its defaults);
+    ``needs_x0``: :meth:`solve` uses the primal start ``x0`` (else None is passed).
+    """
+
+    name: str
+    settings: dict
+    needs_x0: bool
+
+    def solve(self, P, q, A, l, u, x0, shifted: bool) -> tuple[np.ndarray | None, Status, str, int]:
+        """``(x or None, status, backend's words, iterations)``; ``shifted``: move the warm start by one sample."""
+
+    def drop_warm_start(self) -> None:
+        """Forget the previous solution: the next solve starts cold."""
+
+
+class _WarmStarted:
+    """The warm start shared by the backends: the last successful multipliers, or None."""
+
+    _warm = None
+
+    def drop_warm_start(self) -> None:
+        self._warm = None
+
+
+def _setup_failed(backend: str, exc: Exception) -> SolverError:
+    return SolverError(f"setup failed: {exc}", backend=backend, backend_status=type(exc).__name__,
+                       status=Status.SOLVER_ERROR)
+
+
+def _daqp_words(flag: int) -> str:
+    return f"{DAQP_EXITFLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"
+
+
+class DAQPBackend(_WarmStarted):
+    """DAQP: one :class:`daqp.Model` (memory allocated once), ``update`` + ``solve`` each step.
+
+    The first ``n`` rows of the QP are the variables' simple bounds, passed as DAQP's simple bounds
+    (only ``A[n:]`` is passed, a view). Warm start: the last working set (signs of the multipliers)
+    as ``sense`` (``1`` active, ``| 2`` at the lower bound).
+    """
+
+    name = "daqp"
+    needs_x0 = False  # an active-set method: the working set is its warm start, not a primal point
+
+    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
+        import daqp
+
+        self._n = n = P.shape[0]
+        if not np.array_equal(A[:n], np.eye(n)):
+            raise SolverError("the first rows of the QP must be the variables' simple bounds", backend="daqp",
+                              backend_status="layout", status=Status.SOLVER_ERROR)
+        self._next = row_next
+        self.settings = {**DAQP_DEFAULTS, **settings}
+        self._model = daqp.Model()
+        try:
+            self._model.settings = self.settings
+            flag, _ = self._model.setup(P, q, A[n:], u, l, np.zeros(A.shape[0], dtype=np.int32))
+        except Exception as exc:  # noqa: BLE001 - keep DAQP's words
+            raise _setup_failed("daqp", exc) from exc
+        if flag < 0:
+            raise SolverError(f"setup failed: {_daqp_words(flag)}", backend="daqp", backend_status=str(flag),
+                              status=DAQP_STATUS.get(flag, Status.SOLVER_ERROR))
+        self._sense = np.zeros(A.shape[0], dtype=np.int32)
+        self._A_src = self._A_gen = None
+        if warm_start_sense is not None:
+            # load the compiled kernel now: its first call reads it from Numba's disk cache, which would
+            # otherwise land on the first warm-started step (a p99 outlier)
+            warm_start_sense(np.zeros(A.shape[0]), row_next, True, np.zeros(A.shape[0], dtype=np.int32))
+
+    def solve(self, P, q, A, l, u, x0, shifted: bool):
+        sense = self._sense  # DAQP copies it
+        if self._warm is None:
+            sense[:] = 0
+        elif warm_start_sense is not None:
+            warm_start_sense(self._warm, self._next, shifted, sense)
+        else:  # pragma: no cover - numpy fallback of the kernel
+            sense[:] = 0
+            act = np.flatnonzero(self._warm)
+            rows = self._next[act] if shifted else act
+            keep = rows >= 0
+            sense[rows[keep]] = np.where(self._warm[act[keep]] < 0, 3, 1)
+        if A is not self._A_src:  # the general rows (a view of FastMPC's buffer, made once)
+            self._A_src, self._A_gen = A, A[self._n:]
+        flag = int(self._model.update(H=P, f=q, A=self._A_gen, bupper=u, blower=l, sense=sense))
+        if flag < 0:  # e.g. H not positive definite: the model keeps its old data, so do not solve
+            return None, DAQP_STATUS.get(flag, Status.SOLVER_ERROR), _daqp_words(flag), 0
+        x, _, flag, info = self._model.solve()
+        flag = int(flag)
+        status = DAQP_STATUS.get(flag, Status.SOLVER_ERROR)
+        if status.ok:
+            self._warm = np.array(info["lam"], dtype=float)
+        return (np.asarray(x, dtype=float) if status.ok else None), status, _daqp_words(flag), \
+            int(info["iterations"])
+
+
+class OSQPBackend(_WarmStarted):
+    """OSQP: a fixed dense pattern (every entry of ``P`` and ``A`` stored), ``update`` each step; warm-started
+    in the primal (the shifted plan, from the caller) and the dual (the last multipliers moved by one sample)."""
+
+    name = "osqp"
+    needs_x0 = True  # ADMM: warm-started in the primal (and the dual)
+
+    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
+        import osqp
+        import scipy.sparse as sp
+
+        nv = P.shape[0]
+        iu = np.triu_indices(nv)
+        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
+        self._iu = (iu[0][order], iu[1][order])
+        ones_P = sp.csc_matrix(np.triu(np.ones((nv, nv))))
+        ones_A = sp.csc_matrix(np.ones_like(A))
+        ones_P.data[:] = P[self._iu]
+        ones_A.data[:] = A.ravel(order="F")
+        self.settings = {**OSQP_DEFAULTS, **settings}
+        self._solver = osqp.OSQP()
+        try:
+            self._solver.setup(ones_P, q, ones_A, l, u, **self.settings)
+        except Exception as exc:  # noqa: BLE001 - keep OSQP's words
+            raise _setup_failed("osqp", exc) from exc
+        old = np.full(A.shape[0], -1)
+        ok = row_next >= 0
+        old[row_next[ok]] = np.nonzero(ok)[0]
+        self._row_prev = old  # new row -> old row (-1: none)
+
+    def solve(self, P, q, A, l, u, x0, shifted: bool):
+        s = self._solver
+        s.update(Px=P[self._iu], q=q, Ax=A.ravel(order="F"), l=l, u=u)
+        y = self._warm
+        if y is not None and shifted:
+            y = np.where(self._row_prev >= 0, y[np.maximum(self._row_prev, 0)], 0.0)
+        s.warm_start(x=x0, y=y)
+        res = s.solve(raise_error=False)
+        status = str(res.info.status)
+        ok = status in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x))
+        if ok:
+            self._warm = np.array(res.y)
+        return (np.array(res.x) if ok else None), OSQP_STATUS.get(status, Status.SOLVER_ERROR), status, \
+            int(res.info.iter)
+
+
+#: QP solvers of the fast form, by name (each a :class:`QPBackend`)
+QP_SOLVERS = {"daqp": DAQPBackend, "osqp": OSQPBackend}
