@@ -11,7 +11,7 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.model import PredictionModel
 from flexopt.mpc.spec import MPCSpec
-from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule, ScheduledGain
+from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule, ScheduledGain
 from flexopt.pathfollow.simulation import PathController, PathSpec, design_path_controller
 
 __all__ = ["MPCDesign", "design_mpc"]

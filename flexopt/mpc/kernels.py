@@ -17,10 +17,9 @@ product:
 :func:`qp_data_kernel` fills the fast form's scaled QP in place (:meth:`FastMPC._qp_numpy
 <flexopt.mpc.fast.FastMPC._qp_numpy>` is its numpy reference) and :func:`warm_start_sense` builds
 DAQP's warm-start working set. The tests compare every kernel with its numpy reference (agreement
-<= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``: ~4 s once
-per machine, then ~0.3 s to load); without Numba the numpy implementations are used
-(``KERNEL_AVAILABLE``). Measured on the showcase (``benchmarks/bench_mpc.py``): linearisation 48 us
-against 452 us in numpy; the whole step ~170 us median, from ~700 us.
+<= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``); without
+Numba the numpy implementations are used (``KERNEL_AVAILABLE``). ``benchmarks/bench_mpc.py`` measures
+the kernels against their numpy references and the whole step (results in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -39,7 +38,7 @@ __all__ = ["KERNEL_AVAILABLE", "linearise_kernel", "qp_data_kernel", "warm_start
 
 
 def _cheb_table(T, x, lo, hi, n):
-    """``T[k, j] = T_k(s(x_j))`` for ``k < n`` (``s`` maps ``[lo, hi]`` to ``[-1, 1]``; recurrence, exact outside)."""
+    """``T[k, j] = T_k(s(x_j))`` for ``k < n``: :func:`flexopt.chebyshev.vander` (transposed), compiled."""
     c0, c1 = (lo + hi) / (hi - lo), 2.0 / (hi - lo)
     m = x.shape[0]
     for j in range(m):
@@ -59,8 +58,9 @@ def _linearise(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KC
     """Fill ``u (nf), du (nf, N), e (nf), de (nf, N), gam (nf+1), v (nf+1), xt0 (n)``; return ``u0``.
 
     ``par = [dt, d_lo, d_hi, v_lo, v_hi]``; ``H = [H00, H01, H10, H11]`` (4, n, n); ``KC = [K; C_e]``
-    (2, n); ``KCP = [K Phi^m; C_e Phi^m]`` (2, nf+1, n); ``Wc`` (nE, q): exosystem series already contracted with ``omega_k``; ``num`` (4 (n+1) q, nc),
-    ``den`` (4, nc): the schedule's numerator and denominator and their derivatives (rows ``o, r, c``).
+    (2, n); ``KCP = [K Phi^m; C_e Phi^m]`` (2, nf+1, n); ``Wc`` (nE, q): exosystem series already contracted
+    with ``omega_k``; ``num`` (4 (n+1) q, nc), ``den`` (4, nc): the schedule's numerator and denominator and
+    their derivatives (rows ``o, r, c``).
 
     Layout: what is evaluated at the points is stored point-index-last, so the inner loops run over
     the ``n_f + 1`` independent points (vectorised) instead of along a recurrence; only the state

@@ -24,7 +24,7 @@ at constant speed. On the prediction grid ``tau_j = j Ts / subdivisions`` (``j =
 * ``omega(gamma_j) = E(gamma_j - gamma_k) omega(gamma_k)`` with ``E(d) = expm(S d)`` a Chebyshev series
   in ``d`` fitted once on the reachable range (~1e-14; kept in ``omega_fit_error``);
 * ``Pi, Gamma`` and their first three speed derivatives from the exact rational form
-  ``P(v) / d(v)`` of :class:`~flexopt.pathfollow.regulator.RationalSchedule` (11 + 9 Chebyshev
+  ``P(v) / d(v)`` of :class:`~flexopt.pathfollow.schedule.RationalSchedule` (11 + 9 Chebyshev
   terms for the arm and path (29); a plain Chebyshev schedule, as :class:`GainSchedule`, is accepted
   too, with ``d = 1``).
 
@@ -43,10 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from flexopt import chebyshev
 from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_kernel
 from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
-from flexopt.pathfollow.regulator import GainSchedule, RationalSchedule, cheb_vander
+from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule
 
 __all__ = ["PredictionModel", "Linearisation", "Prediction", "PathTerms"]
 
@@ -64,26 +65,11 @@ def _fit_expm(S: np.ndarray, lo: float, hi: float, tol: float = 1e-14, max_terms
     ref = np.array([expm(S * d) for d in checks])
     n = 16
     while True:
-        nodes = np.cos(np.pi * (np.arange(n) + 0.5) / n)
-        vals = np.array([expm(S * (0.5 * (lo + hi) + 0.5 * (hi - lo) * z)) for z in nodes])
-        T = np.cos(np.outer(np.arange(n), np.pi * (np.arange(n) + 0.5) / n))
-        c = (2.0 / n) * np.tensordot(T, vals, axes=(1, 0))
-        c[0] *= 0.5
-        mag = np.abs(c).reshape(n, -1).max(axis=1)
-        keep = np.nonzero(mag > 1e-17 * mag.max())[0]
-        c = c[:keep[-1] + 1]
-        err = float(np.max(np.abs(np.einsum("pk,kab->pab", cheb_vander(checks, (lo, hi), c.shape[0]), c) - ref)
-                           / np.maximum(1.0, np.abs(ref))))
+        c = chebyshev.truncate(chebyshev.fit(lambda d: expm(S * d), (lo, hi), n), 1e-17)
+        err = float(np.max(np.abs(chebyshev.evaluate(c, (lo, hi), checks) - ref) / np.maximum(1.0, np.abs(ref))))
         if err <= tol or 2 * n > max_terms:
             return c, err
         n *= 2
-
-
-def truncate_schedule(coeffs: np.ndarray, tol: float = SCHEDULE_TRUNCATION) -> np.ndarray:
-    """Drop trailing Chebyshev coefficients (shape (deg+1, ...)) below ``tol`` times the largest."""
-    mag = np.abs(coeffs).reshape(coeffs.shape[0], -1).max(axis=1)
-    keep = np.nonzero(mag > tol * mag.max())[0]
-    return np.array(coeffs[:keep[-1] + 1])
 
 
 @dataclass(frozen=True)
@@ -231,7 +217,7 @@ class PredictionModel:
         if isinstance(schedule, RationalSchedule):
             self.rational = schedule
         else:
-            c = truncate_schedule(np.asarray(schedule.coeffs, float))
+            c = chebyshev.truncate(np.asarray(schedule.coeffs, float), SCHEDULE_TRUNCATION)
             self.rational = RationalSchedule(tuple(schedule.interval), c, np.ones(1), schedule.n_states,
                                              float(schedule.accuracy), schedule.n_check)
         rs = self.rational
@@ -263,12 +249,11 @@ class PredictionModel:
     def omega_many(self, omega_k: np.ndarray, dgamma: np.ndarray) -> np.ndarray:
         """``omega`` at ``gamma_k + dgamma`` (shape (P,)), shape (P, q)."""
         Wc = self.omega_cheb @ omega_k  # (deg+1, q)
-        return cheb_vander(dgamma, (self.d_lo, self.d_hi), Wc.shape[0]) @ Wc
+        return chebyshev.evaluate(Wc, (self.d_lo, self.d_hi), np.atleast_1d(np.asarray(dgamma, float)))
 
     def schedule_at(self, v: float) -> tuple[np.ndarray, np.ndarray]:
         """``Pi(v)`` and ``Gamma(v)`` of the schedule, shapes (n, q), (1, q)."""
-        X = self.rational.derivatives(np.array([float(v)]), order=0)[0, 0]
-        return X[:self.n], X[self.n:]
+        return self.rational.evaluate(v)
 
     def error_state(self, x, gamma_dot: float, omega) -> np.ndarray:
         """``xt = x - Pi(gamma_dot) omega``, shape (n,)."""

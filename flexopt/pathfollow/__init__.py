@@ -1,7 +1,9 @@
 """Path following with internal-model control (the paper's section 4).
 
 * :mod:`~flexopt.pathfollow.exosystem`: ``d omega/d gamma = S omega``, ``y_d = Q omega``; the path (29).
-* :mod:`~flexopt.pathfollow.regulator`: regulator equations (27), singular speeds, gain schedule.
+* :mod:`~flexopt.pathfollow.plant`: the square linear plant ``(A, B, C, D)`` and its zeros.
+* :mod:`~flexopt.pathfollow.regulator`: regulator equations (27) at one speed, singular speeds, conditioning.
+* :mod:`~flexopt.pathfollow.schedule`: gain schedules ``Pi(v), Gamma(v), L(v)`` over a speed interval.
 * :mod:`~flexopt.pathfollow.lqr`: the LQR (28), ``u = K x``; the preset reproducing eq. (30).
 * :mod:`~flexopt.pathfollow.timing`: speed-assigned and smooth timing laws.
 * :mod:`~flexopt.pathfollow.simulation`: :class:`PathSpec`, controller design, the feedback law and
@@ -11,17 +13,10 @@
 
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
-from flexopt.pathfollow.regulator import (
-    GainSchedule,
-    RationalSchedule,
-    LinearPlant,
-    RegulatorSolution,
-    SingularRegulatorError,
-    SingularSpeed,
-    conditioning_report,
-    singular_speeds,
-    solve_regulator,
-)
+from flexopt.pathfollow.plant import LinearPlant
+from flexopt.pathfollow.regulator import (RegulatorSolution, SingularRegulatorError, SingularSpeed,
+                                          conditioning_report, singular_speeds, solve_regulator)
+from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule
 from flexopt.pathfollow.simulation import (
     PathController,
     PathFollowingLaw,

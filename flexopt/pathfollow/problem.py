@@ -51,7 +51,8 @@ from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
 from flexopt.pathfollow.plots import write_figures
-from flexopt.pathfollow.regulator import PATH_OUTPUTS, SingularRegulatorError, conditioning_report
+from flexopt.pathfollow.plant import PATH_OUTPUTS
+from flexopt.pathfollow.regulator import SingularRegulatorError, conditioning_report
 from flexopt.pathfollow.simulation import GAIN_SOURCES, PathSpec, design_path_controller, simulate_path_following
 from flexopt.pathfollow.timing import SmoothTiming, SpeedAssigned
 from flexopt.simulate import MODELS

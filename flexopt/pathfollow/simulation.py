@@ -33,17 +33,10 @@ from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
 from flexopt.pathfollow.exosystem import Exosystem
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
-from flexopt.pathfollow.regulator import (
-    PATH_OUTPUTS,
-    GainSchedule,
-    LinearPlant,
-    RegulatorSolution,
-    ScheduledGain,
-    SingularRegulatorError,
-    SingularSpeed,
-    singular_speeds,
-    solve_regulator,
-)
+from flexopt.pathfollow.plant import PATH_OUTPUTS, LinearPlant
+from flexopt.pathfollow.regulator import (RegulatorSolution, SingularRegulatorError, SingularSpeed, singular_speeds,
+                                          solve_regulator)
+from flexopt.pathfollow.schedule import GainSchedule, ScheduledGain
 from flexopt.pathfollow.timing import TimingLaw
 from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
