@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flexopt.direct.backends import ConicProgram, solve_program
+from flexopt.engine.conic import ConicProgram, solve_program
 from flexopt.status import Status
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from flexopt import SolverError
 from flexopt.cli import main
-from flexopt.direct import backends as direct_backends
+from flexopt.engine import conic as direct_backends
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion import backends as inv_backends
 from flexopt.plant import TransferFunctionPlant
@@ -80,7 +80,7 @@ def test_one_name_one_map():
     import flexopt.status as st
 
     homes = {}
-    for modname in ("flexopt.status", "flexopt.inversion.backends", "flexopt.direct.backends", "flexopt.mpc",
+    for modname in ("flexopt.status", "flexopt.inversion.backends", "flexopt.engine.conic", "flexopt.mpc",
                     "flexopt.mpc.fast", "flexopt.mpc.reference"):
         mod = importlib.import_module(modname)
         for name in dir(mod):
@@ -203,7 +203,7 @@ def _lp(feasible=True):
                                         lbx=np.zeros(2), ubx=np.full(2, 0.5))
 
 
-@pytest.mark.parametrize("method", ["cvxpy", "casadi", "ipopt"])
+@pytest.mark.parametrize("method", ["cvxpy", "highs", "ipopt"])
 def test_direct_infeasible_program_reports_infeasible_without_x(method):
     res = direct_backends.solve_program(_lp(feasible=False), method)
     assert res.status is Status.INFEASIBLE and res.x is None
@@ -212,8 +212,8 @@ def test_direct_infeasible_program_reports_infeasible_without_x(method):
 @pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
 @pytest.mark.parametrize("method,options,word", [
     ("ipopt", {"ipopt": {"max_iter": 1}}, "Maximum_Iterations_Exceeded"),
-    ("casadi", {"highs": {"simplex_iteration_limit": 1}}, "Iteration limit reached"),
-    ("casadi", {"highs": {"time_limit": 0.0}}, "Time limit reached"),
+    ("highs", {"highs": {"simplex_iteration_limit": 1}}, "Iteration limit reached"),
+    ("highs", {"highs": {"time_limit": 0.0}}, "Time limit reached"),
     ("cvxpy", {"solver": "HIGHS", "simplex_iteration_limit": 1}, "user_limit"),
 ])
 def test_direct_limits_report_iteration_limit_without_x(method, options, word):

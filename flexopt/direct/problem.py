@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.arm import FlexibleArm
-from flexopt.direct.backends import BACKENDS
-from flexopt.direct.solve import direct_design
+from flexopt.direct.solve import METHODS, direct_design
 from flexopt.direct.spec import DirectSpec, RobustSet
 from flexopt.errors import InvalidInputError, NoSolutionError
 from flexopt.io.plant import read_plant_table
@@ -94,7 +93,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
     yf = d.number("yf")
     samples = d.integer("samples", 200, minimum=4, maximum=20000)
     tf = d.number("tf", None, positive=True)
-    method = d.string("method", "cvxpy", choices=tuple(BACKENDS))
+    method = d.string("method", "cvxpy", choices=tuple(METHODS))
     time_tol = d.number("time_tol", 1e-4, minimum=1e-9, maximum=0.1)
     verify_factor = d.integer("verify_factor", 10, minimum=10)
     window = d.number("residual_window", 2.0, positive=True)

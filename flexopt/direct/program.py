@@ -24,8 +24,8 @@ import math
 
 import numpy as np
 
-from flexopt.direct.backends import ConicProgram
 from flexopt.direct.spec import DirectSpec
+from flexopt.engine.conic import ConicProgram
 from flexopt.errors import InvalidInputError
 from flexopt.modal import ModalModel, phi1, response_matrix
 
@@ -149,9 +149,9 @@ class DirectProgram:
         if lim.torque is not None:
             lbx[:N], ubx[:N] = -1.0, 1.0
         g = np.zeros(n)
-        H = None
-        if spec.objective == "energy":
-            H = np.eye(n) * (2.0 / N)
+        R = r = None
+        if spec.objective == "energy":  # int tau^2 dt / (tau_s^2 tf) = ||w||^2 / N
+            R, r = np.eye(n) / math.sqrt(N), np.zeros(n)
         elif peak:
             g[-1] = 1.0
             Pk = np.hstack([np.eye(N), -np.ones((N, 1))])
@@ -161,7 +161,7 @@ class DirectProgram:
             hi += [np.zeros(N)] * 2
             lbx[-1] = 0.0
         return ConicProgram(g=g, A=np.vstack(A_rows), lba=np.concatenate(lo), uba=np.concatenate(hi),
-                            lbx=lbx, ubx=ubx, H=H)
+                            lbx=lbx, ubx=ubx, R=R, r=r)
 
     def torque_from(self, x: np.ndarray, tf: float) -> np.ndarray:
         """Torque values [N m], shape (N,), from a solution ``x`` of :meth:`build`."""

@@ -9,16 +9,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
-from flexopt.direct.backends import BACKENDS, solve_program
 from flexopt.direct.program import LIMIT_OUTPUTS, DirectProgram
 from flexopt.direct.spec import DirectSpec
+from flexopt.engine.conic import solve_program
+from flexopt.engine.search import Bracket, SearchFailed, search_minimum_time
+from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.limits import LIMIT_TOLERANCE, rigid_time_bound
 from flexopt.modal import ModalModel, modal_model, simulate_pc
 from flexopt.signals import PiecewiseConstantTorque
 from flexopt.status import Status
 
-__all__ = ["DirectResult", "direct_design", "verify_limits"]
+__all__ = ["DirectResult", "direct_design", "verify_limits", "METHODS"]
 
 
 @dataclass(frozen=True)
@@ -102,57 +104,62 @@ def verify_limits(model: ModalModel, spec: DirectSpec, edges, values, factor: in
     """
     lim = spec.limits
     factor = spec.verify_factor if factor is None else factor
-    sig = PiecewiseConstantTorque(edges, values)
     out = {}
     if lim.torque is not None:
-        k = int(np.argmax(np.abs(values)))
-        out["torque"] = {"worst": sig.peak, "limit": lim.torque, "ratio": sig.peak / lim.torque,
-                         "at_s": float(edges[k])}
+        out["torque"] = limit_entry(values, edges[:-1], lim.torque)
     if lim.torque_rate is not None:
         jumps = np.abs(np.diff(np.concatenate([[0.0], values, [0.0]])))
-        h = float(edges[1] - edges[0])
-        k = int(np.argmax(jumps))
-        out["torque_rate"] = {"worst": float(jumps[k] / h), "limit": lim.torque_rate,
-                              "ratio": float(jumps[k] / h / lim.torque_rate), "at_s": float(edges[k])}
+        out["torque_rate"] = limit_entry(jumps / float(edges[1] - edges[0]), edges, lim.torque_rate)
     keys = [k for k in LIMIT_OUTPUTS if getattr(lim, k) is not None]
     if keys:
         t = np.linspace(edges[0], edges[-1], (edges.size - 1) * factor + 1)
         ys = simulate_pc(model, edges, values, t, [LIMIT_OUTPUTS[k] for k in keys])
         for k in keys:
-            y = np.abs(ys[LIMIT_OUTPUTS[k]])
-            i = int(np.argmax(y))
-            L = getattr(lim, k)
-            out[k] = {"worst": float(y[i]), "limit": L, "ratio": float(y[i] / L), "at_s": float(t[i])}
+            out[k] = limit_entry(ys[LIMIT_OUTPUTS[k]], t, getattr(lim, k))
     return out
 
 
-def _violated_times(model, spec, edges, values, key, factor) -> list[float]:
-    """Times (fractions of tf) of local maxima above the limit on the dense grid."""
-    L = getattr(spec.limits, key)
-    t = np.linspace(edges[0], edges[-1], (edges.size - 1) * factor + 1)
-    y = np.abs(simulate_pc(model, edges, values, t, [LIMIT_OUTPUTS[key]])[LIMIT_OUTPUTS[key]])
-    over = y > L * (1.0 - 0.1 * LIMIT_TOLERANCE)
-    peaks = np.flatnonzero(over & (y >= np.roll(y, 1)) & (y >= np.roll(y, -1)))
-    return [float(t[i] / edges[-1]) for i in peaks]
+#: family method -> (engine backend, its default options; the caller's options update them)
+METHODS = {
+    "cvxpy": ("cvxpy", {}),
+    "casadi": ("highs", {}),
+    "ipopt": ("ipopt", {}),
+}
+#: Clarabel's tolerances when CVXPY solves with it (the default for an energy program)
+_CLARABEL_TOL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def _backend_options(method: str, options: dict | None, kind: str) -> dict:
+    backend, defaults = METHODS[method]
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in defaults.items()}
+    for k, v in (options or {}).items():
+        merged[k] = {**merged[k], **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+    if backend == "cvxpy" and merged.get("solver", "HIGHS" if kind == "lp" else "CLARABEL") == "CLARABEL":
+        merged = {**_CLARABEL_TOL, **merged}
+    return merged
 
 
 class _Solver:
+    """Solves the program at one ``tf``; counts solves and keeps the last feasible backend word."""
+
     def __init__(self, prog: DirectProgram, method: str, options):
         self.prog, self.method, self.options = prog, method, options
         self.n_solves = 0
-        self.last_status = ""  # backend status word of the last accepted (feasible) solve
+        self.last_status = ""
 
-    def solve(self, tf: float):
-        """Torque values or None (infeasible); raises SolverError for backend trouble."""
-        res = solve_program(self.prog.build(tf), self.method, self.options)
+    def __call__(self, tf: float):
+        """``(feasible, torque values or None)``; raises SolverError for backend trouble."""
+        program = self.prog.build(tf)
+        res = solve_program(program, METHODS[self.method][0], _backend_options(self.method, self.options,
+                                                                                program.kind), "direct.method")
         self.n_solves += 1
         if res.status is Status.INFEASIBLE:
-            return None, res
+            return False, None
         if not res.status.ok:
             raise SolverError(f"the direct program at tf = {tf:.6g} s did not solve", backend=res.backend,
                               backend_status=res.backend_status, status=res.status)
         self.last_status = res.backend_status
-        return self.prog.torque_from(res.x, tf), res
+        return True, self.prog.torque_from(res.x, tf)
 
 
 def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParameters | None = None,
@@ -180,8 +187,8 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
         The backend stopped without an answer (its own status kept).
     """
     t0 = time.perf_counter()
-    if method not in BACKENDS:
-        raise InvalidInputError("direct.method", f"must be one of {', '.join(BACKENDS)}, got {method!r}")
+    if method not in METHODS:
+        raise InvalidInputError("direct.method", f"must be one of {', '.join(METHODS)}, got {method!r}")
     if method == "ipopt" and spec.objective == "time":
         raise InvalidInputError("direct.method", "'ipopt' cannot certify infeasibility for the minimum-time "
                                                  "bisection; use 'cvxpy' or 'casadi'")
@@ -206,58 +213,38 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
                                + "; raise tf, relax the limits or add samples", status=Status.INFEASIBLE, bound=bound)
 
     bracket = None
-    refinements = 0
     if spec.objective != "time":
         tf = spec.tf
         if bound is not None and tf < bound:
             raise infeasible(tf)
-        while True:
-            u, _ = sol.solve(tf)
-            if u is None:
+
+        def solve():
+            ok, u = sol(tf)
+            if not ok:
                 raise infeasible(tf)
-            if not _refine(prog, model, spec, tf, u):
-                break
-            refinements += 1
-            if refinements > spec.max_refinements:
-                break
+            return u
+
+        out = refine(solve, lambda u: _check(prog, model, spec, tf, u), spec.max_refinements + 1)
+        u, refinements = out.solution, out.refinements
     else:
-        lo = bound
-        u_lo, _ = sol.solve(lo)
-        if u_lo is not None:  # the elastic modes happen to be at rest after the bang-bang
-            tf, u = lo, u_lo
-        else:
-            hi, u = lo * 1.02, None
-            for _ in range(40):
-                u, _ = sol.solve(hi)
-                if u is not None:
-                    break
-                lo, hi = hi, hi * 1.1
-            if u is None:
-                raise NoSolutionError(f"infeasible: no feasible move time found up to {hi:.6g} s (rigid-body bound "
-                                      f"{bound:.6g} s)", status=Status.INFEASIBLE, bound=bound)
-            while True:
-                while hi - lo > spec.time_tol * hi:
-                    mid = 0.5 * (lo + hi)
-                    um, _ = sol.solve(mid)
-                    if um is None:
-                        lo = mid
-                    else:
-                        hi, u = mid, um
-                if not _refine(prog, model, spec, hi, u) or refinements >= spec.max_refinements:
-                    break
-                refinements += 1
-                u2, _ = sol.solve(hi)
-                if u2 is not None:  # note: last_status now describes u2
-                    u = u2
-                    continue  # re-verify at the same tf
-                lo, hi = hi, hi * (1 + 10 * spec.time_tol)
-                while True:
-                    u, _ = sol.solve(hi)
-                    if u is not None:
-                        break
-                    lo, hi = hi, hi * (1 + 10 * spec.time_tol)
-            tf = hi
-        bracket = (float(lo), float(tf))
+        try:
+            br = search_minimum_time(sol, bound, rel_tol=spec.time_tol, hi=bound * 1.02, lo_is_bound=True,
+                                     grow=1.1, max_expansions=39)
+        except SearchFailed as exc:
+            raise NoSolutionError(f"infeasible: no feasible move time found up to {exc.last * 1.1:.6g} s (rigid-body "
+                                  f"bound {bound:.6g} s)", status=Status.INFEASIBLE, bound=bound) from None
+        refinements = 0
+        step = 1 + 10 * spec.time_tol
+        while refinements < spec.max_refinements and _check(prog, model, spec, br.hi, br.hi_value)[2]:
+            refinements += 1
+            ok, u2 = sol(br.hi)  # note: last_status now describes u2
+            if ok:  # re-verify at the same tf
+                br = Bracket(br.lo, br.hi, br.lo_value, u2, br.evaluations + 1, br.expansions, br.history)
+                continue
+            br = search_minimum_time(sol, br.hi, rel_tol=spec.time_tol, hi=br.hi * step, check_lo=False, grow=step,
+                                     max_expansions=10**6)
+        tf, u = br.hi, br.hi_value
+        bracket = (float(br.lo), float(tf))
     edges = prog.edges(tf)
     viol = verify_limits(model, spec, edges, u)
     sig = PiecewiseConstantTorque(edges, u)
@@ -273,15 +260,21 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
                         refinements=refinements, model=model)
 
 
-def _refine(prog: DirectProgram, model, spec, tf, u) -> bool:
-    """Add cut times where a dense check exceeds a state limit by more than the tolerance; True if any."""
-    viol = verify_limits(model, spec, prog.edges(tf), u)
+def _check(prog: DirectProgram, model, spec, tf, u):
+    """Dense check of ``u`` at ``tf``: adds cut times where a state limit is exceeded beyond the
+    tolerance; ``(report, passed, added, summary)`` for :func:`flexopt.engine.verify.refine`."""
+    edges = prog.edges(tf)
+    viol = verify_limits(model, spec, edges, u)
     added = False
-    for key in LIMIT_OUTPUTS:
+    for key, out in LIMIT_OUTPUTS.items():
         v = viol.get(key)
-        if v is not None and v["ratio"] > 1.0 + LIMIT_TOLERANCE:
-            new = set(_violated_times(model, spec, prog.edges(tf), u, key, spec.verify_factor)) - prog.cuts[key]
-            if new:
-                prog.cuts[key] |= new
-                added = True
-    return added
+        if v is None or v["ratio"] <= 1.0 + LIMIT_TOLERANCE:
+            continue
+        L = getattr(spec.limits, key)
+        t = np.linspace(edges[0], edges[-1], (edges.size - 1) * spec.verify_factor + 1)
+        y = np.abs(simulate_pc(model, edges, u, t, [out])[out])
+        new = {float(t[i] / edges[-1]) for i in local_maxima(y, L * (1.0 - 0.1 * LIMIT_TOLERANCE))} - prog.cuts[key]
+        if new:
+            prog.cuts[key] |= new
+            added = True
+    return viol, not added, added, {"worst_ratio": max((v["ratio"] for v in viol.values()), default=0.0)}
