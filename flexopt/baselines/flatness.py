@@ -18,6 +18,7 @@ import warnings
 import numpy as np
 
 from flexopt.baselines.result import BaselineResult
+from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.limits import rigid_time_bound
 from flexopt.modal import modal_model
@@ -102,9 +103,9 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
     lo, hi : float, optional
         Initial bracket [s]. Default ``lo``: the rigid-body bound ``2 sqrt(|yf| / (g torque))``
         (:func:`flexopt.limits.rigid_time_bound`; no design is faster), ``hi = 2 lo``. Both ends
-        are checked before bisecting: while ``lo`` is feasible the bracket moves down
-        (``hi = lo``, ``lo = lo / 2``), while ``hi`` is infeasible it moves up (``lo = hi``,
-        ``hi = 2 hi``), at most ``max_expansions`` times in all.
+        are checked before bisecting (:func:`flexopt.engine.search.search_minimum_time`): while
+        ``lo`` is feasible the bracket moves down (``hi = lo``, ``lo = lo / 2``), while ``hi`` is
+        infeasible it moves up (``lo = hi``, ``hi = 2 hi``), at most ``max_expansions`` times in all.
     rtol : float
         The bisection stops when ``hi - lo <= rtol * hi``.
 
@@ -133,38 +134,21 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
             raise InvalidInputError(name, f"must be a finite time > 0 [s], got {v!r}")
     if not lo < hi:
         raise InvalidInputError("lo", f"must be below hi = {hi!r}, got {lo!r}")
-    lo, hi = float(lo), float(hi)
     n = 0
 
-    def peak(T):
+    def feasible(T):
         nonlocal n
         n += 1
-        return flatness_trajectory(model, yf, T)[1]
+        p = flatness_trajectory(model, yf, T)[1]
+        return p <= torque, p
 
-    p_lo, p_hi = peak(lo), peak(hi)
-    expansions = 0
-    while p_lo <= torque or p_hi > torque:
-        if expansions >= max_expansions:
-            raise NoSolutionError(f"flatness: no bracket [lo, hi] with peak(lo) > {torque:.6g} N m >= peak(hi) "
-                                  f"after {max_expansions} expansions (last [{lo:.6g}, {hi:.6g}] s, peaks "
-                                  f"{p_lo:.4g}, {p_hi:.4g} N m); raise max_expansions or give lo and hi",
-                                  status=Status.INFEASIBLE)
-        expansions += 1
-        if p_lo <= torque:  # lo is feasible: the minimum lies below it
-            hi, p_hi = lo, p_lo
-            lo = 0.5 * lo
-            p_lo = peak(lo)
-        else:  # hi is infeasible: the minimum lies above it
-            lo, p_lo = hi, p_hi
-            hi = 2.0 * hi
-            p_hi = peak(hi)
-    while hi - lo > rtol * hi:
-        mid = 0.5 * (lo + hi)
-        p = peak(mid)
-        if p <= torque:
-            hi, p_hi = mid, p
-        else:
-            lo, p_lo = mid, p
+    try:
+        br = search_minimum_time(feasible, float(lo), hi=float(hi), rel_tol=rtol, max_expansions=max_expansions)
+    except SearchFailed as exc:
+        raise NoSolutionError(f"flatness: no bracket [lo, hi] with peak(lo) > {torque:.6g} N m >= peak(hi) "
+                              f"after {max_expansions} expansions (last time tried {exc.last:.6g} s); raise "
+                              "max_expansions or give lo and hi", status=Status.INFEASIBLE) from None
+    lo, hi, p_lo, p_hi, expansions = br.lo, br.hi, br.lo_value, br.hi_value, br.expansions
     poly, pk = flatness_trajectory(model, yf, hi)
     fun = SmoothTorque(lambda t: poly(t), hi)
     return BaselineResult(name="flatness (python-control, minimal basis)", tf=float(hi), peak_torque=pk,
