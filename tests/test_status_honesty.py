@@ -174,8 +174,20 @@ def test_casadi_stalled_point_that_misses_the_equalities_is_a_solver_error(monke
     assert info.value.status is Status.SOLVER_ERROR and info.value.backend_status == IPOPT_STALLED
 
 
+def _stalled_function_stats(monkeypatch):
+    """As :func:`_stalled_stats` for a CasADi ``nlpsol`` Function (the design engine's IPOPT backend)."""
+    import casadi as ca
+
+    real = ca.Function.stats
+
+    def stats(self, *args):
+        return {**real(self, *args), "return_status": IPOPT_STALLED}
+
+    monkeypatch.setattr(ca.Function, "stats", stats)
+
+
 def test_limited_casadi_stalled_point_that_misses_the_constraints_is_a_solver_error(monkeypatch):
-    _stalled_stats(monkeypatch)
+    _stalled_function_stats(monkeypatch)
     with pytest.raises(SolverError) as info:
         design_with_limits(PLANT, LIMITED_PLAN, Limits(torque=TAU_MAX), "energy", "casadi",
                            options={"ipopt": {"max_iter": 0}})
@@ -214,10 +226,8 @@ def test_limited_design_solver_stop_through_cli_exits_4(tmp_path, capsys, monkey
     """IPOPT stopped at max_iter = 0 under a torque limit: before, "no solution: the limits cannot be met", exit 3."""
     from flexopt.inversion import limited
 
-    real = limited._solve_program
-    monkeypatch.setattr(limited, "_solve_program",
-                        lambda prog, rows, objective, method, options:
-                        real(prog, rows, objective, method, {**options, "ipopt": {"max_iter": 0}}))
+    backend, defaults = limited.METHODS["casadi"]
+    monkeypatch.setitem(limited.METHODS, "casadi", (backend, {**defaults, "ipopt": {"max_iter": 0}}))
     f = tmp_path / "p.toml"
     f.write_text(PLANT_EQ17 + '[inversion]\ntf = 2.2\nyf = -0.35\ncoefficients = 20\nmethod = "casadi"\n'
                               "[limits]\ntorque = 6.139e-3\n")
@@ -242,10 +252,13 @@ def test_minimum_time_feasibility_failure_is_a_solver_error(monkeypatch):
     solver failure, never "infeasible at this tf" (nor a status 'infeasible' on the SolverError)."""
     from flexopt.inversion import limited
 
-    def says_infeasible(prog, rows, objective, method, options):
-        return None, None, Status.INFEASIBLE, "cvxpy[CLARABEL]:infeasible", 0.0
+    from flexopt.engine.conic import ProgramResult
 
-    monkeypatch.setattr(limited, "_solve_program", says_infeasible)
+    def says_infeasible(program, backend, options, field):
+        return ProgramResult(None, status=Status.INFEASIBLE, backend="cvxpy[CLARABEL]", backend_status="infeasible",
+                             solve_time_s=0.0)
+
+    monkeypatch.setattr(limited, "solve_program", says_infeasible)
     with pytest.raises(SolverError) as info:
         minimum_time(PLANT, OutputPlan(tf=1.0, yf=-0.35, coefficients=16, initial_conditions="rest"),
                      Limits(torque=TAU_MAX))

@@ -55,6 +55,8 @@ class Refined:
         Checks that added constraints.
     converged : bool
         The last check passed.
+    exhausted : bool
+        The rounds ran out while the checks were still adding constraints.
     history : tuple of dict
         Per checked round: ``round`` and whatever the check put in its ``summary``.
     """
@@ -64,6 +66,7 @@ class Refined:
     rounds: int
     refinements: int
     converged: bool
+    exhausted: bool
     history: tuple
 
 
@@ -81,10 +84,10 @@ def refine(solve: Callable[[], Any], check: Callable[[Any], tuple[Any, bool, boo
     for rnd in range(1, max_rounds + 1):
         solution = solve()
         if solution is None:
-            return Refined(None, None, rnd, refinements, False, tuple(history))
+            return Refined(None, None, rnd, refinements, False, False, tuple(history))
         report, passed, added, summary = check(solution)
         history.append({"round": rnd, **summary})
         refinements += bool(added)
         if passed or not added:
-            return Refined(solution, report, rnd, refinements, passed, tuple(history))
-    return Refined(solution, report, max_rounds, refinements, False, tuple(history))
+            return Refined(solution, report, rnd, refinements, passed, False, tuple(history))
+    return Refined(solution, report, max_rounds, refinements, False, True, tuple(history))

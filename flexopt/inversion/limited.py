@@ -29,8 +29,11 @@ import numpy as np
 from scipy.linalg import expm
 
 from flexopt.arm.model import FlexibleArm
+from flexopt.engine.conic import ConicProgram, solve_program
+from flexopt.engine.search import SearchFailed, search_minimum_time
+from flexopt.engine.verify import local_maxima, refine
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
-from flexopt.inversion.backends import CVXPY_STATUS, IPOPT_STATUS, EqualityQP, check_conditions, compress, solve_qp
+from flexopt.inversion.backends import EqualityQP, check_conditions, compress, solve_qp
 from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
@@ -38,15 +41,10 @@ from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
 from flexopt.limits import LIMIT_TOLERANCE, OBJECTIVES, Limits, rigid_time_bound
 from flexopt.plant import TransferFunctionPlant
-from flexopt.status import Status, ipopt_status
+from flexopt.status import Status
 
 __all__ = ["LimitedDesign", "design_with_limits", "minimum_time", "LIMITED_METHODS"]
 
-LIMITED_METHODS = ("cvxpy", "casadi")
-
-#: CVXPY words whose INFEASIBLE reading is not a proof here: Clarabel's "almost infeasible" stop
-#: (a certificate only at reduced accuracy) is reported as a solver failure, not "limits cannot be met"
-_UNPROVEN_INFEASIBLE = ("infeasible_inaccurate",)
 
 
 @dataclass(frozen=True)
@@ -119,14 +117,6 @@ class _ArmResponse:
         return X
 
 
-def _local_maxima(v: np.ndarray, threshold: float, max_points: int) -> np.ndarray:
-    """Indices of local maxima of ``v`` above ``threshold`` (largest first, at most max_points)."""
-    interior = np.flatnonzero((v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:])) + 1
-    cand = np.concatenate([[0, v.size - 1], interior])
-    cand = cand[v[cand] > threshold]
-    return cand[np.argsort(-v[cand])][:max_points]
-
-
 class _LimitedProgram:
     """Constraint rows for one plan and its limits, with the dense verification grids."""
 
@@ -180,12 +170,12 @@ class _LimitedProgram:
         tau = np.abs(prog.torque(c, self.t_dense))
         worst["torque"] = float(tau.max())
         if lim.torque is not None:
-            excess_t.extend(self.t_dense[_local_maxima(tau, lim.torque * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
+            excess_t.extend(self.t_dense[local_maxima(tau, lim.torque * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
         Phi, phi = prog.torque_matrix(self.t_dense, derivative=1)
         rate = np.abs(Phi @ c + phi * prog.yf)
         worst["torque_rate"] = float(rate.max())
         if lim.torque_rate is not None:
-            excess_t.extend(self.t_dense[_local_maxima(rate, lim.torque_rate * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
+            excess_t.extend(self.t_dense[local_maxima(rate, lim.torque_rate * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
             for name in ("tip_deflection", "joint_speed"):
@@ -193,174 +183,140 @@ class _LimitedProgram:
                 worst[name] = float(v.max())
                 bound = getattr(lim, name)
                 if bound is not None:
-                    excess_sim.extend(_local_maxima(v, bound * (1 + 0.1 * LIMIT_TOLERANCE), 50).tolist())
+                    excess_sim.extend(local_maxima(v, bound * (1 + 0.1 * LIMIT_TOLERANCE), 50).tolist())
         viol = {k: max(0.0, worst[k] / v - 1.0) for k, v in lim.as_dict().items() if v is not None}
         return worst, viol, np.array(sorted(set(excess_t))), np.array(sorted(set(excess_sim)), dtype=int)
 
 
-def _compressed_energy(prog):
-    """``(R~, r~)`` with ``||R~ c + r~|| = ||R c + r||`` and only p + 1 rows (QR of ``[R r]``)."""
+def _energy_factor(prog):
+    """``(R~, r~) / e`` with ``||R~ c + r~|| = ||R c + r||`` in only p + 1 rows (QR of ``[R r]``) and
+    ``e`` the norm of the unconstrained minimum-energy plan's residual (the objective's scale)."""
     R, r = prog.energy_operator
-    small = compress(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq))
-    return small.R, small.r
+    qp = EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq)
+    c = solve_qp(qp, "analytic").c
+    scale = max(float(np.linalg.norm(R @ c + r)), 1e-300)
+    small = compress(qp)
+    return small.R / scale, small.r / scale
 
 
-def _energy_scale(prog) -> float:
-    """sqrt of the energy of the unconstrained minimum-energy plan (objective scaling)."""
-    R, r = prog.energy_operator
-    c = solve_qp(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq), "analytic").c
-    return max(float(np.linalg.norm(R @ c + r)), 1e-300)
+#: family method -> (engine backend, default options; the caller's options update them). Not
+#: preconditioned: posed as the inversion's programs are (``x = P y``, objective divided by ``s``),
+#: the unconstrained paper-plant case's objective is ~2e-7 in ``y`` and Clarabel's absolute gap
+#: tolerance leaves it 1.6e-4 off (docs/design-notes.md)
+METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12}})}
+LIMITED_METHODS = tuple(METHODS)
 
 
-def _solve_program(prog, rows, objective, method, options):
-    """One convex program: equalities, |M c + m| <= s*bound (peak/ratio) or <= bound (energy).
-
-    Returns ``(c, s, status, backend status, time)``; ``c`` is None when the backend left no usable
-    point. A backend exception (``cvxpy.error.SolverError``, a ``LinAlgError``) raises
-    :class:`SolverError` with status ``solver_error``; a CVXPY ``infeasible_inaccurate`` is
-    reported as ``solver_error`` (an inaccurate certificate proves nothing). IPOPT's
-    ``Search_Direction_Becomes_Too_Small`` point is kept (``inaccurate``, the backend status says
-    so) only when it meets the equalities and the limit rows to IPOPT's ``tol``.
-    """
+def _program_at(prog, rows, objective) -> ConicProgram:
+    """The conic program of one exchange round: the cancellation equalities, each limit row
+    ``|M c + m| <= bound`` scaled to ``<= 1`` (``<= s`` for the rows the objective scales: the
+    torque rows for ``peak``, every row for ``ratio``), and the objective (energy: the
+    least-squares factor of :func:`_energy_factor`; peak / ratio: ``s``)."""
     M, m, bound, kinds = rows
-    R, r = _compressed_energy(prog)
-    p = prog.p
-    t0 = time.perf_counter()
-    # scaling: rows by their bound (|.| <= 1 or <= s), the energy by that of the unconstrained plan
     if len(kinds):
-        M, m, bound = M / bound[:, None], m / bound, np.ones_like(bound)
-    escale = _energy_scale(prog)
-    # which rows scale with the objective variable s
+        M, m = M / bound[:, None], m / bound
+    p = prog.p
     if objective == "peak":
         scaled = np.array([k == "torque" for k in kinds], dtype=bool)
-    elif objective == "ratio":
-        scaled = np.ones(len(kinds), dtype=bool)
     else:
-        scaled = np.zeros(len(kinds), dtype=bool)
-    if method == "cvxpy":
-        import cvxpy as cp
-
-        c = cp.Variable(p)
-        cons = [prog.A_eq @ c == prog.b_eq]
-        s = cp.Variable() if objective in ("peak", "ratio") else None
-        if len(kinds):
-            expr = M @ c + m
-            fixed = ~scaled
-            if fixed.any():
-                cons += [cp.abs(expr[np.flatnonzero(fixed)]) <= bound[fixed]]
-            if scaled.any():
-                cons += [cp.abs(expr[np.flatnonzero(scaled)]) <= s * bound[scaled]]
-        if objective == "energy":
-            obj = cp.Minimize(cp.sum_squares((R @ c + r) / escale))
-        else:
-            if not scaled.any():  # peak without a torque limit: bound the torque at the points
-                Phi, phi = prog.torque_matrix(np.linspace(0, np.nextafter(prog.tf, 0), 400))
-                cons += [cp.abs(Phi @ c + phi * prog.yf) <= s]
-            obj = cp.Minimize(s)
-        problem = cp.Problem(obj, cons)
-        solver = options.get("solver", "CLARABEL")
-        try:
-            problem.solve(solver=solver, **{k: v for k, v in options.items() if k != "solver"})
-        except cp.error.SolverError as exc:
-            raise SolverError(str(exc), backend=f"cvxpy[{solver}]", backend_status="solver_error",
-                              status=Status.SOLVER_ERROR) from None
-        except np.linalg.LinAlgError as exc:
-            raise SolverError(f"linear algebra failed in the solver: {exc}", backend=f"cvxpy[{solver}]",
-                              backend_status="LinAlgError", status=Status.SOLVER_ERROR) from None
-        status = CVXPY_STATUS.get(problem.status, Status.SOLVER_ERROR)
-        if problem.status in _UNPROVEN_INFEASIBLE:
-            status = Status.SOLVER_ERROR
-        value = None if c.value is None else np.asarray(c.value, float)
-        sval = None if s is None or s.value is None else float(s.value)
-        if value is not None and not (np.all(np.isfinite(value)) and (sval is None or np.isfinite(sval))):
-            value, status = None, (status if not status.ok else Status.SOLVER_ERROR)
-        return value, sval, status, f"cvxpy[{solver}]:{problem.status}", time.perf_counter() - t0
-    if method == "casadi":
-        import casadi as ca
-
-        opti = ca.Opti()
-        c = opti.variable(p)
-        s = opti.variable() if objective in ("peak", "ratio") else None
-        opti.subject_to(ca.mtimes(ca.DM(prog.A_eq), c) == ca.DM(prog.b_eq))
-        if len(kinds):
-            expr = ca.mtimes(ca.DM(M), c) + ca.DM(m)
-            ub = ca.DM(bound) if s is None else ca.if_else(ca.DM(scaled.astype(float)), s, 1.0) * ca.DM(bound)
-            opti.subject_to(expr <= ub)
-            opti.subject_to(-ub <= expr)
-        if objective == "energy":
-            opti.minimize(ca.sumsqr(ca.mtimes(ca.DM(R / escale), c) + ca.DM(r / escale)))
-        else:
-            if not scaled.any():
-                Phi, phi = prog.torque_matrix(np.linspace(0, np.nextafter(prog.tf, 0), 400))
-                e2 = ca.mtimes(ca.DM(Phi), c) + ca.DM(phi * prog.yf)
-                opti.subject_to(e2 <= s)
-                opti.subject_to(-s <= e2)
-            opti.minimize(s)
-        ipopt = {"tol": 1e-12, "print_level": 0, "sb": "yes", "max_iter": 500}
-        ipopt.update(options.get("ipopt", {}))
-        opti.solver("ipopt", {"print_time": False}, ipopt)
-        try:
-            sol = opti.solve()
-            value = np.asarray(sol.value(c), float).ravel()
-            sval = None if s is None else float(sol.value(s))
-        except RuntimeError:  # a failure exit (or an evaluation error): IPOPT's word says which
-            value, sval = None, None
-            try:
-                value = np.asarray(opti.debug.value(c), float).ravel()
-                sval = None if s is None else float(opti.debug.value(s))
-            except RuntimeError:
-                value, sval = None, None
-        except np.linalg.LinAlgError as exc:
-            raise SolverError(f"linear algebra failed in the solver: {exc}", backend="casadi[ipopt]",
-                              backend_status="LinAlgError", status=Status.SOLVER_ERROR) from None
-        ret = str(opti.stats().get("return_status", "unknown"))
-        residual = None
-        if value is not None and np.all(np.isfinite(value)) and (sval is None or np.isfinite(sval)):
-            # the residual check of a stalled search direction: equalities and limit rows, as posed
-            viol = [np.abs(prog.A_eq @ value - prog.b_eq)]
-            if len(kinds):
-                lim = np.where(scaled, sval if sval is not None else 1.0, 1.0) * bound
-                viol.append(np.abs(M @ value + m) - lim)
-            residual = float(max(np.max(v) if v.size else 0.0 for v in viol))
-        status, accepted = ipopt_status(ret, residual, float(ipopt.get("constr_viol_tol", ipopt["tol"])),
-                                        IPOPT_STATUS)
-        bstat = f"casadi[ipopt]:{ret}" + (f"; accepted: {accepted}" if accepted else "")
-        if not status.ok:
-            value = None
-        return value, sval, status, bstat, time.perf_counter() - t0
-    raise InvalidInputError("inversion.method", f"limited designs need one of {', '.join(LIMITED_METHODS)}, "
-                                                f"got {method!r}")
+        scaled = np.full(len(kinds), objective == "ratio", dtype=bool)
+    has_s = objective in ("peak", "ratio")
+    if has_s and not scaled.any():  # peak without a torque limit: bound the torque at 400 points
+        Phi, phi = prog.torque_matrix(np.linspace(0, np.nextafter(prog.tf, 0), 400))
+        M, m = np.vstack([M, Phi]), np.concatenate([m, phi * prog.yf])
+        scaled = np.concatenate([scaled, np.ones(400, bool)])
+    n = p + has_s
+    blocks = [(np.hstack([prog.A_eq, np.zeros((prog.A_eq.shape[0], n - p))]), prog.b_eq, prog.b_eq)]
+    fixed = ~scaled
+    if fixed.any():
+        blocks.append((np.hstack([M[fixed], np.zeros((fixed.sum(), n - p))]), -1.0 - m[fixed], 1.0 - m[fixed]))
+    if scaled.any():  # -s <= M c + m <= s as M c - s <= -m and M c + s >= -m
+        k = int(scaled.sum())
+        blocks.append((np.hstack([M[scaled], -np.ones((k, 1))]), np.full(k, -np.inf), -m[scaled]))
+        blocks.append((np.hstack([M[scaled], np.ones((k, 1))]), -m[scaled], np.full(k, np.inf)))
+    g = np.zeros(n)
+    R = r = None
+    if has_s:
+        g[-1] = 1.0
+    else:
+        R, r = _energy_factor(prog)
+    return ConicProgram(g=g, A=np.vstack([b[0] for b in blocks]), lba=np.concatenate([b[1] for b in blocks]),
+                        uba=np.concatenate([b[2] for b in blocks]), lbx=np.full(n, -np.inf), ubx=np.full(n, np.inf),
+                        R=R, r=r)
 
 
-def _design(prog, limits, arm, objective, method, options, n_points, max_rounds):
+def _options(method, options):
+    backend, defaults = METHODS[method]
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in defaults.items()}
+    for k, v in (options or {}).items():
+        merged[k] = {**merged[k], **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+    return backend, merged
+
+
+@dataclass(frozen=True)
+class _Exchange:
+    """Outcome of the constraint exchange at one ``tf`` (:func:`_design`).
+
+    ``c`` is None when a round's backend left no usable point (``status`` says why); ``s`` is the
+    verified ratio (objective ``ratio``) or the program's peak (``peak``)."""
+
+    c: np.ndarray | None
+    s: float | None
+    status: Status
+    backend_status: str
+    solve_time_s: float
+    rounds: int
+    worst: dict | None
+    violations: dict | None
+    constraint_points: int
+    history: list
+
+
+def _design(prog, limits, arm, objective, method, options, n_points, max_rounds) -> _Exchange:
     """Constraint exchange until every limit holds densely within LIMIT_TOLERANCE."""
     lp = _LimitedProgram(prog, limits, arm, n_points)
-    pts = lp.points.copy()
-    sim_idx = lp.sim_points.copy() if lp.sim is not None else np.zeros(0, int)
-    total = 0.0
-    history = []
-    for rnd in range(1, max_rounds + 1):
-        rows = lp.rows(pts, sim_idx)
-        c, sval, status, bstat, dt = _solve_program(prog, rows, objective, method, options)
-        total += dt
-        if c is None or not status.ok:  # proven infeasible, or a backend that left no usable point
-            return None, status, bstat, total, rnd, None, None, len(pts), history, sval
+    state = {"pts": lp.points.copy(),
+             "sim": lp.sim_points.copy() if lp.sim is not None else np.zeros(0, int)}
+    backend, opts = _options(method, options)
+    last = {"total": 0.0}
+
+    def solve():
+        res = solve_program(_program_at(prog, lp.rows(state["pts"], state["sim"]), objective), backend, opts,
+                            "inversion.method")
+        last.update(res=res, total=last["total"] + res.solve_time_s)
+        if res.x is None or not res.status.ok:
+            return None
+        return res.x[:prog.p], (float(res.x[-1]) if objective in ("peak", "ratio") else None)
+
+    def check(sol):
+        c, s = sol
         worst, viol, extra_t, extra_sim = lp.verify(c)
-        history.append({"round": rnd, "points": len(pts), "worst_violation": max(viol.values(), default=0.0)})
-        if objective == "ratio":
-            # feasibility problem: the limits scale with s; compare the verified ratio with 1
-            ratio = max((worst[k] / v for k, v in limits.as_dict().items() if v is not None), default=0.0)
-            done = all((worst[k] / v) <= (sval if sval is not None else ratio) * (1 + LIMIT_TOLERANCE)
-                       for k, v in limits.as_dict().items() if v is not None)
-            sval = ratio
+        given = {k: v for k, v in limits.as_dict().items() if v is not None}
+        if objective == "ratio":  # the limits scale with s: compare the verified ratios with s
+            ratio = max((worst[k] / v for k, v in given.items()), default=0.0)
+            passed = all(worst[k] / v <= (s if s is not None else ratio) * (1 + LIMIT_TOLERANCE)
+                         for k, v in given.items())
+            s = ratio
         else:
-            done = max(viol.values(), default=0.0) <= LIMIT_TOLERANCE
-        if done or (extra_t.size == 0 and extra_sim.size == 0):
-            return c, status, bstat, total, rnd, worst, viol, len(pts) + len(sim_idx), history, sval
-        pts = np.unique(np.concatenate([pts, extra_t]))
-        sim_idx = np.unique(np.concatenate([sim_idx, extra_sim])).astype(int)
-    return c, Status.INACCURATE, bstat + " (limit refinement did not converge)", total, max_rounds, worst, viol, \
-        len(pts) + len(sim_idx), history, sval
+            passed = max(viol.values(), default=0.0) <= LIMIT_TOLERANCE
+        added = not passed and bool(extra_t.size or extra_sim.size)
+        summary = {"points": len(state["pts"]), "worst_violation": max(viol.values(), default=0.0)}
+        if added:
+            state["pts"] = np.unique(np.concatenate([state["pts"], extra_t]))
+            state["sim"] = np.unique(np.concatenate([state["sim"], extra_sim])).astype(int)
+        return (worst, viol, s), passed, added, summary
+
+    out = refine(solve, check, max_rounds)
+    res = last["res"]
+    history = list(out.history)
+    status, bstat = res.status, f"{res.backend}:{res.backend_status}"
+    if out.solution is None:  # proven infeasible, or a backend that left no usable point
+        return _Exchange(None, None, status, bstat, last["total"], out.rounds, None, None, len(state["pts"]), history)
+    worst, viol, s = out.report
+    if out.exhausted:
+        status, bstat = Status.INACCURATE, bstat + " (limit refinement did not converge)"
+    return _Exchange(out.solution[0], s, status, bstat, last["total"], out.rounds, worst, viol,
+                     len(state["pts"]) + len(state["sim"]), history)
 
 
 def _check(plant, plan, limits, objective, method):
@@ -412,20 +368,21 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
                               status=Status.INFEASIBLE, bound=bound)
     prog = _program(plant, plan, method)
     arm = arm if arm is not None else FlexibleArm()
-    c, status, bstat, total, rounds, worst, viol, npts, history, _ = _design(
-        prog, limits, arm, objective, method, dict(options or {}), n_points, max_rounds)
-    if status == Status.INFEASIBLE:
+    ex = _design(prog, limits, arm, objective, method, dict(options or {}), n_points, max_rounds)
+    if ex.status == Status.INFEASIBLE:
         raise NoSolutionError(f"the limits cannot be met at tf = {plan.tf:g} s with p = {prog.p} coefficients "
-                              f"({bstat}); try a longer tf, more coefficients or looser limits"
+                              f"({ex.backend_status}); try a longer tf, more coefficients or looser limits"
                               + (f"; the rigid-body bound is {bound:.6g} s" if bound else ""),
                               status=Status.INFEASIBLE, bound=bound)
-    if c is None or not status.ok:
-        raise SolverError(f"no usable solution at tf = {plan.tf:g} s with p = {prog.p} coefficients ({status.value}); "
-                          "the limits may still be met: try other solver options or the other method",
-                          backend=method, backend_status=bstat, status=status)
-    res = make_result(prog, c, method, status, bstat, total, float(np.linalg.cond(prog.A_eq)))
-    return LimitedDesign(result=res, limits=limits, objective=objective, worst=worst, violations=viol,
-                         iterations=rounds, constraint_points=npts, solve_time_s=total, history=history)
+    if ex.c is None or not ex.status.ok:
+        raise SolverError(f"no usable solution at tf = {plan.tf:g} s with p = {prog.p} coefficients "
+                          f"({ex.status.value}); the limits may still be met: try other solver options or the other "
+                          "method", backend=method, backend_status=ex.backend_status, status=ex.status)
+    res = make_result(prog, ex.c, method, ex.status, ex.backend_status, ex.solve_time_s,
+                      float(np.linalg.cond(prog.A_eq)))
+    return LimitedDesign(result=res, limits=limits, objective=objective, worst=ex.worst, violations=ex.violations,
+                         iterations=ex.rounds, constraint_points=ex.constraint_points, solve_time_s=ex.solve_time_s,
+                         history=ex.history)
 
 
 def _program(plant, plan, method):
@@ -460,45 +417,36 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     bound = _rigid_bound(plant, plan, limits)
     history = []
 
-    def ratio_at(tf):
+    def feasible(tf):
         pl = OutputPlan(**{**plan.__dict__, "tf": tf})
-        prog = _program(plant, pl, method)
-        c, status, bstat, _, rounds, worst, viol, npts, _, s = _design(prog, limits, arm, "ratio", method, options,
-                                                                       n_points, 12)
-        if c is None or not status.ok or s is None or not np.isfinite(s):
+        ex = _design(_program(plant, pl, method), limits, arm, "ratio", method, options, n_points, 12)
+        if ex.c is None or not ex.status.ok or ex.s is None or not np.isfinite(ex.s):
             why = (" (an 'infeasible' answer on a program that always has a solution)"
-                   if status == Status.INFEASIBLE else "")
+                   if ex.status == Status.INFEASIBLE else "")
             raise SolverError(f"the feasibility program at tf = {tf:.6g} s failed{why}; the minimum-time search "
-                              "cannot go on", backend=method, backend_status=bstat,
-                              status=Status.SOLVER_ERROR if status in (Status.INFEASIBLE, Status.OPTIMAL,
-                                                                       Status.INACCURATE) else status)
-        history.append({"tf": tf, "ratio": s})
-        return s
+                              "cannot go on", backend=method, backend_status=ex.backend_status,
+                              status=Status.SOLVER_ERROR if ex.status in (Status.INFEASIBLE, Status.OPTIMAL,
+                                                                          Status.INACCURATE) else ex.status)
+        history.append({"tf": tf, "ratio": ex.s})
+        return ex.s <= 1.0, ex.s
 
-    lo = bound if bound is not None else 0.05 * max(plan.tf, 1.0)
-    hi = None  # the bracket's feasible end, once one is known
-    if bound is None:  # lo is the bracket's infeasible end: check it, and lower it until it is
-        floor = 1e-3 * lo
-        while ratio_at(lo) <= 1.0:
-            hi, lo = lo, lo / 1.6
-            if lo < floor:
-                raise InvalidInputError("limits", f"the limits are met at every tf tried down to {hi:.3g} s: they do "
-                                                  "not bound the motion time; tighten them or use objective "
-                                                  "'energy' with a given tf")
-    if hi is None:
-        hi = max(lo * 1.25, 1e-3)
-        limit_hi = tf_max if tf_max is not None else 100.0 * hi
-        while ratio_at(hi) > 1.0:
-            lo, hi = hi, hi * 1.6
-            if hi > limit_hi:
-                raise NoSolutionError(f"no feasible tf found up to {limit_hi:g} s", status=Status.INFEASIBLE,
-                                      bound=bound)
-    while (hi - lo) > rel_tol * hi:
-        mid = 0.5 * (lo + hi)
-        if ratio_at(mid) <= 1.0:
-            hi = mid
-        else:
-            lo = mid
+    if bound is not None:  # the rigid-body bound: infeasible for a flexible plant
+        lo = bound
+        hi0 = max(lo * 1.25, 1e-3)
+        kw = dict(check_lo=False, hi=hi0, hi_max=tf_max if tf_max is not None else 100.0 * hi0)
+    else:  # a guess: checked, and lowered while feasible
+        lo = 0.05 * max(plan.tf, 1.0)
+        kw = dict(hi=max(lo * 1.25, 1e-3), lo_min=1e-3 * lo, hi_max=tf_max if tf_max is not None else 100.0 * lo * 1.25)
+    try:
+        br = search_minimum_time(feasible, lo, rel_tol=rel_tol, grow=1.6, shrink=1.6, max_expansions=10**6, **kw)
+    except SearchFailed as exc:
+        if exc.direction == "down":
+            raise InvalidInputError("limits", f"the limits are met at every tf tried down to {exc.last:.3g} s: they "
+                                              "do not bound the motion time; tighten them or use objective 'energy' "
+                                              "with a given tf") from None
+        raise NoSolutionError(f"no feasible tf found up to {kw['hi_max']:g} s", status=Status.INFEASIBLE,
+                              bound=bound) from None
+    lo, hi = br.lo, br.hi
     final = design_with_limits(plant, OutputPlan(**{**plan.__dict__, "tf": hi}), limits, "energy", method, arm,
                                options, n_points)
     return LimitedDesign(result=final.result, limits=limits, objective="time", worst=final.worst,
