@@ -136,15 +136,16 @@ def test_stalled_search_direction_is_a_failure_unless_the_residual_check_passes(
 
 
 def _stalled_stats(monkeypatch):
-    """IPOPT's word replaced by Search_Direction_Becomes_Too_Small (the point is IPOPT's real one)."""
+    """IPOPT's word replaced by Search_Direction_Becomes_Too_Small (the point is IPOPT's real one) in the
+    design engine's IPOPT backend (a CasADi ``nlpsol`` Function)."""
     import casadi as ca
 
-    real = ca.Opti.stats
+    real = ca.Function.stats
 
-    def stats(self):
-        return {**real(self), "return_status": IPOPT_STALLED}
+    def stats(self, *args):
+        return {**real(self, *args), "return_status": IPOPT_STALLED}
 
-    monkeypatch.setattr(ca.Opti, "stats", stats)
+    monkeypatch.setattr(ca.Function, "stats", stats)
 
 
 def test_casadi_stalled_point_that_meets_the_equalities_is_accepted_and_says_so(monkeypatch):
@@ -174,20 +175,8 @@ def test_casadi_stalled_point_that_misses_the_equalities_is_a_solver_error(monke
     assert info.value.status is Status.SOLVER_ERROR and info.value.backend_status == IPOPT_STALLED
 
 
-def _stalled_function_stats(monkeypatch):
-    """As :func:`_stalled_stats` for a CasADi ``nlpsol`` Function (the design engine's IPOPT backend)."""
-    import casadi as ca
-
-    real = ca.Function.stats
-
-    def stats(self, *args):
-        return {**real(self, *args), "return_status": IPOPT_STALLED}
-
-    monkeypatch.setattr(ca.Function, "stats", stats)
-
-
 def test_limited_casadi_stalled_point_that_misses_the_constraints_is_a_solver_error(monkeypatch):
-    _stalled_function_stats(monkeypatch)
+    _stalled_stats(monkeypatch)
     with pytest.raises(SolverError) as info:
         design_with_limits(PLANT, LIMITED_PLAN, Limits(torque=TAU_MAX), "energy", "casadi",
                            options={"ipopt": {"max_iter": 0}})

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexopt.engine import conic
 from flexopt.errors import InvalidInputError, SingularConditionsError, SolverError
-from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
+from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status
 
 __all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "qr_precondition",
            "CVXPY_STATUS", "IPOPT_STATUS", "INACCURATE_CONDITION", "SINGULAR_CONDITION"]
@@ -157,205 +158,66 @@ CLARABEL_TOL = 1e-15
 
 
 def qr_precondition(qp: EqualityQP) -> tuple[np.ndarray, float, np.ndarray]:
-    """Change of variables ``c = P y`` under which the CVXPY program is well scaled.
+    """:func:`flexopt.engine.conic.qr_precondition` of the program ``qp``: ``(P, s, w)``."""
+    return conic.qr_precondition(qp.R, qp.r, qp.A, qp.b)
 
-    ``P = beta T^-1`` with ``T`` the R factor of the QR decomposition of ``[R / ||R||; A / ||A||]``
-    (2-norms): the substituted matrices ``R P / (beta ||R||)`` and ``A P / beta`` have jointly
-    orthonormal columns, whatever the conditioning of ``R`` (singular values 1e-9 ... 1e18 are
-    seen) and of ``A``. ``beta`` makes the data of size one (``||b||`` or ``||r|| / ||R||``).
-    Returns ``(P, s, w)``: the objective is divided by ``s = beta ||R||`` and the rows of ``A`` by
-    ``w beta`` (``w`` = 2-norms of the rows of ``A T^-1``). When ``[R; A]`` is numerically rank
-    deficient (``T`` not invertible: the program has no unique solution) the columns are only
-    equilibrated (``T`` = their norms).
+
+def _engine_solve(qp: EqualityQP, backend: str, options: dict) -> BackendResult:
+    """Solve ``qp`` as a :class:`~flexopt.engine.conic.ConicProgram` with the engine's ``backend``.
+
+    Preconditioned (``options["precondition"]``, default True) the engine poses it in ``y`` of
+    ``c = P y``; raw, the objective is divided by ``max(||r||, max |R|)``. An "infeasible" answer
+    on the (checked, full-rank) conditions is ``solver_error``; ``c`` is NaN when not ok.
     """
-    R, r, A, b = qp.R, qp.r, qp.A, qp.b
-    sr = float(np.linalg.norm(R, 2)) if R.size else 0.0
-    sa = float(np.linalg.norm(A, 2)) if A.size else 0.0
-    sr, sa = (sr if sr > 0 else 1.0), (sa if sa > 0 else 1.0)
-    M = np.vstack([R / sr, A / sa])
-    T = np.linalg.qr(M, mode="r")
-    d = np.abs(np.diag(T)) if T.shape[0] == qp.n else np.zeros(qp.n)
-    if not (np.all(np.isfinite(T)) and d.min() > 1e-14 * d.max()):
-        col = np.linalg.norm(M, axis=0)
-        col[~(col > 0)] = 1.0
-        T = np.diag(col)
-    Ti = np.linalg.solve(T, np.eye(qp.n))
-    AT = A @ Ti
-    w = np.linalg.norm(AT, axis=1)
-    w[~(w > 0)] = 1.0
-    beta = max(float(np.linalg.norm(b / w)), float(np.linalg.norm(r)) / sr, 1e-300)
-    return beta * Ti, beta * sr, w * beta
+    precondition = bool(options.get("precondition", True))
+    R, r = qp.R, qp.r
+    if not precondition:
+        scale = max(float(np.linalg.norm(r)), float(np.abs(R).max()), 1e-300)
+        R, r = R / scale, r / scale
+    prog = conic.ConicProgram(g=np.zeros(qp.n), A=qp.A, lba=qp.b, uba=qp.b, lbx=np.full(qp.n, -np.inf),
+                              ubx=np.full(qp.n, np.inf), R=R, r=r)
+    res = conic.solve_program(prog, backend, {**options, "precondition": precondition}, "inversion.method")
+    status = _not_infeasible(res.status)
+    if res.x is None and status.ok:
+        status = Status.SOLVER_ERROR
+    c = res.x if status.ok else np.full(qp.n, np.nan)
+    return BackendResult(c=c, status=status,
+                         backend=res.backend, backend_status=res.backend_status.split("; accepted:")[0],
+                         solve_time_s=res.solve_time_s, info=res.info)
 
 
 def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
-    """CVXPY (Clarabel by default) on ``min ||R c + r||^2 s.t. A c = b``, posed in the variable
-    ``y`` of ``c = P y`` (:func:`qr_precondition`; ``options={"precondition": False}``: ``c`` itself).
+    """CVXPY (Clarabel by default) on ``min ||R c + r||^2 s.t. A c = b``, preconditioned by the
+    engine (``options={"precondition": False}``: ``c`` itself).
 
-    The objective stays ``sum_squares(R c + r)`` (scaled by a constant) and the constraints
-    ``A c = b`` (rows scaled), with ``c`` the CVXPY expression ``P y``: the same program and
-    solution, only the coordinates the solver works in change. Why: Clarabel (an interior point
-    method; CVXPY poses this as an equality-constrained QP with ``t = R c + r``) is unreliable on
-    the raw data, whose ``R`` has singular values spread over up to ~25 decades for plants with
-    slow zeros; raw, it answered "optimal" with the torque up to 312 x its peak off. Measured on
-    1100 random plants as in tests/test_hardening_properties.py (both forms, ``cond(A) <= 1e9``;
-    tests/test_inversion_cvxpy_conditioning.py has the table per range), Clarabel's optimal /
-    optimal_inaccurate / failed counts and the largest torque error of an "optimal" answer,
-    relative to the peak, against a 150-digit solution of the same program:
-
-    =====================================  =====  ===========================  =======================
-    plants                                 N      raw (before)                 preconditioned
-    =====================================  =====  ===========================  =======================
-    a zero in [0.5, 3] |z|                 400    323 / 76 / 1, 312 x off      400 / 0 / 0, 9.2e-8
-    zeros in [3, 100] (the property's)     400    315 / 85 / 0, 1.4 x off      400 / 0 / 0, 2.9e-8
-    zeros in [0.5, 100]                    300    242 / 58 / 0, 49 x off       300 / 0 / 0, 9.3e-7
-    =====================================  =====  ===========================  =======================
-
-    Tried and not kept: column equilibration of ``[R; A]`` alone (89 / 11 on the first 100 of the
-    first row, "optimal" still 312 x off), Clarabel settings on the raw data (static regularisation
-    off or 1e-12: failures and wrong answers; more iterative refinement; its equilibration off),
-    a second-order-cone objective ``square(norm(.))`` (14 / 86). ``compress`` already reduces
-    ``R`` to ``n + 1`` rows. Preconditioned, gap and feasibility tolerances 1e-15 suffice (1e-16
-    made Clarabel stop optimal_inaccurate on 1-10 % of the plants with answers as accurate as the
-    others; 1e-13 lost digits, 2e-8 on some). Same numbers with 1 and 2 BLAS threads.
+    Why preconditioned: the raw ``R`` has singular values spread over up to ~25 decades for plants
+    with slow zeros, on which Clarabel answered "optimal" with the torque up to 312 x its peak off;
+    tolerances 1e-15 suffice preconditioned (measurements in docs/design-notes.md).
     """
-    import cvxpy as cp
-
     check_conditions(qp, "cvxpy")
     solver = options.get("solver", "CLARABEL")
     precondition = bool(options.get("precondition", True))
-    kw = {k: v for k, v in options.items() if k not in ("solver", "precondition")}
+    kw = dict(options)
     if solver == "CLARABEL":
-        if precondition:
-            kw.setdefault("tol_gap_abs", CLARABEL_TOL)
-            kw.setdefault("tol_gap_rel", CLARABEL_TOL)
-            kw.setdefault("tol_feas", CLARABEL_TOL)
-            kw.setdefault("tol_ktratio", 1e-8)
-        else:
-            # raw data: a least-squares objective's gap tolerance bounds the coefficients' error only
-            # through its square root; with 1e-14 the torque was seen 2e-5 off on flat directions
-            kw.setdefault("tol_gap_abs", 1e-16)
-            kw.setdefault("tol_gap_rel", 1e-16)
-            kw.setdefault("tol_feas", 1e-16)
-            kw.setdefault("tol_ktratio", 1e-10)
+        tol = CLARABEL_TOL if precondition else 1e-16  # raw: the gap bounds the error only through its root
+        for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
+            kw.setdefault(key, tol)
+        kw.setdefault("tol_ktratio", 1e-8 if precondition else 1e-10)
         kw.setdefault("max_iter", 500)
     elif solver == "OSQP":
-        kw.setdefault("eps_abs", 1e-12)
-        kw.setdefault("eps_rel", 1e-12)
-        kw.setdefault("max_iter", 200000)
-        kw.setdefault("polishing", True)
-    t0 = time.perf_counter()
-    if precondition:
-        P, s, w = qr_precondition(qp)
-        y = cp.Variable(qp.n)
-        c = P @ y
-        prob = cp.Problem(cp.Minimize(cp.sum_squares((qp.R @ c + qp.r) / s)),
-                          [cp.multiply(1.0 / w, qp.A @ c) == qp.b / w])
-    else:
-        scale = max(float(np.linalg.norm(qp.r)), float(np.abs(qp.R).max()), 1e-300)
-        y = c = cp.Variable(qp.n)
-        prob = cp.Problem(cp.Minimize(cp.sum_squares((qp.R @ c + qp.r) / scale)), [qp.A @ c == qp.b])
-    # Clarabel's own (Ruiz) equilibration is not needed on the preconditioned data and once made it
-    # fail at its first iteration (NumericalError) or stop optimal_inaccurate 0.1 x the peak off;
-    # without it, it failed once in 1100 plants where with it, it solved: try off, then on
-    attempts = [{}]
-    if solver == "CLARABEL" and precondition and "equilibrate_enable" not in kw:
-        attempts = [{"equilibrate_enable": False}, {"equilibrate_enable": True}]
-    best = None  # (rank, status, backend status, y, solver time)
-    failure = None
-    for extra in attempts:
-        try:
-            prob.solve(solver=solver, **kw, **extra)
-        except cp.error.SolverError as exc:
-            failure = exc
-            continue
-        status = _not_infeasible(CVXPY_STATUS.get(prob.status, Status.SOLVER_ERROR))
-        value = None if y.value is None else np.array(y.value, float)
-        rank = 2 if status == Status.OPTIMAL and value is not None else (1 if status.ok and value is not None else 0)
-        if best is None or rank > best[0]:
-            best = (rank, status, str(prob.status), value, prob.solver_stats.solve_time)
-        if rank == 2:
-            break
-    dt = time.perf_counter() - t0
-    if best is None:
-        raise SolverError(str(failure), backend=f"cvxpy[{solver}]", backend_status="solver_error",
-                          status=Status.SOLVER_ERROR) from None
-    rank, status, backend_status, value, solver_time = best
-    if rank == 0:
-        return BackendResult(c=np.full(qp.n, np.nan), status=status if not status.ok else Status.SOLVER_ERROR,
-                             backend=f"cvxpy[{solver}]", backend_status=backend_status, solve_time_s=dt)
-    return BackendResult(c=P @ value if precondition else value, status=status, backend=f"cvxpy[{solver}]",
-                         backend_status=backend_status, solve_time_s=dt, info={"solver_time_s": solver_time})
+        kw.update({k: kw.get(k, v) for k, v in (("eps_abs", 1e-12), ("eps_rel", 1e-12), ("max_iter", 200000),
+                                                  ("polishing", True))})
+    return _engine_solve(qp, "cvxpy", kw)
 
 
 def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
-    """CasADi/IPOPT on ``min ||R c + r||^2 s.t. A c = b``, posed in the variable ``y`` of
-    ``c = P y`` (:func:`qr_precondition`, as :func:`_cvxpy`; ``options={"precondition": False}``:
-    ``c`` itself, objective scaled by ``max(||r||, max |R|)``). ``options["ipopt"]`` updates the
-    IPOPT options.
-
-    The matrices ``R P / s`` and ``A P / w`` are formed in floating point and handed to IPOPT; the
-    answer is ``c = P y``. Why: as for Clarabel, IPOPT on the raw data (``R`` with
-    singular values over up to ~25 decades for slow zeros) answered Solve_Succeeded with the
-    torque up to 51 x its peak off. Measured on the same 1100 random plants as :func:`_cvxpy`
-    (tests/test_inversion_cvxpy_conditioning.py), IPOPT's optimal / inaccurate / failed counts,
-    how many "optimal" answers were beyond the property's agreement tolerance, and the largest
-    torque error of an "optimal" answer, relative to the peak, against a 150-digit solution:
-
-    =====================================  =====  ============================  =======================
-    plants                                 N      raw (before)                  preconditioned
-    =====================================  =====  ============================  =======================
-    a zero in [0.5, 3] |z|                 400    400 / 0 / 0, 8 > tol, 51 x    400 / 0 / 0, 0, 1.1e-7
-    zeros in [3, 100] (the property's)     400    399 / 1 / 0, 6 > tol, 1.4 x   400 / 0 / 0, 0, 1.7e-8
-    zeros in [0.5, 100]                    300    299 / 1 / 0, 16 > tol, 47 x   300 / 0 / 0, 0, 5.0e-7
-    =====================================  =====  ============================  =======================
-
-    The IPOPT tolerances are unchanged (``tol`` 1e-12, ``constr_viol_tol`` 1e-13); the median
-    errors per plant set were 2.4e-14 ... 1.3e-13 before and 1.9e-14 ... 7.1e-14 after; the solve
-    time did not change measurably.
-    """
-    import casadi as ca
-
+    """CasADi/IPOPT on ``min ||R c + r||^2 s.t. A c = b``, preconditioned by the engine as
+    :func:`_cvxpy` (raw it answered Solve_Succeeded with the torque up to 51 x its peak off).
+    ``options["ipopt"]`` updates the IPOPT options (``tol`` 1e-12, ``constr_viol_tol`` 1e-13,
+    ``max_iter`` 200)."""
     check_conditions(qp, "casadi")
-    precondition = bool(options.get("precondition", True))
-    if precondition:
-        P, s, w = qr_precondition(qp)
-        Rm, rv = (qp.R @ P) / s, qp.r / s
-        Am, bv = (qp.A @ P) / w[:, None], qp.b / w
-    else:
-        scale = max(float(np.linalg.norm(qp.r)), float(np.abs(qp.R).max()), 1e-300)
-        Rm, rv, Am, bv = qp.R / scale, qp.r / scale, qp.A, qp.b
-    opti = ca.Opti()
-    y = opti.variable(qp.n)
-    res = ca.mtimes(ca.DM(Rm), y) + ca.DM(rv)
-    opti.minimize(ca.sumsqr(res))
-    opti.subject_to(ca.mtimes(ca.DM(Am), y) == ca.DM(bv))
-    ipopt = {"tol": 1e-12, "constr_viol_tol": 1e-13, "print_level": 0, "sb": "yes", "max_iter": 200}
-    ipopt.update(options.get("ipopt", {}))
-    opti.solver("ipopt", {"print_time": False}, ipopt)
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        value = np.asarray(sol.value(y), float).ravel()
-        backend_status = opti.stats()["return_status"]
-    except RuntimeError as exc:
-        backend_status = opti.stats().get("return_status", str(exc))
-        value = np.asarray(opti.debug.value(y), float).ravel()
-    dt = time.perf_counter() - t0
-    # the residual check of a stalled search direction: the equalities IPOPT was handed, at its point
-    residual = None
-    if np.all(np.isfinite(value)) and bv.size:
-        residual = float(np.max(np.abs(Am @ value - bv)))
-    status, accepted = ipopt_status(str(backend_status), residual, float(ipopt.get("constr_viol_tol", 1e-4)))
-    status = _not_infeasible(status)
-    info = {"iterations": opti.stats().get("iter_count")}
-    if accepted is not None:
-        info["accepted_after"] = accepted
-    if not status.ok:
-        value = np.full(qp.n, np.nan)
-    elif precondition:
-        value = P @ value
-    return BackendResult(c=value, status=status, backend="casadi[ipopt]", backend_status=str(backend_status),
-                         solve_time_s=dt, info=info)
+    ipopt = {"tol": 1e-12, "constr_viol_tol": 1e-13, "max_iter": 200, **options.get("ipopt", {})}
+    return _engine_solve(qp, "ipopt", {**options, "ipopt": ipopt})
 
 
 #: method name -> solver function (self-registered; third parties may add entries)
