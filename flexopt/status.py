@@ -73,7 +73,7 @@ CVXPY_STATUS = {
     "optimal": Status.OPTIMAL,
     "optimal_inaccurate": Status.INACCURATE,
     "infeasible": Status.INFEASIBLE,
-    "infeasible_inaccurate": Status.INFEASIBLE,
+    "infeasible_inaccurate": Status.SOLVER_ERROR,  # a certificate at reduced accuracy proves nothing
     "infeasible_or_unbounded": Status.INFEASIBLE,
     "unbounded": Status.SOLVER_ERROR,
     "unbounded_inaccurate": Status.SOLVER_ERROR,

@@ -50,8 +50,11 @@ def test_each_status_map_entry_is_a_project_status(name, word):
         assert status is Status.OPTIMAL
     if "inaccurate" in low or low == "solved_to_acceptable_level":
         assert status in (Status.INACCURATE, Status.INFEASIBLE, Status.SOLVER_ERROR)
-    if "infeasible" in low and "unbounded" not in low and "dual" not in low:
+    cvxpy_unproven = name.endswith("CVXPY_STATUS") and low == "infeasible_inaccurate"
+    if "infeasible" in low and "unbounded" not in low and "dual" not in low and not cvxpy_unproven:
         assert status is Status.INFEASIBLE
+    if cvxpy_unproven:  # Clarabel's "almost infeasible": a certificate at reduced accuracy is no proof
+        assert status is Status.SOLVER_ERROR
     if "limit" in low or "maximum" in low:
         assert status is Status.ITERATION_LIMIT
 

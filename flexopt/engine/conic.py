@@ -34,12 +34,7 @@ from flexopt.errors import InvalidInputError, SolverError
 from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
 __all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "qr_precondition",
-           "UNPROVEN_INFEASIBLE", "CVXPY_STATUS", "HIGHS_STATUS", "IPOPT_STATUS"]
-
-#: CVXPY words whose INFEASIBLE reading is no proof: Clarabel's "almost infeasible" stop is a
-#: certificate only at reduced accuracy, so it is a solver failure, never "infeasible"
-UNPROVEN_INFEASIBLE = ("infeasible_inaccurate",)
-
+           "CVXPY_STATUS", "HIGHS_STATUS", "IPOPT_STATUS"]
 
 @dataclass(frozen=True)
 class ConicProgram:
@@ -209,8 +204,6 @@ def _cvxpy(prog: ConicProgram, options: dict) -> ProgramResult:
             raise SolverError(f"linear algebra failed in the solver: {exc}", backend=f"cvxpy[{solver}]",
                               backend_status="LinAlgError", status=Status.SOLVER_ERROR) from None
         status = CVXPY_STATUS.get(problem.status, Status.SOLVER_ERROR)
-        if problem.status in UNPROVEN_INFEASIBLE:
-            status = Status.SOLVER_ERROR
         value = None if x.value is None else np.array(x.value, float)
         rank = 2 if status == Status.OPTIMAL and value is not None else (1 if status.ok and value is not None else 0)
         if best is None or rank > best[0]:

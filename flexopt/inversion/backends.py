@@ -62,12 +62,8 @@ def _analytic(qp: EqualityQP, options: dict) -> BackendResult:
     method (QR of A^T), which avoids squaring the condition number of R, in the variable ``y``
     of ``c = P y`` (:func:`qr_precondition`, as the other backends) followed by one step of
     iterative refinement there (``options={"precondition": False}``: the null-space method on
-    the raw data, once). ``info["condition_number"]`` is that of the raw data either way. On the
-    1100 random plants of :func:`_cvxpy`, the largest torque error relative to the peak against a
-    150-digit solution went from 4.8e-4 (raw; beyond the property's agreement tolerance on 5
-    plants, > 1e-6 on 6) to 7.4e-7 (0 and 0); the median from 2e-13 ... 9e-13 to 2e-14 ... 6e-14.
-    Preconditioned without the refinement step it was 1.7e-5 (8.7e-7 on ``_SLOW_64`` of
-    tests/test_inversion_cvxpy_conditioning.py, 5.9e-11 with it).
+    the raw data, once). ``info["condition_number"]`` is that of the raw data either way. Why
+    both steps: measured on 1100 random plants in docs/design-notes.md (section 4).
     """
     t0 = time.perf_counter()
     A, b = qp.A, qp.b
@@ -192,7 +188,7 @@ def _cvxpy(qp: EqualityQP, options: dict) -> BackendResult:
 
     Why preconditioned: the raw ``R`` has singular values spread over up to ~25 decades for plants
     with slow zeros, on which Clarabel answered "optimal" with the torque up to 312 x its peak off;
-    tolerances 1e-15 suffice preconditioned (measurements in docs/design-notes.md).
+    tolerances 1e-15 suffice preconditioned (measurements in docs/design-notes.md, section 4).
     """
     check_conditions(qp, "cvxpy")
     solver = options.get("solver", "CLARABEL")

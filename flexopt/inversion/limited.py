@@ -31,7 +31,7 @@ from scipy.linalg import expm
 from flexopt.arm.model import FlexibleArm
 from flexopt.engine.conic import ConicProgram, solve_program
 from flexopt.engine.search import SearchFailed, search_minimum_time
-from flexopt.engine.verify import local_maxima, refine
+from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.inversion.backends import EqualityQP, check_conditions, compress, solve_qp
 from flexopt.inversion.program import InversionProgram
@@ -62,6 +62,9 @@ class LimitedDesign:
         ``torque_rate`` [N m/s], ``tip_deflection`` [m], ``joint_speed`` [rad/s]).
     violations : dict
         ``worst / limit - 1`` where positive (0 when the limit holds), per limit.
+    limit_report : dict
+        Per given limit ``{"worst", "limit", "ratio", "at_s"}`` on the dense grids: the report every
+        design family gives (:func:`flexopt.engine.verify.limit_entry`).
     iterations : int
         Constraint-exchange rounds.
     constraint_points : int
@@ -82,6 +85,7 @@ class LimitedDesign:
     bracket: tuple | None = None
     solve_time_s: float = 0.0
     history: list = field(default_factory=list, repr=False)
+    limit_report: dict = field(default_factory=dict)
 
     @property
     def tf(self) -> float:
@@ -164,28 +168,28 @@ class _LimitedProgram:
         return np.vstack(Ms), np.concatenate(ms), np.concatenate(bounds), kinds
 
     def verify(self, c):
-        """Worst values on the dense grids and where they are exceeded."""
+        """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
         prog, lim = self.prog, self.limits
-        worst, excess_t, excess_sim = {}, [], []
-        tau = np.abs(prog.torque(c, self.t_dense))
-        worst["torque"] = float(tau.max())
-        if lim.torque is not None:
-            excess_t.extend(self.t_dense[local_maxima(tau, lim.torque * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
         Phi, phi = prog.torque_matrix(self.t_dense, derivative=1)
-        rate = np.abs(Phi @ c + phi * prog.yf)
-        worst["torque_rate"] = float(rate.max())
-        if lim.torque_rate is not None:
-            excess_t.extend(self.t_dense[local_maxima(rate, lim.torque_rate * (1 + 0.1 * LIMIT_TOLERANCE), 50)])
+        values = {"torque": (np.abs(prog.torque(c, self.t_dense)), self.t_dense),
+                  "torque_rate": (np.abs(Phi @ c + phi * prog.yf), self.t_dense)}
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
-            for name in ("tip_deflection", "joint_speed"):
-                v = np.abs(self.sim[name] @ cc)
-                worst[name] = float(v.max())
-                bound = getattr(lim, name)
-                if bound is not None:
-                    excess_sim.extend(local_maxima(v, bound * (1 + 0.1 * LIMIT_TOLERANCE), 50).tolist())
+            values.update({name: (np.abs(self.sim[name] @ cc), self.t_sim) for name in ("tip_deflection", "joint_speed")})
+        worst = {k: float(v.max()) for k, (v, _) in values.items()}
+        report, excess_t, excess_sim = {}, [], []
+        for k, bound in lim.as_dict().items():
+            if bound is None:
+                continue
+            v, t = values[k]
+            report[k] = limit_entry(v, t, bound)
+            idx = local_maxima(v, bound * (1 + 0.1 * LIMIT_TOLERANCE), 50)
+            if t is self.t_dense:  # closed-form quantities: new constraint times
+                excess_t.extend(t[idx])
+            else:  # simulated quantities: new constraint samples of the simulation grid
+                excess_sim.extend(idx.tolist())
         viol = {k: max(0.0, worst[k] / v - 1.0) for k, v in lim.as_dict().items() if v is not None}
-        return worst, viol, np.array(sorted(set(excess_t))), np.array(sorted(set(excess_sim)), dtype=int)
+        return worst, viol, report, np.array(sorted(set(excess_t))), np.array(sorted(set(excess_sim)), dtype=int)
 
 
 def _energy_factor(prog):
@@ -202,7 +206,7 @@ def _energy_factor(prog):
 #: family method -> (engine backend, default options; the caller's options update them). Not
 #: preconditioned: posed as the inversion's programs are (``x = P y``, objective divided by ``s``),
 #: the unconstrained paper-plant case's objective is ~2e-7 in ``y`` and Clarabel's absolute gap
-#: tolerance leaves it 1.6e-4 off (docs/design-notes.md)
+#: tolerance leaves it 1.6e-4 off (docs/design-notes.md, section 5)
 METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12}})}
 LIMITED_METHODS = tuple(METHODS)
 
@@ -268,6 +272,7 @@ class _Exchange:
     rounds: int
     worst: dict | None
     violations: dict | None
+    report: dict | None
     constraint_points: int
     history: list
 
@@ -290,7 +295,7 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
 
     def check(sol):
         c, s = sol
-        worst, viol, extra_t, extra_sim = lp.verify(c)
+        worst, viol, report, extra_t, extra_sim = lp.verify(c)
         given = {k: v for k, v in limits.as_dict().items() if v is not None}
         if objective == "ratio":  # the limits scale with s: compare the verified ratios with s
             ratio = max((worst[k] / v for k, v in given.items()), default=0.0)
@@ -304,18 +309,19 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
         if added:
             state["pts"] = np.unique(np.concatenate([state["pts"], extra_t]))
             state["sim"] = np.unique(np.concatenate([state["sim"], extra_sim])).astype(int)
-        return (worst, viol, s), passed, added, summary
+        return (worst, viol, report, s), passed, added, summary
 
     out = refine(solve, check, max_rounds)
     res = last["res"]
     history = list(out.history)
     status, bstat = res.status, f"{res.backend}:{res.backend_status}"
     if out.solution is None:  # proven infeasible, or a backend that left no usable point
-        return _Exchange(None, None, status, bstat, last["total"], out.rounds, None, None, len(state["pts"]), history)
-    worst, viol, s = out.report
+        return _Exchange(None, None, status, bstat, last["total"], out.rounds, None, None, None, len(state["pts"]),
+                         history)
+    worst, viol, report, s = out.report
     if out.exhausted:
         status, bstat = Status.INACCURATE, bstat + " (limit refinement did not converge)"
-    return _Exchange(out.solution[0], s, status, bstat, last["total"], out.rounds, worst, viol,
+    return _Exchange(out.solution[0], s, status, bstat, last["total"], out.rounds, worst, viol, report,
                      len(state["pts"]) + len(state["sim"]), history)
 
 
@@ -382,7 +388,7 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
                       float(np.linalg.cond(prog.A_eq)))
     return LimitedDesign(result=res, limits=limits, objective=objective, worst=ex.worst, violations=ex.violations,
                          iterations=ex.rounds, constraint_points=ex.constraint_points, solve_time_s=ex.solve_time_s,
-                         history=ex.history)
+                         history=ex.history, limit_report=ex.report)
 
 
 def _program(plant, plan, method):
@@ -452,4 +458,4 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     return LimitedDesign(result=final.result, limits=limits, objective="time", worst=final.worst,
                          violations=final.violations, iterations=final.iterations,
                          constraint_points=final.constraint_points, bracket=(lo, hi),
-                         solve_time_s=time.perf_counter() - t_start, history=history)
+                         solve_time_s=time.perf_counter() - t_start, history=history, limit_report=final.limit_report)

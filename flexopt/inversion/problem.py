@@ -182,6 +182,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
             "limits": limits.as_dict(),
             "achieved": design.worst,
             "limit_violations": design.violations,
+            "limit_report": design.limit_report,
             "limit_iterations": design.iterations,
             "constraint_points": design.constraint_points,
             "design_time_s": design.solve_time_s,
