@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
 from flexopt.direct.program import LIMIT_OUTPUTS, DirectProgram
 from flexopt.direct.spec import DirectSpec
-from flexopt.engine.conic import solve_program
-from flexopt.engine.search import Bracket, SearchFailed, search_minimum_time
+from flexopt.engine.conic import merge_options, solve_program
+from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.limits import LIMIT_TOLERANCE, rigid_time_bound
@@ -130,11 +130,8 @@ _CLARABEL_TOL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
 
 
 def _backend_options(method: str, options: dict | None, kind: str) -> dict:
-    backend, defaults = METHODS[method]
-    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in defaults.items()}
-    for k, v in (options or {}).items():
-        merged[k] = {**merged[k], **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
-    if backend == "cvxpy" and merged.get("solver", "HIGHS" if kind == "lp" else "CLARABEL") == "CLARABEL":
+    merged = merge_options(METHODS[method][1], options)
+    if METHODS[method][0] == "cvxpy" and merged.get("solver", "HIGHS" if kind == "lp" else "CLARABEL") == "CLARABEL":
         merged = {**_CLARABEL_TOL, **merged}
     return merged
 
@@ -239,7 +236,7 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
             refinements += 1
             ok, u2 = sol(br.hi)  # note: last_status now describes u2
             if ok:  # re-verify at the same tf
-                br = Bracket(br.lo, br.hi, br.lo_value, u2, br.evaluations + 1, br.expansions, br.history)
+                br = replace(br, hi_value=u2, evaluations=br.evaluations + 1)
                 continue
             br = search_minimum_time(sol, br.hi, rel_tol=spec.time_tol, hi=br.hi * step, check_lo=False, grow=step,
                                      max_expansions=10**6)

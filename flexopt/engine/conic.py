@@ -33,7 +33,7 @@ import numpy as np
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
-__all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "qr_precondition",
+__all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "qr_precondition", "merge_options",
            "CVXPY_STATUS", "HIGHS_STATUS", "IPOPT_STATUS"]
 
 @dataclass(frozen=True)
@@ -64,12 +64,6 @@ class ConicProgram:
     def equalities(self) -> np.ndarray:
         """Boolean mask of the rows with ``lba == uba``."""
         return np.isfinite(self.uba) & (self.lba == self.uba)
-
-    def objective(self, x: np.ndarray) -> float:
-        f = float(self.g @ x)
-        if self.R is not None:
-            f += float(np.sum((self.R @ x + self.r) ** 2))
-        return f
 
     def violation(self, x: np.ndarray) -> float:
         """Largest constraint violation of ``x`` (in the program's units)."""
@@ -117,20 +111,9 @@ def qr_precondition(R: np.ndarray, r: np.ndarray, A: np.ndarray, b: np.ndarray) 
     return beta * Ti, beta * sr, w * beta
 
 
-@dataclass(frozen=True)
-class _Preconditioned:
-    """A program posed in ``y`` (``x = P y``) and the map back."""
-
-    program: ConicProgram
-    P: np.ndarray
-
-    def x(self, y: np.ndarray) -> np.ndarray:
-        return self.P @ y
-
-
-def _precondition(prog: ConicProgram) -> _Preconditioned:
+def _precondition(prog: ConicProgram) -> tuple[ConicProgram, np.ndarray]:
     """``prog`` in the coordinates of :func:`qr_precondition` over the columns that the objective or
-    an equality touches (the others, e.g. a peak variable, keep ``x_j = y_j``).
+    an equality touches (the others, e.g. a peak variable, keep ``x_j = y_j``), and ``P``.
 
     The objective is divided by ``s^2`` (a constant), the equality rows by ``w``; bounds on the
     transformed columns become rows of ``A``.
@@ -157,7 +140,7 @@ def _precondition(prog: ConicProgram) -> _Preconditioned:
         lbx[bounded], ubx[bounded] = -np.inf, np.inf
     new = ConicProgram(g=(P.T @ prog.g) / s**2, A=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
                        R=None if prog.R is None else (prog.R @ P) / s, r=None if prog.r is None else prog.r / s)
-    return _Preconditioned(new, P)
+    return new, P
 
 
 def _cvxpy(prog: ConicProgram, options: dict) -> ProgramResult:
@@ -300,10 +283,18 @@ def solve_program(prog: ConicProgram, backend: str = "cvxpy", options: dict | No
     if backend not in BACKENDS:
         raise InvalidInputError(field, f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
     options = dict(options or {})
-    pre = _precondition(prog) if options.get("precondition") else None
-    res = BACKENDS[backend](pre.program if pre else prog, options)
+    prog, P = _precondition(prog) if options.get("precondition") else (prog, None)
+    res = BACKENDS[backend](prog, options)
     if res.x is None:
         return res
     if not np.all(np.isfinite(res.x)):
         return replace(res, x=None, status=Status.SOLVER_ERROR, backend_status=res.backend_status + " (non-finite x)")
-    return replace(res, x=pre.x(res.x)) if pre else res
+    return res if P is None else replace(res, x=P @ res.x)
+
+
+def merge_options(defaults: dict, options: dict | None) -> dict:
+    """A family's default backend options updated by the caller's (nested dicts, e.g. ``ipopt``, merged)."""
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in defaults.items()}
+    for k, v in (options or {}).items():
+        merged[k] = {**merged[k], **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+    return merged

@@ -44,9 +44,6 @@ class Bracket:
     expansions: int
     history: tuple
 
-    def as_list(self) -> list[float]:
-        return [float(self.lo), float(self.hi)]
-
 
 class SearchFailed(Exception):
     """No bracket was found: ``direction`` is ``"up"`` (no feasible time up to ``last``) or ``"down"``
@@ -96,15 +93,12 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
         history.append((float(t), bool(ok)))
         return bool(ok), value
 
-    def bracket(lo_, hi_, lv, hv):
-        return Bracket(float(lo_), float(hi_), lv, hv, len(history), expansions, tuple(history))
-
     lo_val = hi_val = None
     found_hi = False
     if check_lo:
         ok, value = ev(lo)
         if ok and lo_is_bound:
-            return bracket(lo, lo, value, value)
+            return Bracket(float(lo), float(lo), value, value, 1, 0, tuple(history))
         while ok:
             if expansions >= max_expansions or lo / shrink < lo_min:
                 raise SearchFailed("down", lo, expansions)
@@ -131,4 +125,4 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
             hi, hi_val = mid, value
         else:
             lo, lo_val = mid, value
-    return bracket(lo, hi, lo_val, hi_val)
+    return Bracket(float(lo), float(hi), lo_val, hi_val, len(history), expansions, tuple(history))

@@ -4,9 +4,9 @@ The program (built by :class:`~flexopt.inversion.program.InversionProgram`) is::
 
     minimise ||R c + r||^2   subject to   A c = b
 
-Backends are registered by name and import their libraries lazily. Each maps its own status
-codes onto :class:`flexopt.status.Status` at this boundary (the maps :data:`CVXPY_STATUS` and
-:data:`IPOPT_STATUS` live in :mod:`flexopt.status` and are re-exported here).
+Backends are registered by name: ``analytic`` (exact linear algebra, here) and ``cvxpy`` /
+``casadi``, which pose the program as a :class:`~flexopt.engine.conic.ConicProgram` for the design
+engine's backends (preconditioning and status mapping live there).
 
 Every backend first checks the conditions ``A`` (:func:`check_conditions`): numerically singular
 conditions are one typed outcome whichever backend is asked,
@@ -17,7 +17,6 @@ answers "infeasible" on it has failed: that is reported as ``solver_error`` (its
 
 from __future__ import annotations
 
-import importlib
 import time
 from dataclasses import dataclass
 
@@ -218,19 +217,13 @@ def _casadi(qp: EqualityQP, options: dict) -> BackendResult:
 
 #: method name -> solver function (self-registered; third parties may add entries)
 BACKENDS = {"analytic": _analytic, "cvxpy": _cvxpy, "casadi": _casadi}
-_REQUIRED = {"cvxpy": "cvxpy", "casadi": "casadi"}
 
 
 def solve_qp(qp: EqualityQP, method: str = "analytic", options: dict | None = None) -> BackendResult:
     """Solve with a registered backend; unknown names raise ``InvalidInputError``."""
     if method not in BACKENDS:
         raise InvalidInputError("inversion.method", f"must be one of {', '.join(BACKENDS)}, got {method!r}")
-    mod = _REQUIRED.get(method)
-    if mod is not None:
-        try:
-            importlib.import_module(mod)
-        except ImportError as exc:  # pragma: no cover - dependencies are required
-            raise SolverError(f"backend library missing: {exc}", backend=method, backend_status="import_error") from None
+    if method != "analytic":  # the conic solvers get the n + 1-row objective
         qp = compress(qp)
     return BACKENDS[method](qp, dict(options or {}))
 

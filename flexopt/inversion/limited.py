@@ -29,7 +29,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from flexopt.arm.model import FlexibleArm
-from flexopt.engine.conic import ConicProgram, solve_program
+from flexopt.engine.conic import ConicProgram, merge_options, solve_program
 from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
@@ -40,6 +40,7 @@ from flexopt.inversion.solve import make_result
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
 from flexopt.limits import LIMIT_TOLERANCE, OBJECTIVES, Limits, rigid_time_bound
+from flexopt.modal import modal_model
 from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status
 
@@ -249,14 +250,6 @@ def _program_at(prog, rows, objective) -> ConicProgram:
                         R=R, r=r)
 
 
-def _options(method, options):
-    backend, defaults = METHODS[method]
-    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in defaults.items()}
-    for k, v in (options or {}).items():
-        merged[k] = {**merged[k], **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
-    return backend, merged
-
-
 @dataclass(frozen=True)
 class _Exchange:
     """Outcome of the constraint exchange at one ``tf`` (:func:`_design`).
@@ -282,7 +275,7 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
     lp = _LimitedProgram(prog, limits, arm, n_points)
     state = {"pts": lp.points.copy(),
              "sim": lp.sim_points.copy() if lp.sim is not None else np.zeros(0, int)}
-    backend, opts = _options(method, options)
+    backend, opts = METHODS[method][0], merge_options(METHODS[method][1], options)
     last = {"total": 0.0}
 
     def solve():
@@ -341,11 +334,14 @@ def _check(plant, plan, limits, objective, method):
 
 
 def _rigid_bound(plant, plan, limits):
+    """The rigid-body bound for a torque limit, when the plant has the modal form (rigid mode + oscillatory modes)."""
     if limits.torque is None:
         return None
-    g = float(plant.num[-1] / plant.den[-3]) if plant.den.size >= 3 and plant.den[-1] == 0 and plant.den[-2] == 0 \
-        else None
-    return None if g is None or g <= 0 else rigid_time_bound(g, plan.yf, limits.torque)
+    try:
+        g = modal_model(plant).rigid_gain
+    except InvalidInputError:  # not a rigid body plus oscillatory modes: no bound
+        return None
+    return rigid_time_bound(g, plan.yf, limits.torque) if g > 0 else None
 
 
 def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str = "energy", method: str = "cvxpy",
