@@ -68,11 +68,11 @@ def test_status_maps_have_one_home_and_are_reexported():
     assert direct_backends.HIGHS_STATUS is st.HIGHS_STATUS
     assert st.IPOPT_STATUS["Restoration_Failed"] is Status.SOLVER_ERROR  # the MPC overrides it, see status.py
     from flexopt import mpc
-    from flexopt.mpc import fast, reference
+    from flexopt.mpc import qp, reference
 
     assert mpc.MPC_IPOPT_STATUS is reference.MPC_IPOPT_STATUS is st.MPC_IPOPT_STATUS
-    assert mpc.OSQP_STATUS is fast.OSQP_STATUS is st.OSQP_STATUS
-    assert mpc.DAQP_STATUS is fast.DAQP_STATUS is st.DAQP_STATUS and fast.DAQP_EXITFLAGS is st.DAQP_EXITFLAGS
+    assert mpc.OSQP_STATUS is qp.OSQP_STATUS is st.OSQP_STATUS
+    assert mpc.DAQP_STATUS is qp.DAQP_STATUS is st.DAQP_STATUS and qp.DAQP_EXITFLAGS is st.DAQP_EXITFLAGS
 
 
 def test_one_name_one_map():
@@ -84,7 +84,7 @@ def test_one_name_one_map():
 
     homes = {}
     for modname in ("flexopt.status", "flexopt.inversion.backends", "flexopt.engine.conic", "flexopt.mpc",
-                    "flexopt.mpc.fast", "flexopt.mpc.reference"):
+                    "flexopt.mpc.qp", "flexopt.mpc.reference"):
         mod = importlib.import_module(modname)
         for name in dir(mod):
             if name.endswith("_STATUS") or name.endswith("_EXITFLAGS"):

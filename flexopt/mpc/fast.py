@@ -34,11 +34,9 @@ from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.kernels import qp_data_kernel
 from flexopt.mpc.qp import QP_SOLVERS
-from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, OSQP_STATUS, Status
+from flexopt.status import Status
 
-# the status maps live in flexopt.status; re-exported here as the same objects (read by the status tests)
-__all__ = ["FastMPC", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic",
-           "DAQP_STATUS", "DAQP_EXITFLAGS", "OSQP_STATUS"]
+__all__ = ["FastMPC", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic"]
 
 #: exact (L1) penalty on the torque slack ``s`` [cost per N m]: well above the torque multipliers met
 #: (~1e1 here), so the slack is zero whenever the hard problem is feasible
