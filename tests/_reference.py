@@ -1,7 +1,8 @@
 """High-precision (mpmath) references for stable inversion, computed independently of flexopt.
 
-The system (21) is posed in the monomial basis and seconds, as printed, with the corrected
-cancellation conditions of FACTS §4 (Form I), and solved with 60 significant digits.
+The system (21) is posed in the monomial basis and seconds, as printed, with the cancellation
+conditions of eq. (10)-(11) corrected by their (j-1)! and initial-condition terms (Form I,
+docs/design-notes.md §1), and solved with 60 significant digits.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The IST arm model against the paper's eq. (17)/(18)/(30) and the closed forms of FACTS §1-3."""
+"""The IST arm model against the paper's eq. (17)/(18)/(30) and the independent closed forms of
+docs/design-notes.md §1."""
 
 import math
 
@@ -24,8 +25,8 @@ def test_transfer_function_matches_eq17(arm):
             assert got == 0.0
         else:
             assert got == pytest.approx(printed, rel=1e-3)
-    # Every coefficient is within one unit of its last printed digit. (FACTS §1 says they all round
-    # to the printed value; -4.9247e6 rounds to -4.925e6, not -4.924e6. Parameters exist that round
+    # Every coefficient is within one unit of its last printed digit. (They do not all round to the
+    # printed value: -4.9247e6 rounds to -4.925e6, not -4.924e6. Parameters exist that round
     # all five, e.g. I_H = 7.61e-4, rho_a = 0.09012, EI = 0.20045, but they put the zero at 49.78
     # against the printed 49.77 of eq. (18): the paper's digits are not mutually consistent at the
     # last place, and the preset keeps the zeros and frequencies.)
@@ -79,7 +80,7 @@ def test_rigid_gain_is_ratio_of_printed_coefficients(arm):
 
 
 def test_tip_output_needs_hub_radius():
-    """FACTS §1: ignoring r does not reproduce eq. (17) -- the model's r matters."""
+    """Ignoring r does not reproduce eq. (17) -- the model's r matters (docs/design-notes.md §1)."""
     num, den = FlexibleArm(IST_ARM.replace(hub_radius=0.0)).tf_coefficients()
     assert abs(num[-1] / 1.163e10 - 1) > 0.05 or abs(num[0] / 92.5 - 1) > 0.05
 
@@ -96,14 +97,14 @@ def test_paper_lqr_gain_stabilises_velocities_first():
     assert np.all(eig.real < 0)
     expected = [-35.3, -55.2 + 40.8j, -55.2 - 40.8j, -59.4 + 222.6j, -59.4 - 222.6j, -415.7]
     np.testing.assert_allclose(np.sort_complex(eig), np.sort_complex(expected), rtol=2e-3)
-    # the same gain read with positions first does not stabilise (FACTS §3)
+    # the same gain read with positions first does not stabilise (docs/design-notes.md §1)
     perm = [3, 4, 5, 0, 1, 2]
     eig_wrong = np.linalg.eigvals(arm.A + arm.B @ PAPER_K30[:, perm])
     assert np.any(eig_wrong.real > 0)
 
 
 def test_lqr_weights_reproduce_eq30():
-    """FACTS §3: Q = 1e5 Cy'Cy + 0.085 on theta_dot^2, R = 1 gives (30) within ~1% (u = +K x)."""
+    """Q = 1e5 Cy'Cy + 0.085 on theta_dot^2, R = 1 gives (30) within ~1% (u = +K x; docs/design-notes.md §1)."""
     arm = FlexibleArm()
     cy = arm.output_matrix("tip")[None, :]
     Q = 1e5 * cy.T @ cy

@@ -1,4 +1,4 @@
-"""Baselines against the anchors of FACTS §5 (each torque simulated exactly through the arm)."""
+"""Baselines against the anchors of docs/design-notes.md §1 (each torque simulated exactly through the arm)."""
 
 import numpy as np
 import pytest
@@ -49,7 +49,7 @@ def test_collocation_reports_success_but_vibrates():
     assert r.info["success"]
     assert r.peak_torque <= TAU_MAX * (1 + 1e-6)
     v = residual(r, r.tf, arm, YF).vibration
-    assert 1e-4 < v < 3e-3  # FACTS §5: 0.5-1.3 mm on the exact model
+    assert 1e-4 < v < 3e-3  # 0.5-1.3 mm on the exact model (docs/design-notes.md §1)
 
 
 @pytest.mark.parametrize("lo, hi", [(None, None), (3.0, 3.1), (2.0, 2.8)])

@@ -50,7 +50,7 @@ def test_min_time_within_a_tenth_percent_of_rigid_bound(min_time):
     assert r.rigid_bound <= r.tf <= r.rigid_bound * 1.001
     lo, hi = r.bracket
     assert lo < hi == r.tf and hi - lo <= 1e-4 * hi
-    assert r.tf == pytest.approx(1.602, abs=1e-3)  # FACTS §5
+    assert r.tf == pytest.approx(1.602, abs=1e-3)  # docs/design-notes.md §1
 
 
 def test_min_time_design_is_feasible_through_the_plant(min_time):
@@ -131,7 +131,7 @@ def test_robust_min_time_residual_within_bound(robust, arm):
     bound = robust.max_residual if robust.max_residual is not None else 1e-9
     res = mismatch_residuals(r, r.tf, YF, cases=robust.case_names())
     assert max(res.values()) <= bound * (1 + 1e-6)
-    assert r.tf < 1.756  # faster than ZVD.ZVD (FACTS §5)
+    assert r.tf < 1.756  # faster than ZVD.ZVD (docs/design-notes.md §1)
     with pytest.raises(NoSolutionError, match="infeasible"):
         direct_design(arm, DirectSpec(yf=YF, samples=200, tf=0.98 * r.tf, limits=Limits(torque=TAU_MAX),
                                       objective="energy", robust=robust), "casadi")

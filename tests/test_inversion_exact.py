@@ -53,7 +53,7 @@ def test_exact_case_matches_high_precision_reference():
     nz = ref != 0
     assert np.all(err[nz] <= 1e-8 * np.abs(ref[nz])), err[nz] / np.abs(ref[nz])
     assert np.all(err[~nz] <= 1e-12 * scale)
-    # FACTS §4: peak |tau| ~ 6.139e-3 N m near t ~ 0.915 s
+    # peak |tau| ~ 6.139e-3 N m near t ~ 0.915 s (docs/design-notes.md §1)
     assert res.peak_torque == pytest.approx(6.139e-3, rel=2e-4)
     assert res.peak_time == pytest.approx(0.915, abs=2e-3)
     assert res.cancellation_residual < 1e-13
@@ -182,7 +182,7 @@ def test_planned_torque_through_plant_follows_plan(case, form):
 
 def test_consistent_initial_conditions_make_tracking_exact():
     """With y^(i)(0) = 0 for i < 6 = deg D the torque ICs tau^(i)(0) = 0 are consistent with rest:
-    the residual left by (21)'s n_initial = 4 (~5e-7 |yf|, FACTS §4) disappears."""
+    the residual left by (21)'s n_initial = 4 (~5e-7 |yf|, docs/design-notes.md §1) disappears."""
     plan4 = stable_inversion(PAPER, EXACT)
     plan6 = stable_inversion(PAPER, OutputPlan(tf=2.7, yf=-0.35, n_initial=6, n_final=6, cancellation="finite"))
     t = np.linspace(0.0, 3.7, 37001)

@@ -22,7 +22,8 @@ TAU_MAX = 6.139e-3  # the exact case's peak torque
 
 def _check_plan_independently(res, limit=None):
     """From the returned monomial coefficients alone: boundary conditions, Form I cancellation
-    (FACTS §4, evaluated here in plain numpy), and the plan simulated through the plant."""
+    (eq. (10)-(11) corrected, docs/design-notes.md §1; evaluated here in plain numpy), and the plan
+    simulated through the plant."""
     a = res.coefficients
     tf, yf = res.tf, res.yf
     plan = res.spec.plan
@@ -102,7 +103,7 @@ def test_rate_and_deflection_limits_hold_on_dense_verification():
 
 @pytest.mark.slow
 def test_minimum_time_polynomial_24():
-    """FACTS §5: a well-conditioned 24-coefficient polynomial design reaches ~1.83 s."""
+    """A well-conditioned 24-coefficient polynomial design reaches ~1.83 s (docs/design-notes.md §1)."""
     d = minimum_time(PLANT, OutputPlan(tf=1.0, yf=-0.35, coefficients=24, initial_conditions="rest"),
                      Limits(torque=TAU_MAX))
     lo, hi = d.bracket
@@ -140,7 +141,7 @@ def test_torque_convention_leaves_output_error_at_short_tf():
 
 def test_below_rigid_bound_is_infeasible_with_the_bound():
     bound = rigid_time_bound(1.163e10 / 1.307e8, -0.35, TAU_MAX)
-    assert bound == pytest.approx(1.601, abs=1e-3)  # FACTS §5
+    assert bound == pytest.approx(1.601, abs=1e-3)  # docs/design-notes.md §1
     with pytest.raises(NoSolutionError, match="1.60") as info:
         design_with_limits(PLANT, OutputPlan(tf=1.5, yf=-0.35, coefficients=20), Limits(torque=TAU_MAX))
     assert info.value.bound == pytest.approx(bound)

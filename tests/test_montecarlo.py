@@ -51,7 +51,7 @@ def test_table_layout_and_finite_metrics(serial):
     s = serial.summary()
     assert set(s) == set(mc.CONTROLLERS)
     assert s["path"]["residual_vibration"]["n"] == 1
-    assert s["tracking"]["peak_torque"]["nominal"] == pytest.approx(6.139e-3, rel=1e-3)  # FACTS §4
+    assert s["tracking"]["peak_torque"]["nominal"] == pytest.approx(6.139e-3, rel=1e-3)  # docs/design-notes.md §1
 
 
 def test_nominal_sample_reproduces_tracking_vs_path(serial):

@@ -1,4 +1,5 @@
-"""The model quadratic in the deformation (FACTS §2): linearisation, scaling, energy."""
+"""The model quadratic in the deformation (flexopt/arm/model.py; checks listed in docs/design-notes.md §1):
+linearisation, scaling, energy."""
 
 import numpy as np
 import pytest

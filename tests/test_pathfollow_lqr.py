@@ -1,6 +1,6 @@
 """The LQR (28) in the paper's sign (u = +K x): preset vs the printed gain (30), closed loop, weights.
 
-References: eq. (30) of the paper; shared FACTS §3 (weights, closed-loop eigenvalues of (30));
+References: eq. (30) of the paper; docs/design-notes.md §1 (weights, closed-loop eigenvalues of (30));
 an independent Riccati solution (scipy) and the cost of a gain from a Lyapunov equation.
 """
 
@@ -26,13 +26,13 @@ def test_eq30_preset_reproduces_printed_gain(arm):
     d = lqr_gain(arm.A, arm.B, LQRWeights.eq30(arm))
     rel = np.abs(d.K - EQ30_GAIN) / np.abs(EQ30_GAIN)
     assert rel.max() <= GAIN_TOL, rel
-    assert rel.max() <= 0.011  # FACTS §3 says "within about 1 %"
+    assert rel.max() <= 0.011  # "within about 1 %" (docs/design-notes.md §1)
     assert d.K.shape == (1, 6) and d.hurwitz
     assert np.all(np.linalg.eigvals(arm.A + arm.B @ d.K).real < 0)
 
 
 def test_printed_gain_closed_loop_matches_facts(arm):
-    """(30) with u = K x and velocities-first states is Hurwitz; eigenvalues as in FACTS §3."""
+    """(30) with u = K x and velocities-first states is Hurwitz; eigenvalues as in docs/design-notes.md §1."""
     ev = np.linalg.eigvals(arm.A + arm.B @ EQ30_GAIN)
     assert np.all(ev.real < 0)
     ref = np.array([-35.3, -55.2 + 40.8j, -55.2 - 40.8j, -59.4 + 222.6j, -59.4 - 222.6j, -415.7])

@@ -2,7 +2,7 @@
 
 References: the printed path (29) and its derivatives; an independent transfer-function solution
 of (27) for the path (29); the eigenvector solution ``Gamma u_k = G(v lambda_k)^-1 Q u_k`` for a
-general plant with ``D != 0``; shared FACTS §1 (zeros) and §6 (singular speeds, |L| values).
+general plant with ``D != 0``; docs/design-notes.md §1 (zeros, singular speeds, |L| values).
 """
 
 import math
@@ -108,7 +108,8 @@ def test_exosystem_with_too_many_outputs_is_refused(plant):
 def test_plant_zeros_and_singular_speeds(plant, exo):
     np.testing.assert_allclose(np.sort(plant.zeros.real), [-225.31, -49.772, 49.772, 225.31], rtol=1e-4)
     speeds = singular_speeds(plant, exo)
-    np.testing.assert_allclose([s.speed for s in speeds], [49.772 / 20, 225.31 / 20], rtol=1e-4)  # FACTS §6
+    # singular speeds v* = zero / omega_d (docs/design-notes.md §1)
+    np.testing.assert_allclose([s.speed for s in speeds], [49.772 / 20, 225.31 / 20], rtol=1e-4)
     assert all(s.eigenvalue == pytest.approx(-WD) for s in speeds)
     assert [s.speed for s in singular_speeds(plant, exo, v_max=5.0)] == [speeds[0].speed]
 
@@ -168,12 +169,13 @@ def test_invariant_manifold_through_the_plant(arm, plant, exo):
                    rtol=1e-11, atol=1e-13)
     y = plant.output_of(res.x)[0]
     np.testing.assert_allclose(y, exo.y_d(v * t)[0], rtol=0, atol=1e-7 * YF)
-    # FACTS §6: starting on the manifold is not physical (eta1 = -0.42 m at v_d = 1)
+    # starting on the manifold is not physical (eta1 = -0.42 m at v_d = 1, docs/design-notes.md §1)
     assert (sol.Pi @ exo.omega0)[4] == pytest.approx(-0.42, abs=0.005)
 
 
 def test_speed_assigned_torque_step_and_norm_L_match_facts(plant, exo):
-    """FACTS §6, printed gain (30): |L| = 430 (v=1), 4.1e3 (v=2.4), 7e7 (v=2.488); step 19.5 N m at v=1."""
+    """Printed gain (30): |L| = 430 (v=1), 4.1e3 (v=2.4), 7e7 (v=2.488); step 19.5 N m at v=1
+    (docs/design-notes.md §1)."""
     K = EQ30_GAIN
     for v, norm in ((1.0, 430.0), (2.4, 4.1e3), (2.488, 7e7)):
         # 2.488 is 2.5e-4 (relative) from v*: inside the default refusal tolerance 1e-3, so lower it
@@ -215,7 +217,7 @@ def test_conditioning_report_near_singular_speed(plant, exo, v_star):
     near = rep["near_singular"][0]
     below = sorted((r for r in near["samples"] if r["relative_offset"] < 0), key=lambda r: -abs(r["relative_offset"]))
     assert all(b["norm_L"] > a["norm_L"] and b["condition"] > a["condition"] for a, b in zip(below, below[1:]))
-    assert near["growth_exponent"] == pytest.approx(-2.0, abs=0.02)  # |L| ~ (v - v*)^-2 (FACTS §6)
+    assert near["growth_exponent"] == pytest.approx(-2.0, abs=0.02)  # |L| ~ (v - v*)^-2 (docs/design-notes.md §1)
     assert max(rep["grid"]["residual"]) <= RESIDUAL_TOL
 
 

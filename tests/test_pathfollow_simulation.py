@@ -1,6 +1,6 @@
 """Path following simulated through the plant: both timing laws, both models, model mismatch.
 
-References: shared FACTS §6 (torque step, peak torques and errors with the printed gain (30));
+References: docs/design-notes.md §1 (torque step, peak torques and errors with the printed gain (30));
 closed forms of the timing laws; the law recomputed from direct solves of (27).
 """
 
@@ -87,7 +87,7 @@ def test_applied_torque_is_the_law_from_direct_solves(runs, law):
 
 
 def test_speed_assigned_torque_step_and_initial_error(runs):
-    """From rest, x(0) - Pi omega(0) = -Pi omega(0) and tau(0) = L(v_d) omega(0) (FACTS §6)."""
+    """From rest, x(0) - Pi omega(0) = -Pi omega(0) and tau(0) = L(v_d) omega(0) (eq. (26))."""
     r = runs["speed_assigned", "linear"]
     ctrl = r.controller
     omega0 = r.spec.exosystem.omega0
@@ -98,8 +98,9 @@ def test_speed_assigned_torque_step_and_initial_error(runs):
     assert abs(smooth.tau[0]) <= 1e-9 and smooth.peak_torque < 0.02 * r.peak_torque
 
 
+# the anchors of docs/design-notes.md §1
 @pytest.mark.parametrize("law,torque,tol,max_err", [
-    (SpeedAssigned(1.0), 19.5, 0.01 * 19.5, 0.09),  # FACTS §6: step 19.5 N m, max tip-angle error 0.09 rad
+    (SpeedAssigned(1.0), 19.5, 0.01 * 19.5, 0.09),  # step 19.5 N m, max tip-angle error 0.09 rad
     (SpeedAssigned(2.0), 27.0, 0.02 * 27.0, None),  # "27 N m" (two digits)
     (SmoothTiming(1.0, 10.0), 0.12, 0.005, None),   # two printed digits: half a unit of the last
     (SmoothTiming(2.0, 10.0), 0.30, 0.005, None),
@@ -111,7 +112,7 @@ def test_facts_anchors_with_printed_gain(arm, law, torque, tol, max_err):
     if max_err is not None:
         assert r.max_tracking_error == pytest.approx(max_err, rel=0.02)
     if law.kind == "smooth":
-        assert 0.02 <= r.max_tracking_error <= 0.08  # FACTS: 0.02-0.08 rad
+        assert 0.02 <= r.max_tracking_error <= 0.08  # 0.02-0.08 rad (docs/design-notes.md §1)
         assert 0.0 < r.metrics()["peak_torque_time"] < 0.2  # the peak comes during the acceleration
 
 
