@@ -11,8 +11,8 @@ product:
 * the Hermite-weighted forcing of every interval and its derivative in the plan;
 * the convolution with ``K Phi^p`` and ``C_e Phi^p`` as the *state recursion*
   ``xi_{l+1} = Phi xi_l + z_l``; a plan column only recurs during its own sample, and is then carried
-  by two shared recursions (see the comment in the kernel): ~40x fewer operations than the
-  160 x 480 Toeplitz product.
+  by two shared recursions (see the comment in the kernel): far fewer operations than the
+  Toeplitz product (``benchmarks/README.md``).
 
 :func:`qp_data_kernel` fills the fast form's scaled QP in place (:meth:`FastMPC._qp_numpy
 <flexopt.mpc.fast.FastMPC._qp_numpy>` is its numpy reference) and :func:`warm_start_sense` builds

@@ -17,10 +17,10 @@ at constant speed. On the prediction grid ``tau_j = j Ts / subdivisions`` (``j =
 * ``xt_{j+1} = Phi xt_j - alpha_j r_j`` with ``r_j = H_00 w_j + H_01 w_{j+1} + dt (H_10 w'_j + H_11 w'_{j+1})``:
   exact discretisation of ``A + B K`` with ``w`` a cubic Hermite interpolant on each interval
   (``w' = Pi'' omega alpha_j + Pi' S omega gamma_dot``, one-sided with the interval's acceleration
-  ``alpha_j``). A first-order hold is not enough: near ``vmax`` ``Pi'`` changes on a ~4 ms time scale
-  at full acceleration and the hold missed the torque by up to 22 % of 0.2 N m on the 2 ms grid; the
-  cubic hold is ``O(dt^4)``. The loop has a pole near -416 rad/s, so no fixed-step integrator; the
-  sums over ``j`` are one product with a constant block-Toeplitz matrix;
+  ``alpha_j``). A first-order hold is not enough near ``vmax``, where ``Pi'`` changes fast at full
+  acceleration (``benchmarks/README.md``); the cubic hold is ``O(dt^4)``. The loop has a pole near
+  -416 rad/s, so no fixed-step integrator; the sums over ``j`` are one product with a constant
+  block-Toeplitz matrix;
 * ``omega(gamma_j) = E(gamma_j - gamma_k) omega(gamma_k)`` with ``E(d) = expm(S d)`` a Chebyshev series
   in ``d`` fitted once on the reachable range (~1e-14; kept in ``omega_fit_error``);
 * ``Pi, Gamma`` and their first three speed derivatives from the exact rational form
@@ -196,10 +196,10 @@ class PredictionModel:
         Wu = np.where(mask, Fu[np.clip(lag, 0, None)], 0.0).reshape(nf, nf * n)
         We = np.where(mask, Fe[np.clip(lag, 0, None)], 0.0).reshape(nf, nf * n)
         W = np.vstack([Wu, We])  # (2 nf, nf n)
-        W[np.abs(W) < 1e-20 * np.abs(W).max()] = 0.0  # no subnormal numbers (they slow the product ~300x)
+        W[np.abs(W) < 1e-20 * np.abs(W).max()] = 0.0  # no subnormal numbers (they slow the product down)
         self.W = W
         # W is block lower triangular: row block [r0, r1) of the torque (and error) rows needs only the
-        # first r1 * n columns; 4 row blocks save ~40 % of the product
+        # first r1 * n columns, so the product is done by row blocks (benchmarks/README.md)
         nb = 4
         edges = np.linspace(0, nf, nb + 1).round().astype(int)
         self._W_blocks = [(np.r_[np.arange(r0, r1), nf + np.arange(r0, r1)], r1 * n,

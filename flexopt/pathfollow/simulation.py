@@ -9,15 +9,11 @@ into :func:`flexopt.simulate.simulate` as a :class:`~flexopt.simulate.FeedbackLa
 
 *Convergence* (:meth:`PathFollowingResult.assess`): a run has converged when it has passed the
 path end (``tol = CONVERGENCE_TOL = 1e-3``) and its final tracking error is at most
-``CONVERGENCE_TOL * |y_final|``. The bound is the one of the path end itself (the output within
-``2e-3 |yf|`` of ``yf`` at the end), and it separates converged runs from the rest by many orders:
-the error state of the internal-model law obeys ``x~' = (A + BK) x~ - dPi/dv gamma_ddot omega``;
-its forcing vanishes as the path settles (``omega`` decays with it), after which the error decays
-at the closed loop's slowest rate (41 1/s for the paper's gain). In the paper's case (v_d = 2) the
-tracking error is 2e-5 rad at the path end (0.33 s), 1.6e-8 rad at 0.5 s and 1e-15 rad at 1 s:
-below the bound by 1.5 orders at the path end and by 12 a little later. A larger final error means
-a loop that does not converge (an unstable or badly mismatched plant); a run that ends before the
-path end has not converged either, whatever its error.
+``CONVERGENCE_TOL * |y_final|``, the bound of the path end itself. Once the path settles, the error
+state of the internal-model law (``x~' = (A + BK) x~ - dPi/dv gamma_ddot omega``) loses its forcing
+and decays at the closed loop's slowest rate, so a converged run ends many orders below the bound
+(``docs/design-notes.md`` section 6); a larger final error means a loop that does not converge, and
+a run that ends before the path end has not converged either, whatever its error.
 """
 
 from __future__ import annotations
