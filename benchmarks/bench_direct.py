@@ -1,4 +1,4 @@
-"""Benchmark and comparison table for issue 4's task (yf = -0.35 m, |tau| <= 6.139e-3 N m).
+"""Benchmark and comparison table for the minimum-time task (yf = -0.35 m, |tau| <= 6.139e-3 N m).
 
 Run: ``python benchmarks/bench_direct.py [--repeat N] [--no-table]``. Everything is measured in
 this run: the whole minimum-time search and one direct program (energy at tf = 2.0 s) per backend,

@@ -1,4 +1,4 @@
-"""Catalogue of bad inputs (issue 8), the categories not already covered by test_inversion_cli.py,
+"""Catalogue of bad inputs, the categories not already covered by test_inversion_cli.py,
 test_io_cli.py, test_direct_cli.py and test_pathfollow_problem.py.
 
 Each CLI case checks: the exit code (2 invalid input, 3 no solution), exactly one stderr line, no

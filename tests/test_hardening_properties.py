@@ -1,4 +1,4 @@
-"""Property-based tests of stable inversion over random non-minimum-phase plants (issue 8).
+"""Property-based tests of stable inversion over random non-minimum-phase plants.
 
 Each example is a random plant ``N(s)/D(s)`` and output plan; the properties are the ones the
 method promises: the plan meets its boundary conditions, the divergent modes are cancelled to
@@ -85,7 +85,7 @@ TRACK_MAX = 1e-4
 #: them ~ that times amp (see above)
 SOLVER_TOL = 1e-12
 AGREE_FACTOR = 1e2
-#: floor: the issue's own agreement tolerance for the three methods (1e-6 relative). Measured
+#: floor: the project's agreement tolerance for the three methods (1e-6 relative). Measured
 #: (tests/test_inversion_cvxpy_conditioning.py has the numbers): the preconditioned CVXPY is
 #: within 1e-7 of a 150-digit solution on the plants of this range, but the analytic reference
 #: itself is up to 1.6e-5 off on some (laplace form, cond 2e5), which the cond * amp term covers

@@ -1,4 +1,4 @@
-"""Solver-status discipline (issue 8): every backend status maps onto the one project vocabulary
+"""Solver-status discipline: every backend status maps onto the one project vocabulary
 (:class:`flexopt.status.Status`), real non-optimal solves are reported or raised with that status
 (never NaN), and inaccurate solutions are flagged in ``summary.json``."""
 

@@ -24,7 +24,7 @@ from flexopt.pathfollow import (
 )
 
 YF, WD = math.pi / 8, 20.0
-RESIDUAL_TOL = 1e-9  # the bound on the relative residual of (27)
+RESIDUAL_TOL = 1e-9  # the required bound on the relative residual of (27)
 
 
 @pytest.fixture(scope="module")

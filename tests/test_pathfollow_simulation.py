@@ -25,7 +25,7 @@ from flexopt.pathfollow import (
 from flexopt.simulate import FeedbackLaw
 
 YF, WD = math.pi / 8, 20.0
-FINAL_TOL = 1e-3 * YF  # the bound on the final tracking error
+FINAL_TOL = 1e-3 * YF  # the required bound on the final tracking error
 
 
 def _spec(law, **kw):

@@ -1,4 +1,4 @@
-"""Studies: reference tracking against path following on the same task (issue 5's last bullet)."""
+"""Studies: reference tracking against path following on the same task."""
 
 import pytest
 
