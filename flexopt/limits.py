@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flexopt.errors import InvalidInputError
+from flexopt.validate import number
 
 __all__ = ["Limits", "OBJECTIVES", "rigid_time_bound", "read_limits", "read_objective", "LIMIT_TOLERANCE"]
 
@@ -14,14 +14,6 @@ OBJECTIVES = ("energy", "peak", "time")
 
 #: a limit counts as met when the verified worst value is within this fraction above it (0.1%)
 LIMIT_TOLERANCE = 1e-3
-
-
-def _limit(name, v):
-    if v is None:
-        return None
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise InvalidInputError(f"limits.{name}", f"must be a finite number > 0, got {v!r}")
-    return float(v)
 
 
 @dataclass(frozen=True)
@@ -46,8 +38,8 @@ class Limits:
     joint_speed: float | None = None
 
     def __post_init__(self):
-        for name in ("torque", "torque_rate", "tip_deflection", "joint_speed"):
-            object.__setattr__(self, name, _limit(name, getattr(self, name)))
+        for name, v in self.as_dict().items():
+            object.__setattr__(self, name, None if v is None else number(f"limits.{name}", v, positive=True))
 
     @property
     def any(self) -> bool:
@@ -64,9 +56,8 @@ def rigid_time_bound(rigid_gain: float, yf: float, torque_limit: float) -> float
     Bang-bang on the double integrator ``y'' = g tau``: ``t_min = 2 sqrt(|yf| / (g tau_max))``
     (1.601 s at the exact case's peak torque, tests/test_inversion_limits.py). No flexible design can be faster.
     """
-    if not (rigid_gain > 0 and torque_limit > 0):
-        raise InvalidInputError("limits.torque", "rigid gain and torque limit must be > 0")
-    return 2.0 * math.sqrt(abs(yf) / (rigid_gain * torque_limit))
+    g, tau = number("rigid_gain", rigid_gain, positive=True), number("limits.torque", torque_limit, positive=True)
+    return 2.0 * math.sqrt(abs(yf) / (g * tau))
 
 
 def read_limits(table) -> Limits:

@@ -3,24 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 from flexopt.errors import InvalidInputError
+from flexopt.validate import number
 
 __all__ = ["ArmParameters", "IST_ARM", "preset", "PRESETS"]
-
-
-def _check_real(name: str, value, *, positive: bool, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InvalidInputError(name, f"must be a real number, got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if not math.isfinite(value):
-        raise InvalidInputError(name, f"must be finite, got {value!r}")
-    if positive and (value < 0 or (value == 0 and not allow_zero)):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise InvalidInputError(name, f"must be {bound}, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -57,16 +45,9 @@ class ArmParameters:
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self):
-        checks = {
-            "hub_inertia": dict(positive=True),
-            "hub_radius": dict(positive=True, allow_zero=True),
-            "link_length": dict(positive=True),
-            "rho_a": dict(positive=True),
-            "ei": dict(positive=True),
-            "tip_mass": dict(positive=True, allow_zero=True),
-        }
-        for name, kw in checks.items():
-            object.__setattr__(self, name, _check_real(name, getattr(self, name), **kw))
+        for name in _NUMERIC_FIELDS:  # hub radius and tip mass may be 0, the others not
+            zero_ok = name in ("hub_radius", "tip_mass")
+            object.__setattr__(self, name, number(name, getattr(self, name), positive=not zero_ok, nonnegative=zero_ok))
 
     def replace(self, **changes) -> "ArmParameters":
         """Return a copy with some fields changed (validated again)."""

@@ -18,10 +18,10 @@ import time
 import numpy as np
 
 from flexopt.baselines.result import BaselineResult
-from flexopt.errors import InvalidInputError
 from flexopt.limits import rigid_time_bound
 from flexopt.modal import modal_model
 from flexopt.signals import PiecewiseConstantTorque
+from flexopt.validate import number, string
 
 __all__ = ["SHAPERS", "shaper_impulses", "shaped_bang_bang"]
 
@@ -31,14 +31,10 @@ SHAPERS = {"zv": ((0.5, 0.5), (0, 1)), "zvd": ((0.25, 0.5, 0.25), (0, 1, 2))}
 
 def shaper_impulses(omegas, kind: str = "zv") -> tuple[np.ndarray, np.ndarray]:
     """Times [s] and amplitudes of the convolved shaper for the frequencies ``omegas`` [rad/s], shape (K,)."""
-    if kind not in SHAPERS:
-        raise InvalidInputError("kind", f"must be one of {', '.join(SHAPERS)}, got {kind!r}")
-    amps, mult = SHAPERS[kind]
+    amps, mult = SHAPERS[string("kind", kind, SHAPERS)]
     times, weights = np.zeros(1), np.ones(1)
     for w in np.atleast_1d(np.asarray(omegas, float)):
-        if not w > 0:
-            raise InvalidInputError("omegas", f"frequencies must be > 0, got {w!r}")
-        P = math.pi / w
+        P = math.pi / number("omegas", w, positive=True)
         times = (times[:, None] + np.array(mult)[None, :] * P).ravel()
         weights = (weights[:, None] * np.array(amps)[None, :]).ravel()
     order = np.argsort(times, kind="stable")

@@ -47,14 +47,10 @@ def read_robust(table: TableReader | None) -> RobustSet | None:
     """``[robust]``: ``ei`` and ``rho_a`` factor lists (one at a time), ``max_residual`` [m]."""
     if table is None:
         return None
-    ei = table.numbers("ei", [])
-    rho = table.numbers("rho_a", [])
+    ei = table.numbers("ei", [], positive=True)
+    rho = table.numbers("rho_a", [], positive=True)
     mr = table.number("max_residual", None, positive=True)
     table.finish()
-    for key, vals in (("ei", ei), ("rho_a", rho)):
-        for i, v in enumerate(vals):
-            if not v > 0:
-                raise InvalidInputError(f"{table.key(key)}[{i}]", f"must be a factor > 0, got {v!r}")
     if not [v for v in ei + rho if v != 1.0]:
         raise InvalidInputError(table.key("ei"), "give at least one factor != 1 in ei or rho_a")
     return RobustSet.from_factors(ei, rho, mr)

@@ -2,19 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from flexopt.errors import InvalidInputError
 from flexopt.limits import OBJECTIVES, Limits
+from flexopt.validate import instance, integer, number, string
 
 __all__ = ["RobustSet", "DirectSpec"]
-
-
-def _factor(name, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise InvalidInputError(name, f"must be a finite factor > 0, got {v!r}")
-    return float(v)
 
 
 @dataclass(frozen=True)
@@ -40,14 +34,14 @@ class RobustSet:
         for i, m in enumerate(self.models):
             if not isinstance(m, (tuple, list)) or len(m) != 2:
                 raise InvalidInputError(f"robust.models[{i}]", f"must be a pair (ei_factor, rho_a_factor), got {m!r}")
-            pair = (_factor(f"robust.models[{i}]", m[0]), _factor(f"robust.models[{i}]", m[1]))
+            pair = tuple(number(f"robust.models[{i}]", f, positive=True) for f in m)
             if pair != (1.0, 1.0) and pair not in ms:
                 ms.append(pair)
         if not ms:
             raise InvalidInputError("robust.models", "needs at least one off-nominal model")
         object.__setattr__(self, "models", tuple(ms))
         if self.max_residual is not None:
-            object.__setattr__(self, "max_residual", _factor("robust.max_residual", self.max_residual))
+            object.__setattr__(self, "max_residual", number("robust.max_residual", self.max_residual, positive=True))
 
     @classmethod
     def from_factors(cls, ei=(), rho_a=(), max_residual=None) -> "RobustSet":
@@ -103,16 +97,10 @@ class DirectSpec:
     max_refinements: int = 8
 
     def __post_init__(self):
-        if isinstance(self.yf, bool) or not isinstance(self.yf, (int, float)) or not math.isfinite(self.yf) \
-                or self.yf == 0:
-            raise InvalidInputError("direct.yf", f"must be a finite nonzero number [m], got {self.yf!r}")
-        object.__setattr__(self, "yf", float(self.yf))
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or not 4 <= self.samples <= 20000:
-            raise InvalidInputError("direct.samples", f"must be an integer in [4, 20000], got {self.samples!r}")
-        if self.objective not in OBJECTIVES:
-            raise InvalidInputError("objective.kind", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
-        if not isinstance(self.limits, Limits):
-            raise InvalidInputError("limits", "must be a Limits object")
+        object.__setattr__(self, "yf", number("direct.yf", self.yf, nonzero=True))
+        object.__setattr__(self, "samples", integer("direct.samples", self.samples, minimum=4, maximum=20000))
+        string("objective.kind", self.objective, OBJECTIVES)
+        instance("limits", self.limits, Limits)
         if self.objective == "time":
             if self.tf is not None:
                 raise InvalidInputError("direct.tf", "is found by the search when objective.kind = 'time'; remove it")
@@ -121,13 +109,8 @@ class DirectSpec:
         else:
             if self.tf is None:
                 raise InvalidInputError("direct.tf", f"is required for objective.kind = {self.objective!r}")
-            if isinstance(self.tf, bool) or not isinstance(self.tf, (int, float)) or not math.isfinite(self.tf) \
-                    or self.tf <= 0:
-                raise InvalidInputError("direct.tf", f"must be a finite number > 0 [s], got {self.tf!r}")
-            object.__setattr__(self, "tf", float(self.tf))
-        if self.robust is not None and not isinstance(self.robust, RobustSet):
-            raise InvalidInputError("robust", "must be a RobustSet")
-        if not (isinstance(self.time_tol, float) and 1e-9 <= self.time_tol <= 0.1):
-            raise InvalidInputError("direct.time_tol", f"must be a float in [1e-9, 0.1], got {self.time_tol!r}")
-        if isinstance(self.verify_factor, bool) or not isinstance(self.verify_factor, int) or self.verify_factor < 10:
-            raise InvalidInputError("direct.verify_factor", f"must be an integer >= 10, got {self.verify_factor!r}")
+            object.__setattr__(self, "tf", number("direct.tf", self.tf, positive=True))
+        if self.robust is not None:
+            instance("robust", self.robust, RobustSet)
+        object.__setattr__(self, "time_tol", number("direct.time_tol", self.time_tol, minimum=1e-9, maximum=0.1))
+        object.__setattr__(self, "verify_factor", integer("direct.verify_factor", self.verify_factor, minimum=10))

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from flexopt.errors import InvalidInputError
 from flexopt.plant import TransferFunctionPlant
+from flexopt.validate import instance, integer, number, string
 
 __all__ = ["OutputPlan", "CANCELLATION_FORMS", "INITIAL_CONDITIONS", "BASES", "InversionSpec"]
 
@@ -20,20 +20,6 @@ BASES = ("polynomial", "spline")
 
 #: initial-condition conventions, see :class:`OutputPlan`
 INITIAL_CONDITIONS = ("torque", "rest")
-
-
-def _finite(name, v, positive=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InvalidInputError(name, f"must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise InvalidInputError(name, f"must be > 0, got {v!r}")
-    return float(v)
-
-
-def _count(name, v, minimum):
-    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise InvalidInputError(name, f"must be an integer >= {minimum}, got {v!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -81,21 +67,14 @@ class OutputPlan:
     spline_degree: int = 7
 
     def __post_init__(self):
-        object.__setattr__(self, "tf", _finite("inversion.tf", self.tf, positive=True))
-        object.__setattr__(self, "yf", _finite("inversion.yf", self.yf))
-        _count("inversion.n_initial", self.n_initial, 0)
-        _count("inversion.n_final", self.n_final, 1)
-        if self.coefficients is not None:
-            _count("inversion.coefficients", self.coefficients, 1)
-        if self.cancellation not in CANCELLATION_FORMS:
-            raise InvalidInputError("inversion.cancellation",
-                                    f"must be one of {', '.join(CANCELLATION_FORMS)}, got {self.cancellation!r}")
-        if self.basis not in BASES:
-            raise InvalidInputError("inversion.basis", f"must be one of {', '.join(BASES)}, got {self.basis!r}")
-        _count("inversion.spline_degree", self.spline_degree, 1)
-        if self.initial_conditions not in INITIAL_CONDITIONS:
-            raise InvalidInputError("inversion.initial_conditions",
-                                    f"must be one of {', '.join(INITIAL_CONDITIONS)}, got {self.initial_conditions!r}")
+        object.__setattr__(self, "tf", number("inversion.tf", self.tf, positive=True))
+        object.__setattr__(self, "yf", number("inversion.yf", self.yf))
+        for name, least in (("n_initial", 0), ("n_final", 1), ("coefficients", 1), ("spline_degree", 1)):
+            if getattr(self, name) is not None or name != "coefficients":
+                object.__setattr__(self, name, integer(f"inversion.{name}", getattr(self, name), minimum=least))
+        string("inversion.cancellation", self.cancellation, CANCELLATION_FORMS)
+        string("inversion.basis", self.basis, BASES)
+        string("inversion.initial_conditions", self.initial_conditions, INITIAL_CONDITIONS)
 
 
 @dataclass(frozen=True)
@@ -106,8 +85,7 @@ class InversionSpec:
     plan: OutputPlan
 
     def __post_init__(self):
-        if not isinstance(self.plant, TransferFunctionPlant):
-            raise InvalidInputError("plant", f"must be a TransferFunctionPlant, got {type(self.plant).__name__}")
+        instance("plant", self.plant, TransferFunctionPlant)
         r = self.plant.relative_degree
         if self.plan.initial_conditions == "rest" and self.plan.n_initial < r:
             raise InvalidInputError("inversion.n_initial",

@@ -6,11 +6,11 @@ Every key is checked: unknown keys, wrong types and non-finite numbers raise
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
+from flexopt import validate
 from flexopt.arm.params import preset
 from flexopt.errors import InvalidInputError
 
@@ -39,11 +39,6 @@ def load_problem(path) -> dict:
         raise InvalidInputError("problem file", f"{str(path)!r} is not UTF-8 text: {exc}") from None
 
 
-def _type_name(v) -> str:
-    return {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
-            dict: "table"}.get(type(v), type(v).__name__)
-
-
 class TableReader:
     """Reads the keys of one TOML table, checking each, then refuses leftovers.
 
@@ -64,7 +59,7 @@ class TableReader:
 
     def __init__(self, data: Any, name: str):
         if not isinstance(data, dict):
-            raise InvalidInputError(name, f"must be a table, got {_type_name(data)}")
+            raise InvalidInputError(name, f"must be a table, got {validate.describe(data)}")
         self._data = data
         self._name = name
         self._seen: set[str] = set()
@@ -87,63 +82,35 @@ class TableReader:
             return default, True
         return self._data[key], False
 
-    def number(self, key: str, default=MISSING, *, positive: bool = False, nonnegative: bool = False,
-               minimum: float | None = None, maximum: float | None = None):
-        """A finite real number (integers accepted, booleans not)."""
+    def number(self, key: str, default=MISSING, **rule):
+        """A finite real number (integers accepted, booleans not); ``rule``: the bounds of
+        :func:`flexopt.validate.number` (``positive``, ``nonnegative``, ``minimum``, ``maximum``, ...)."""
         v, is_default = self._raw(key, default)
-        if is_default:
-            return v
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InvalidInputError(self.key(key), f"must be a number, got {_type_name(v)} {v!r}")
-        v = float(v)
-        self._check_range(key, v, positive, nonnegative, minimum, maximum)
-        return v
+        return v if is_default else validate.number(self.key(key), v, **rule)
 
     def integer(self, key: str, default=MISSING, *, minimum: int | None = None, maximum: int | None = None):
         """An integer (floats with integral value are refused, to catch typos)."""
         v, is_default = self._raw(key, default)
-        if is_default:
-            return v
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise InvalidInputError(self.key(key), f"must be an integer, got {_type_name(v)} {v!r}")
-        self._check_range(key, v, False, False, minimum, maximum)
-        return v
+        return v if is_default else validate.integer(self.key(key), v, minimum=minimum, maximum=maximum)
 
     def string(self, key: str, default=MISSING, *, choices=None):
         v, is_default = self._raw(key, default)
-        if is_default:
-            return v
-        if not isinstance(v, str):
-            raise InvalidInputError(self.key(key), f"must be a string, got {_type_name(v)} {v!r}")
-        if choices is not None and v not in choices:
-            raise InvalidInputError(self.key(key), f"must be one of {', '.join(map(repr, choices))}, got {v!r}")
-        return v
+        return v if is_default else validate.string(self.key(key), v, choices)
 
     def boolean(self, key: str, default=MISSING):
         v, is_default = self._raw(key, default)
-        if is_default:
-            return v
-        if not isinstance(v, bool):
-            raise InvalidInputError(self.key(key), f"must be true or false, got {_type_name(v)} {v!r}")
-        return v
+        return v if is_default else validate.boolean(self.key(key), v)
 
-    def numbers(self, key: str, default=MISSING, *, min_length: int = 1):
-        """A list of finite real numbers, as a list of floats."""
+    def numbers(self, key: str, default=MISSING, *, min_length: int = 1, **rule):
+        """A list of finite real numbers, as a list of floats (``rule`` as in :meth:`number`, per entry)."""
         v, is_default = self._raw(key, default)
         if is_default:
             return v
         if not isinstance(v, list):
-            raise InvalidInputError(self.key(key), f"must be an array of numbers, got {_type_name(v)} {v!r}")
+            raise InvalidInputError(self.key(key), f"must be an array of numbers, got {validate.describe(v)}")
         if len(v) < min_length:
             raise InvalidInputError(self.key(key), f"needs at least {min_length} entries, got {len(v)}")
-        out = []
-        for i, item in enumerate(v):
-            if isinstance(item, bool) or not isinstance(item, (int, float)):
-                raise InvalidInputError(f"{self.key(key)}[{i}]", f"must be a number, got {_type_name(item)} {item!r}")
-            if not math.isfinite(item):
-                raise InvalidInputError(f"{self.key(key)}[{i}]", f"must be finite, got {item!r}")
-            out.append(float(item))
-        return out
+        return [validate.number(f"{self.key(key)}[{i}]", item, **rule) for i, item in enumerate(v)]
 
     def strings(self, key: str, default=MISSING, *, choices=None):
         """A non-empty list of strings (each from ``choices`` when given)."""
@@ -173,19 +140,6 @@ class TableReader:
         if is_default:
             return v
         return TableReader(v, self.key(key))
-
-    def _check_range(self, key, v, positive, nonnegative, minimum, maximum):
-        k = self.key(key)
-        if isinstance(v, float) and not math.isfinite(v):
-            raise InvalidInputError(k, f"must be finite, got {v!r}")
-        if positive and not v > 0:
-            raise InvalidInputError(k, f"must be > 0, got {v!r}")
-        if nonnegative and not v >= 0:
-            raise InvalidInputError(k, f"must be >= 0, got {v!r}")
-        if minimum is not None and v < minimum:
-            raise InvalidInputError(k, f"must be >= {minimum}, got {v!r}")
-        if maximum is not None and v > maximum:
-            raise InvalidInputError(k, f"must be <= {maximum}, got {v!r}")
 
     def finish(self) -> None:
         """Raise for any key that was not read (typos, unsupported options)."""

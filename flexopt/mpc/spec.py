@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 
 from flexopt.errors import InvalidInputError
+from flexopt.validate import instance, integer, number, string
 
 __all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES"]
 
@@ -25,17 +26,6 @@ QP_SOLVER_NAMES = ("daqp", "osqp")
 DAQP_SETTING_NAMES = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol", "iter_limit",
                       "fval_bound", "eps_prox", "eta_prox", "rho_soft", "w_soft", "rel_subopt", "abs_subopt",
                       "sing_tol", "refactor_tol", "time_limit", "eq_reduction", "presolve")
-
-
-def _num(name: str, v, *, lo: float | None = 0.0, strict: bool = True, hi: float | None = None) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InvalidInputError(name, f"must be a finite number, got {v!r}")
-    v = float(v)
-    if lo is not None and (v <= lo if strict else v < lo):
-        raise InvalidInputError(name, f"must be {'>' if strict else '>='} {lo:g}, got {v!r}")
-    if hi is not None and v > hi:
-        raise InvalidInputError(name, f"must be <= {hi:g}, got {v!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -57,10 +47,10 @@ class MPCWeights:
     accel: float = 1e-3
 
     def __post_init__(self):
-        for name in ("error", "speed", "accel"):
-            object.__setattr__(self, name, _num(f"weights.{name}", getattr(self, name), strict=False))
-        if self.accel <= 0:
-            raise InvalidInputError("weights.accel", f"must be > 0 (keeps the QP strictly convex), got {self.accel!r}")
+        for name in ("error", "speed"):
+            object.__setattr__(self, name, number(f"weights.{name}", getattr(self, name), nonnegative=True))
+        # accel > 0 keeps the QP strictly convex
+        object.__setattr__(self, "accel", number("weights.accel", self.accel, positive=True))
 
 
 @dataclass(frozen=True)
@@ -87,14 +77,10 @@ class MPCSpec:
         Prediction points per MPC sample (the inner-loop torque is constrained at ``Ts /
         subdivisions`` spacing, not only at MPC samples), >= 1.
     torque_margin : float
-        Relative tightening of the torque limit in the MPC, ``0 <= margin < 0.5`` (default 0.02).
-        The prediction is in error coordinates (:mod:`flexopt.mpc.model`), so the large cancelling
-        terms of ``u = K x + L omega`` never appear and it misses the linear plant's torque by
-        < 0.1 % of 0.2 N m on the 2 ms grid (see tests). What the margin covers now is the torque
-        *between* the constraint points (a ripple of up to ~1.2 % of umax at 2 ms spacing, measured
-        at 2 kHz on the showcase) and, on the nonlinear plant, the model mismatch (~1.4 %): 0.01
-        breaks the limit by 0.2 % on the linear plant, 0.015 by 0.01 % on the nonlinear one. The
-        limit itself is checked on the simulated trajectory at the inner-loop rate.
+        Relative tightening of the torque limit in the MPC, ``0 <= margin <= 0.5`` (default 0.02):
+        it covers the torque between the constraint points and, on the nonlinear plant, the model
+        mismatch (measured in benchmarks/README.md). The limit itself is checked on the simulated
+        trajectory at the inner-loop rate.
     singular_margin : float
         Relative clearance kept between ``vmax`` and the first singular speed, ``0 < margin < 1``.
     weights : MPCWeights
@@ -126,29 +112,26 @@ class MPCSpec:
 
     def __post_init__(self):
         for name in ("umax", "vmax", "amax", "horizon", "sample_time"):
-            object.__setattr__(self, name, _num(name, getattr(self, name)))
-        object.__setattr__(self, "torque_margin", _num("torque_margin", self.torque_margin, strict=False, hi=0.5))
-        object.__setattr__(self, "singular_margin", _num("singular_margin", self.singular_margin, hi=0.99))
-        s = self.subdivisions
-        if isinstance(s, bool) or not isinstance(s, int) or s < 1:
-            raise InvalidInputError("subdivisions", f"must be an integer >= 1, got {s!r}")
+            object.__setattr__(self, name, number(name, getattr(self, name), positive=True))
+        object.__setattr__(self, "torque_margin", number("torque_margin", self.torque_margin, nonnegative=True,
+                                                         maximum=0.5))
+        object.__setattr__(self, "singular_margin", number("singular_margin", self.singular_margin, positive=True,
+                                                           maximum=0.99))
+        object.__setattr__(self, "subdivisions", integer("subdivisions", self.subdivisions, minimum=1))
         if self.sample_time > self.horizon:
             raise InvalidInputError("sample_time", f"must not exceed the horizon ({self.horizon:g} s), "
                                                    f"got {self.sample_time!r}")
-        if not isinstance(self.weights, MPCWeights):
-            raise InvalidInputError("weights", f"must be MPCWeights, got {type(self.weights).__name__}")
+        instance("weights", self.weights, MPCWeights)
         for name in ("osqp", "ipopt", "daqp"):
             if not isinstance(getattr(self, name), dict):
                 raise InvalidInputError(name, "must be a dict of solver options")
-        if self.qp_solver not in QP_SOLVER_NAMES:
-            raise InvalidInputError("qp_solver", f"must be one of {', '.join(QP_SOLVER_NAMES)}, got {self.qp_solver!r}")
+        string("qp_solver", self.qp_solver, QP_SOLVER_NAMES)
         unknown = set(self.daqp) - set(DAQP_SETTING_NAMES)
         if unknown:
             raise InvalidInputError(f"daqp.{sorted(unknown)[0]}",
                                     f"unknown setting (known: {', '.join(DAQP_SETTING_NAMES)})")
         for k, v in self.daqp.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InvalidInputError(f"daqp.{k}", f"must be a finite number, got {v!r}")
+            number(f"daqp.{k}", v)
 
     @property
     def n_steps(self) -> int:

@@ -24,24 +24,9 @@ from typing import Callable
 import numpy as np
 
 from flexopt.errors import InvalidInputError
+from flexopt.validate import array, number
 
 __all__ = ["Exosystem", "decaying_step_path"]
-
-
-def _finite_matrix(name: str, value, ndim: int) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInputError(name, f"must be a numeric array, got {value!r}") from None
-    if ndim == 2 and arr.ndim == 1:
-        arr = arr[np.newaxis, :]
-    if arr.ndim != ndim:
-        raise InvalidInputError(name, f"must be a {ndim}-D array, got shape {arr.shape}")
-    if arr.size == 0:
-        raise InvalidInputError(name, "must not be empty")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(name, "entries must be finite")
-    return arr
 
 
 @dataclass(frozen=True)
@@ -83,23 +68,20 @@ class Exosystem:
     closed_form: Callable[[float], np.ndarray] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
-        S = _finite_matrix("exosystem.S", self.S, 2)
+        S = array("exosystem.S", self.S, 2)
         if S.shape[0] != S.shape[1]:
             raise InvalidInputError("exosystem.S", f"must be square, got shape {S.shape}")
         q = S.shape[0]
-        Q = _finite_matrix("exosystem.Q", self.Q, 2)
+        Q = np.atleast_2d(array("exosystem.Q", self.Q, (1, 2)))
         if Q.shape[1] != q:
             raise InvalidInputError("exosystem.Q", f"must have {q} columns (S is {q}x{q}), got shape {Q.shape}")
-        w0 = _finite_matrix("exosystem.omega0", self.omega0, 1)
+        w0 = array("exosystem.omega0", self.omega0, 1)
         if w0.shape != (q,):
             raise InvalidInputError("exosystem.omega0", f"must have {q} entries (S is {q}x{q}), got {w0.size}")
-        if isinstance(self.gamma0, bool) or not isinstance(self.gamma0, (int, float, np.floating)) \
-                or not math.isfinite(self.gamma0):
-            raise InvalidInputError("exosystem.gamma0", f"must be a finite number, got {self.gamma0!r}")
         for name, arr in (("S", S), ("Q", Q), ("omega0", w0)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
-        object.__setattr__(self, "gamma0", float(self.gamma0))
+        object.__setattr__(self, "gamma0", number("exosystem.gamma0", self.gamma0))
 
     # ------------------------------------------------------------------ shape
     @property
@@ -200,21 +182,15 @@ def decaying_step_path(yf: float, omega_d: float) -> Exosystem:
     Parameters
     ----------
     yf : float
-        Final value of the path (in the units of the steered output; rad for the tip angle).
+        Final value of the path (in the units of the steered output; rad for the tip angle), nonzero
+        (a zero path needs no path following).
     omega_d : float
         Convergence rate of the path in the path variable [1/unit of gamma], > 0.
     """
-    for name, v in (("yf", yf), ("omega_d", omega_d)):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(v):
-            raise InvalidInputError(name, f"must be a finite number, got {v!r}")
-    if not omega_d > 0:
-        raise InvalidInputError("omega_d", f"must be > 0, got {omega_d!r}")
-    if yf == 0:
-        raise InvalidInputError("yf", "must be nonzero (a zero path needs no path following)")
-    wd = float(omega_d)
+    yf, wd = number("yf", yf, nonzero=True), number("omega_d", omega_d, positive=True)
     return Exosystem(
         S=np.array([[0.0, 0.0, 0.0], [0.0, -wd, 0.0], [0.0, 1.0, -wd]]),
-        Q=float(yf) * np.array([[1.0, -1.0, -wd]]),
+        Q=yf * np.array([[1.0, -1.0, -wd]]),
         omega0=np.array([1.0, 1.0, 0.0]),
         gamma0=0.0,
         name=f"decaying step (29), yf={yf:g}, omega_d={wd:g}",

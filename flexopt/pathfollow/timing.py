@@ -17,20 +17,11 @@ The paper asks only for ``gamma_dot -> v_d``. Two laws are provided; both keep `
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from flexopt.errors import InvalidInputError
+from flexopt.validate import number
 
 __all__ = ["TimingLaw", "SpeedAssigned", "SmoothTiming", "TIMING_LAWS"]
-
-
-def _positive(name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InvalidInputError(name, f"must be a finite number, got {v!r}")
-    if not v > 0:
-        raise InvalidInputError(name, f"must be > 0, got {v!r}")
-    return float(v)
 
 
 @dataclass(frozen=True)
@@ -49,7 +40,7 @@ class TimingLaw:
     scheduled = False  #: whether the law needs ``L(gamma_dot)`` at varying speeds
 
     def __post_init__(self):
-        object.__setattr__(self, "speed", _positive("speed", self.speed))
+        object.__setattr__(self, "speed", number("speed", self.speed, positive=True))
 
     @property
     def gamma_dot0(self) -> float:
@@ -96,7 +87,7 @@ class SmoothTiming(TimingLaw):
 
     def __post_init__(self):
         super().__post_init__()
-        object.__setattr__(self, "k", _positive("timing.k", self.k))
+        object.__setattr__(self, "k", number("timing.k", self.k, positive=True))
 
     @property
     def gamma_dot0(self) -> float:

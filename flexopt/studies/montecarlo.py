@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.arm import IST_ARM, FlexibleArm
+from flexopt import validate
 from flexopt.errors import InvalidInputError
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion.tracking import reference_tracking
@@ -106,12 +107,6 @@ MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "um
 TORQUE_LIMITS = {"tracking": None, "path": None, "mpc": MPC_SHOWCASE["umax"]}
 
 
-def _check_width(name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v < 1:
-        raise InvalidInputError(name, f"must be a number in [0, 1) (a relative spread), got {v!r}")
-    return float(v)
-
-
 @dataclass(frozen=True)
 class UniformMismatch:
     """Independent factors uniform on ``[1 - w, 1 + w]`` for ``EI``, ``rho*A`` and the hub inertia.
@@ -127,8 +122,8 @@ class UniformMismatch:
     hub_inertia: float = 0.10
 
     def __post_init__(self):
-        for p in PARAMETERS:
-            object.__setattr__(self, p, _check_width(p, getattr(self, p)))
+        for p in PARAMETERS:  # a relative spread
+            object.__setattr__(self, p, validate.number(p, getattr(self, p), nonnegative=True, below=1))
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Factors, shape ``(n, 3)``, columns ``ei, rho_a, hub_inertia`` (one ``rng.random((n, 3))`` draw)."""
@@ -157,13 +152,11 @@ class NormalMismatch:
     clip: float = 3.0
 
     def __post_init__(self):
-        for p in PARAMETERS:
-            object.__setattr__(self, p, _check_width(p, getattr(self, p)))
-        c = self.clip
-        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0:
-            raise InvalidInputError("clip", f"must be a finite number > 0, got {c!r}")
-        if max(getattr(self, p) for p in PARAMETERS) * c >= 1:
-            raise InvalidInputError("clip", f"clip * std must stay below 1 (positive parameters), got clip = {c!r}")
+        for p in PARAMETERS:  # a relative spread
+            object.__setattr__(self, p, validate.number(p, getattr(self, p), nonnegative=True, below=1))
+        object.__setattr__(self, "clip", validate.number("clip", self.clip, positive=True))
+        if max(getattr(self, p) for p in PARAMETERS) * self.clip >= 1:
+            raise InvalidInputError("clip", f"must keep clip * std below 1 (positive parameters), got {self.clip!r}")
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Factors, shape ``(n, 3)`` (one ``rng.standard_normal((n, 3))`` draw)."""
@@ -205,16 +198,13 @@ class StudyConfig:
 
     def __post_init__(self):
         for name in ("tracking_duration", "path_duration", "mpc_duration", "window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise InvalidInputError(name, f"must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, validate.number(name, getattr(self, name), positive=True))
         if self.tracking_duration < 2.7:
             raise InvalidInputError("tracking_duration",
                                     f"must be >= the plan's tf = 2.7 s, got {self.tracking_duration!r}")
         if self.window > min(self.tracking_duration, self.path_duration, self.mpc_duration):
             raise InvalidInputError("window", f"must not exceed the shortest duration, got {self.window!r}")
-        if self.model not in MODELS:
-            raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {self.model!r}")
+        validate.string("model", self.model, MODELS)
         ctrl = tuple(self.controllers)
         bad = [c for c in ctrl if c not in CONTROLLERS]
         if bad or not ctrl or len(set(ctrl)) != len(ctrl):
@@ -290,8 +280,7 @@ def draw_samples(n_samples: int, seed, distribution=None, include_nominal: bool 
     Row 0 is the nominal arm ``(1, 1, 1)`` when ``include_nominal``; the others come from one
     ``distribution.sample(numpy.random.default_rng(seed), n_samples)`` call.
     """
-    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 0:
-        raise InvalidInputError("n_samples", f"must be an integer >= 0, got {n_samples!r}")
+    n_samples = validate.integer("n_samples", n_samples, minimum=0)
     distribution = UniformMismatch() if distribution is None else distribution
     if not callable(getattr(distribution, "sample", None)):
         raise InvalidInputError("distribution", "must have a sample(rng, n) -> (n, 3) method, e.g. UniformMismatch()")
@@ -589,10 +578,8 @@ def run_montecarlo(n_samples: int = 16, seed=0, *, distribution=None, config: St
     -------
     MonteCarloResult
     """
-    if isinstance(n_jobs, bool) or not isinstance(n_jobs, (int, np.integer)) or n_jobs == 0:
-        raise InvalidInputError("n_jobs", f"must be a nonzero integer (joblib convention), got {n_jobs!r}")
-    if not isinstance(config, StudyConfig):
-        raise InvalidInputError("config", f"must be a StudyConfig, got {type(config).__name__}")
+    n_jobs = validate.integer("n_jobs", n_jobs, nonzero=True)  # joblib: -1 = every core
+    validate.instance("config", config, StudyConfig)
     distribution = UniformMismatch() if distribution is None else distribution
     factors = draw_samples(n_samples, seed, distribution, include_nominal)
     if designs is None:
