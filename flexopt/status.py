@@ -3,7 +3,7 @@
 Also the one home of every solver status map (:data:`CVXPY_STATUS`, :data:`IPOPT_STATUS`,
 :data:`HIGHS_STATUS`, :data:`OSQP_STATUS`, :data:`DAQP_STATUS` with :data:`DAQP_EXITFLAGS`, and the
 MPC's reading of IPOPT, :data:`MPC_IPOPT_STATUS`), re-exported as the same objects under the same
-names from :mod:`flexopt.inversion.backends`, :mod:`flexopt.direct.backends` and
+names from :mod:`flexopt.inversion.backends`, :mod:`flexopt.engine.conic` and
 :mod:`flexopt.mpc`: one name, one map. Also :func:`ipopt_status` (IPOPT's word with the residual
 check of a stalled search direction) and :class:`SolveResult`, the common part of what a backend
 returns.
@@ -53,7 +53,7 @@ class SolveResult:
 
     Subclasses add the solution as their one positional field:
     :class:`flexopt.inversion.backends.BackendResult` (``c``) and
-    :class:`flexopt.direct.backends.ProgramResult` (``x``).
+    :class:`flexopt.engine.conic.ProgramResult` (``x``).
     """
 
     status: Status

@@ -243,7 +243,7 @@ def test_minimum_time_feasibility_failure_is_a_solver_error(monkeypatch):
 
     from flexopt.engine.conic import ProgramResult
 
-    def says_infeasible(program, backend, options, field):
+    def says_infeasible(program, backend, options):
         return ProgramResult(None, status=Status.INFEASIBLE, backend="cvxpy[CLARABEL]", backend_status="infeasible",
                              solve_time_s=0.0)
 

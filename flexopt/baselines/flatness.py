@@ -146,7 +146,7 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
         br = search_minimum_time(feasible, float(lo), hi=float(hi), rel_tol=rtol, max_expansions=max_expansions)
     except SearchFailed as exc:
         raise NoSolutionError(f"flatness: no bracket [lo, hi] with peak(lo) > {torque:.6g} N m >= peak(hi) "
-                              f"after {max_expansions} expansions (last time tried {exc.last:.6g} s); raise "
+                              f"after {max_expansions} expansions (last [{exc.lo:.6g}, {exc.hi:.6g}] s); raise "
                               "max_expansions or give lo and hi", status=Status.INFEASIBLE) from None
     lo, hi, p_lo, p_hi, expansions = br.lo, br.hi, br.lo_value, br.hi_value, br.expansions
     poly, pk = flatness_trajectory(model, yf, hi)

@@ -122,6 +122,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "energy": res.energy,
         "max_torque_rate": res.max_rate,
         "limit_violations": res.limit_violations,
+        "limit_report": res.limit_violations,  # the key every design family's summary has
         "residual_vibration": {k: r.vibration for k, r in resid.items()},
         "residual_offset": {k: r.offset for k, r in resid.items()},
         "residual_design_model": nominal_design.vibration,

@@ -147,8 +147,8 @@ class _Solver:
     def __call__(self, tf: float):
         """``(feasible, torque values or None)``; raises SolverError for backend trouble."""
         program = self.prog.build(tf)
-        res = solve_program(program, METHODS[self.method][0], _backend_options(self.method, self.options,
-                                                                                program.kind), "direct.method")
+        res = solve_program(program, METHODS[self.method][0],
+                            _backend_options(self.method, self.options, program.kind))
         self.n_solves += 1
         if res.status is Status.INFEASIBLE:
             return False, None
@@ -228,7 +228,7 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
             br = search_minimum_time(sol, bound, rel_tol=spec.time_tol, hi=bound * 1.02, lo_is_bound=True,
                                      grow=1.1, max_expansions=39)
         except SearchFailed as exc:
-            raise NoSolutionError(f"infeasible: no feasible move time found up to {exc.last * 1.1:.6g} s (rigid-body "
+            raise NoSolutionError(f"infeasible: no feasible move time found up to {exc.last:.6g} s (rigid-body "
                                   f"bound {bound:.6g} s)", status=Status.INFEASIBLE, bound=bound) from None
         refinements = 0
         step = 1 + 10 * spec.time_tol
@@ -274,4 +274,5 @@ def _check(prog: DirectProgram, model, spec, tf, u):
         if new:
             prog.cuts[key] |= new
             added = True
-    return viol, not added, added, {"worst_ratio": max((v["ratio"] for v in viol.values()), default=0.0)}
+    passed = all(v["ratio"] <= 1.0 + LIMIT_TOLERANCE for v in viol.values())
+    return viol, passed, added, {"worst_ratio": max((v["ratio"] for v in viol.values()), default=0.0)}

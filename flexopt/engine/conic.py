@@ -123,6 +123,8 @@ def _precondition(prog: ConicProgram) -> tuple[ConicProgram, np.ndarray]:
     r = prog.r if prog.r is not None else np.zeros(0)
     Aeq, beq = prog.A[eq], prog.uba[eq]
     J = np.flatnonzero(np.any(R != 0, axis=0) | np.any(Aeq != 0, axis=0))
+    if J.size == 0:  # nothing to precondition (an LP of inequalities only)
+        return prog, None
     Pj, s, w = qr_precondition(R[:, J], r, Aeq[:, J], beq)
     P = np.eye(prog.n)
     P[np.ix_(J, J)] = Pj
@@ -211,8 +213,8 @@ def _highs(prog: ConicProgram, options: dict) -> ProgramResult:
     A = ca.DM(prog.A)
     highs = {"output_flag": False}
     highs.update(options.get("highs", {}))
-    solver = ca.conic("direct", "highs", {"h": H.sparsity(), "a": A.sparsity()},
-                      {"error_on_fail": False, "highs": highs})
+    solver = _casadi_solver(lambda: ca.conic("program", "highs", {"h": H.sparsity(), "a": A.sparsity()},
+                                             {"error_on_fail": False, "highs": highs}), "highs")
     big = 1e20
     t0 = time.perf_counter()
     try:
@@ -245,8 +247,8 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
         f = f + ca.sumsqr(ca.mtimes(ca.DM(prog.R), x) + ca.DM(prog.r))
     ipopt = {"print_level": 0, "sb": "yes", "max_iter": 500, "tol": 1e-10, "constr_viol_tol": 1e-10}
     ipopt.update(options.get("ipopt", {}))
-    solver = ca.nlpsol("program", "ipopt", {"x": x, "f": f, "g": ca.mtimes(ca.DM(prog.A), x)},
-                       {"print_time": False, "error_on_fail": False, "ipopt": ipopt})
+    solver = _casadi_solver(lambda: ca.nlpsol("program", "ipopt", {"x": x, "f": f, "g": ca.mtimes(ca.DM(prog.A), x)},
+                                              {"print_time": False, "error_on_fail": False, "ipopt": ipopt}), "ipopt")
     t0 = time.perf_counter()
     try:
         sol = solver(x0=np.clip(np.zeros(prog.n), prog.lbx, prog.ubx), lbg=prog.lba, ubg=prog.uba,
@@ -268,28 +270,37 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
                          solve_time_s=dt, info=info)
 
 
+def _casadi_solver(build, name: str):
+    """A CasADi solver from ``build()``; CasADi's error on a bad option is the caller's input error."""
+    try:
+        return build()
+    except RuntimeError as exc:
+        raise InvalidInputError(f"options.{name}", f"CasADi refused the {name} options: "
+                                                   f"{str(exc).strip().splitlines()[-1]}") from None
+
+
 #: backend name -> solver function
 BACKENDS = {"cvxpy": _cvxpy, "highs": _highs, "ipopt": _ipopt}
 
 
-def solve_program(prog: ConicProgram, backend: str = "cvxpy", options: dict | None = None,
-                  field: str = "method") -> ProgramResult:
-    """Solve with a registered backend (``field`` names the input in the error for an unknown one).
+def solve_program(prog: ConicProgram, backend: str = "cvxpy", options: dict | None = None) -> ProgramResult:
+    """Solve with a registered backend (the families check their own method names first).
 
     ``options["precondition"]`` (default False) solves in the coordinates of :func:`qr_precondition`
     and maps the answer back. A returned ``x`` that is non-finite becomes ``solver_error`` (never
     NaNs downstream).
     """
     if backend not in BACKENDS:
-        raise InvalidInputError(field, f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        raise InvalidInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
     options = dict(options or {})
     prog, P = _precondition(prog) if options.get("precondition") else (prog, None)
     res = BACKENDS[backend](prog, options)
     if res.x is None:
         return res
-    if not np.all(np.isfinite(res.x)):
+    x = res.x if P is None else P @ res.x
+    if not np.all(np.isfinite(x)):
         return replace(res, x=None, status=Status.SOLVER_ERROR, backend_status=res.backend_status + " (non-finite x)")
-    return res if P is None else replace(res, x=P @ res.x)
+    return replace(res, x=x)
 
 
 def merge_options(defaults: dict, options: dict | None) -> dict:

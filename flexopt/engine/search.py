@@ -47,11 +47,12 @@ class Bracket:
 
 class SearchFailed(Exception):
     """No bracket was found: ``direction`` is ``"up"`` (no feasible time up to ``last``) or ``"down"``
-    (feasible at every time tried down to ``last``). The families turn it into their typed error."""
+    (feasible at every time tried down to ``last``); ``lo``, ``hi`` are the ends when it stopped.
+    The families turn it into their typed error."""
 
-    def __init__(self, direction: str, last: float, expansions: int):
-        super().__init__(f"no bracket ({direction}) after {expansions} expansions, last time {last:.6g} s")
-        self.direction, self.last, self.expansions = direction, last, expansions
+    def __init__(self, direction: str, last: float, lo: float, hi: float | None):
+        super().__init__(f"no bracket ({direction}), last time {last:.6g} s")
+        self.direction, self.last, self.lo, self.hi = direction, last, lo, hi
 
 
 def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float, *, rel_tol: float,
@@ -101,7 +102,7 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
             return Bracket(float(lo), float(lo), value, value, 1, 0, tuple(history))
         while ok:
             if expansions >= max_expansions or lo / shrink < lo_min:
-                raise SearchFailed("down", lo, expansions)
+                raise SearchFailed("down", lo, lo, hi)
             expansions += 1
             hi, hi_val, found_hi = lo, value, True
             lo = lo / shrink
@@ -112,7 +113,7 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
         ok, value = ev(hi)
         while not ok:
             if expansions >= max_expansions or hi * grow > hi_max:
-                raise SearchFailed("up", hi, expansions)
+                raise SearchFailed("up", hi, lo, hi)
             expansions += 1
             lo, lo_val = hi, value
             hi = hi * grow
@@ -120,6 +121,8 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
         hi_val = value
     while hi - lo > rel_tol * hi:
         mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:  # the bracket is as narrow as floating point allows
+            break
         ok, value = ev(mid)
         if ok:
             hi, hi_val = mid, value

@@ -171,13 +171,13 @@ def _engine_solve(qp: EqualityQP, backend: str, options: dict) -> BackendResult:
         R, r = R / scale, r / scale
     prog = conic.ConicProgram(g=np.zeros(qp.n), A=qp.A, lba=qp.b, uba=qp.b, lbx=np.full(qp.n, -np.inf),
                               ubx=np.full(qp.n, np.inf), R=R, r=r)
-    res = conic.solve_program(prog, backend, {**options, "precondition": precondition}, "inversion.method")
+    res = conic.solve_program(prog, backend, {**options, "precondition": precondition})
     status = _not_infeasible(res.status)
     if res.x is None and status.ok:
         status = Status.SOLVER_ERROR
     c = res.x if status.ok else np.full(qp.n, np.nan)
     return BackendResult(c=c, status=status,
-                         backend=res.backend, backend_status=res.backend_status.split("; accepted:")[0],
+                         backend=res.backend, backend_status=res.backend_status,
                          solve_time_s=res.solve_time_s, info=res.info)
 
 

@@ -32,6 +32,7 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.engine.conic import ConicProgram, merge_options, solve_program
 from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.engine.verify import limit_entry, local_maxima, refine
+from flexopt import validate
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.inversion.backends import EqualityQP, check_conditions, compress, solve_qp
 from flexopt.inversion.program import InversionProgram
@@ -45,7 +46,6 @@ from flexopt.plant import TransferFunctionPlant
 from flexopt.status import Status
 
 __all__ = ["LimitedDesign", "design_with_limits", "minimum_time", "LIMITED_METHODS"]
-
 
 
 @dataclass(frozen=True)
@@ -208,7 +208,7 @@ def _energy_factor(prog):
 #: preconditioned: posed as the inversion's programs are (``x = P y``, objective divided by ``s``),
 #: the unconstrained paper-plant case's objective is ~2e-7 in ``y`` and Clarabel's absolute gap
 #: tolerance leaves it 1.6e-4 off (docs/design-notes.md, section 5)
-METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12}})}
+METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12, "constr_viol_tol": 1e-12}})}
 LIMITED_METHODS = tuple(METHODS)
 
 
@@ -278,10 +278,10 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
     backend, opts = METHODS[method][0], merge_options(METHODS[method][1], options)
     last = {"total": 0.0}
 
-    def solve():
-        res = solve_program(_program_at(prog, lp.rows(state["pts"], state["sim"]), objective), backend, opts,
-                            "inversion.method")
-        last.update(res=res, total=last["total"] + res.solve_time_s)
+    def solve():  # timed whole: the program's rows, the backend's set-up and its solve
+        t0 = time.perf_counter()
+        res = solve_program(_program_at(prog, lp.rows(state["pts"], state["sim"]), objective), backend, opts)
+        last.update(res=res, total=last["total"] + time.perf_counter() - t0)
         if res.x is None or not res.status.ok:
             return None
         return res.x[:prog.p], (float(res.x[-1]) if objective in ("peak", "ratio") else None)
@@ -361,6 +361,7 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
         :class:`~flexopt.errors.SingularConditionsError` when the conditions are numerically singular.
     """
     plant = _check(plant, plan, limits, objective, method)
+    validate.integer("max_rounds", max_rounds, minimum=1)
     if objective == "time":
         return minimum_time(plant, plan, limits, method=method, arm=arm, options=options, n_points=n_points)
     bound = _rigid_bound(plant, plan, limits)
@@ -411,6 +412,7 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     this tf"), with the mapped status (``solver_error`` for an "infeasible" answer).
     """
     plant = _check(plant, plan, limits, "time", method)
+    validate.number("rel_tol", rel_tol, positive=True, maximum=0.5)
     if not limits.any:
         raise InvalidInputError("limits", "minimum time needs at least one limit")
     arm = arm if arm is not None else FlexibleArm()
@@ -432,13 +434,11 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
         history.append({"tf": tf, "ratio": ex.s})
         return ex.s <= 1.0, ex.s
 
-    if bound is not None:  # the rigid-body bound: infeasible for a flexible plant
-        lo = bound
-        hi0 = max(lo * 1.25, 1e-3)
-        kw = dict(check_lo=False, hi=hi0, hi_max=tf_max if tf_max is not None else 100.0 * hi0)
-    else:  # a guess: checked, and lowered while feasible
-        lo = 0.05 * max(plan.tf, 1.0)
-        kw = dict(hi=max(lo * 1.25, 1e-3), lo_min=1e-3 * lo, hi_max=tf_max if tf_max is not None else 100.0 * lo * 1.25)
+    # from the rigid-body bound (infeasible for a flexible plant), else from a guess that is checked
+    # and lowered while feasible
+    lo = bound if bound is not None else 0.05 * max(plan.tf, 1.0)
+    hi0 = max(lo * 1.25, 1e-3)
+    kw = dict(hi=hi0, hi_max=tf_max if tf_max is not None else 100.0 * hi0, check_lo=bound is None, lo_min=1e-3 * lo)
     try:
         br = search_minimum_time(feasible, lo, rel_tol=rel_tol, grow=1.6, shrink=1.6, max_expansions=10**6, **kw)
     except SearchFailed as exc:

@@ -82,10 +82,7 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
         raise SolverError(f"no usable solution ({sol.status.value}{why})", backend=sol.backend,
                           backend_status=sol.backend_status, status=sol.status)
     cond = sol.info.get("condition_number", float(np.linalg.cond(prog.A_eq)))
-    backend_status = sol.backend_status
-    if sol.info.get("accepted_after"):  # a stalled IPOPT point kept after its residual check
-        backend_status = f"{backend_status}; accepted: {sol.info['accepted_after']}"
-    return make_result(prog, sol.c, method, sol.status, backend_status, sol.solve_time_s, cond)
+    return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
 
 
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,

@@ -1,0 +1,149 @@
+"""The design engine's pieces on their own: the minimum-time search, the refinement loop, the dense
+verification helpers and the standard program's preconditioning and backends."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexopt.engine.conic import ConicProgram, solve_program
+from flexopt.engine.search import SearchFailed, search_minimum_time
+from flexopt.engine.verify import limit_entry, local_maxima, refine
+from flexopt.errors import InvalidInputError
+from flexopt.status import Status
+
+T_STAR = 1.2345  # the shortest feasible time of the synthetic question below
+
+
+def _question(t_star=T_STAR):
+    calls = []
+
+    def feasible(t):
+        calls.append(t)
+        return t >= t_star, {"t": t}
+
+    return feasible, calls
+
+
+def test_bisection_keeps_infeasible_lo_and_feasible_hi():
+    feasible, calls = _question()
+    br = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-6)
+    assert br.lo < T_STAR <= br.hi and br.hi - br.lo <= 1e-6 * br.hi
+    assert calls[:2] == [1.0, 2.0] and br.evaluations == len(calls) and br.expansions == 0
+    assert br.hi_value == {"t": br.hi} and br.lo_value == {"t": br.lo}
+    assert [ok for _, ok in br.history] == [t >= T_STAR for t in calls]
+
+
+def test_a_feasible_bound_is_the_answer():
+    feasible, calls = _question(t_star=0.5)
+    br = search_minimum_time(feasible, 1.0, rel_tol=1e-6, lo_is_bound=True)
+    assert (br.lo, br.hi, br.evaluations, calls) == (1.0, 1.0, 1, [1.0])
+
+
+def test_feasible_lo_moves_down_and_infeasible_hi_moves_up():
+    feasible, _ = _question()
+    down = search_minimum_time(feasible, 2.0, rel_tol=1e-4, shrink=2.0)  # 2 feasible -> lo = 1
+    assert down.expansions == 1 and down.lo < T_STAR <= down.hi
+    feasible, calls = _question()
+    up = search_minimum_time(feasible, 0.1, hi=0.2, rel_tol=1e-4, grow=2.0)  # 0.2, 0.4, 0.8, 1.6
+    assert up.expansions == 3 and calls[:5] == [0.1, 0.2, 0.4, 0.8, 1.6] and up.lo < T_STAR <= up.hi
+    feasible, calls = _question()
+    unchecked = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-4, check_lo=False)
+    assert calls[0] == 2.0 and 1.0 not in calls and unchecked.lo < T_STAR <= unchecked.hi
+
+
+@pytest.mark.parametrize("kwargs,direction", [
+    (dict(lo=0.1, hi=0.2, hi_max=1.0), "up"),          # T* beyond hi_max
+    (dict(lo=0.1, hi=0.2, max_expansions=2), "up"),    # 0.2, 0.4, 0.8: two moves are not enough
+    (dict(lo=5.0, lo_min=2.0), "down"),               # feasible down to lo_min
+])
+def test_no_bracket_is_search_failed(kwargs, direction):
+    feasible, _ = _question()
+    with pytest.raises(SearchFailed) as info:
+        search_minimum_time(feasible, rel_tol=1e-4, **kwargs)
+    assert info.value.direction == direction and info.value.lo <= (info.value.hi or math.inf)
+
+
+def test_a_tolerance_below_floating_point_still_ends():
+    feasible, _ = _question()
+    br = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-300)
+    assert br.lo < br.hi and np.nextafter(br.lo, np.inf) == br.hi
+
+
+def test_refine_counts_rounds_and_refinements():
+    answers = iter(range(10))
+
+    def check_after(k):  # the check passes on round k, adding constraints before
+        return lambda n: (n, n + 1 >= k, n + 1 < k, {"n": n})
+
+    out = refine(lambda: next(answers), check_after(3), max_rounds=5)
+    assert (out.rounds, out.refinements, out.converged, out.exhausted) == (3, 2, True, False)
+    assert [h["round"] for h in out.history] == [1, 2, 3] and out.solution == 2
+    answers = iter(range(10))
+    out = refine(lambda: next(answers), check_after(9), max_rounds=4)
+    assert (out.rounds, out.refinements, out.converged, out.exhausted) == (4, 4, False, True)
+    out = refine(lambda: None, check_after(1), max_rounds=4)  # no usable point: stop at once
+    assert (out.solution, out.rounds, out.converged) == (None, 1, False)
+    stalled = refine(lambda: 0, lambda n: (n, False, False, {}), max_rounds=4)  # nothing to add
+    assert (stalled.rounds, stalled.converged, stalled.exhausted) == (1, False, False)
+
+
+def test_local_maxima_and_limit_entry():
+    v = np.array([3.0, 1.0, 2.0, 1.0, 5.0, 4.0, 4.5])
+    np.testing.assert_array_equal(local_maxima(v, 1.5), [4, 6, 0, 2])  # ends count, largest first
+    np.testing.assert_array_equal(local_maxima(v, 2.5, max_points=2), [4, 6])
+    assert local_maxima(v, 10.0).size == 0
+    t = np.linspace(0.0, 0.6, 7)
+    assert limit_entry(-v, t, 4.0) == {"worst": 5.0, "limit": 4.0, "ratio": 1.25, "at_s": pytest.approx(0.4)}
+
+
+def _peak_program():
+    """min s  s.t. x1 + x2 = 1, |x1 - 2 x2| <= s, 0 <= x <= 0.9 (solution x = (2/3, 1/3), s = 0)."""
+    A = np.array([[1.0, 1.0, 0.0], [1.0, -2.0, -1.0], [1.0, -2.0, 1.0]])
+    return ConicProgram(g=np.array([0.0, 0.0, 1.0]), A=A, lba=np.array([1.0, -np.inf, 0.0]),
+                        uba=np.array([1.0, 0.0, np.inf]), lbx=np.array([0.0, 0.0, -np.inf]),
+                        ubx=np.array([0.9, 0.9, np.inf]))
+
+
+@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt"])
+def test_preconditioning_keeps_the_solution_with_bounds_and_a_free_variable(backend):
+    """Preconditioned over the columns the equalities touch; the peak variable and the bounds carried
+    through. The answer is the exact vertex; tolerance: the backends' own (1e-8 on O(1) data)."""
+    for pre in (False, True):
+        res = solve_program(_peak_program(), backend, {"precondition": pre})
+        assert res.status.ok
+        np.testing.assert_allclose(res.x, [2 / 3, 1 / 3, 0.0], atol=1e-7)
+
+
+@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt"])
+def test_preconditioning_an_lp_without_equalities_is_a_no_op(backend):
+    """Nothing for the QR to act on: min x1 + x2 s.t. x1 + x2 >= 1, x >= 0 (optimum 1)."""
+    prog = ConicProgram(g=np.ones(2), A=np.array([[1.0, 1.0]]), lba=np.array([1.0]), uba=np.array([np.inf]),
+                        lbx=np.zeros(2), ubx=np.full(2, np.inf))
+    res = solve_program(prog, backend, {"precondition": True})
+    assert res.status.ok and float(np.sum(res.x)) == pytest.approx(1.0, abs=1e-7)
+
+
+def test_least_squares_objective_without_forming_h():
+    """min ||x - (1, 2)||^2 s.t. x1 + x2 = 1: x = (0, 1) on every backend (H formed only for HiGHS)."""
+    prog = ConicProgram(g=np.zeros(2), A=np.array([[1.0, 1.0]]), lba=np.ones(1), uba=np.ones(1),
+                        lbx=np.full(2, -np.inf), ubx=np.full(2, np.inf), R=np.eye(2), r=-np.array([1.0, 2.0]))
+    for backend in ("cvxpy", "highs", "ipopt"):
+        res = solve_program(prog, backend)
+        np.testing.assert_allclose(res.x, [0.0, 1.0], atol=1e-7)
+
+
+def test_bad_casadi_option_is_an_input_error():
+    with pytest.raises(InvalidInputError) as info:
+        solve_program(_peak_program(), "ipopt", {"ipopt": {"no_such_option": 1}})
+    assert info.value.field == "options.ipopt"
+    with pytest.raises(InvalidInputError) as info:
+        solve_program(_peak_program(), "gurobi")
+    assert info.value.field == "backend"
+
+
+def test_infeasible_program_has_no_x():
+    prog = ConicProgram(g=np.ones(1), A=np.array([[1.0]]), lba=np.array([2.0]), uba=np.array([np.inf]),
+                        lbx=np.zeros(1), ubx=np.ones(1))
+    res = solve_program(prog, "cvxpy")
+    assert res.status is Status.INFEASIBLE and res.x is None
