@@ -17,6 +17,7 @@ import warnings
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.baselines.result import BaselineResult
 from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
@@ -122,16 +123,11 @@ def flatness_min_time(model, yf: float, torque: float, lo: float | None = None, 
     NoSolutionError
         No feasible ``T`` found within ``max_expansions`` doublings.
     """
-    if not (isinstance(torque, (int, float)) and np.isfinite(torque) and torque > 0):
-        raise InvalidInputError("torque", f"must be a finite number > 0, got {torque!r}")
+    torque = validate.number("torque", torque, positive=True)
     t0 = time.perf_counter()
-    if lo is None:
-        lo = rigid_time_bound(modal_model(model).rigid_gain, yf, torque)
-    if hi is None:
-        hi = 2.0 * lo
-    for name, v in (("lo", lo), ("hi", hi)):
-        if not (np.isfinite(v) and v > 0):
-            raise InvalidInputError(name, f"must be a finite time > 0 [s], got {v!r}")
+    lo = rigid_time_bound(modal_model(model).rigid_gain, yf, torque) if lo is None else lo
+    lo = validate.number("lo", lo, positive=True)
+    hi = validate.number("hi", 2.0 * lo if hi is None else hi, positive=True)
     if not lo < hi:
         raise InvalidInputError("lo", f"must be below hi = {hi!r}, got {lo!r}")
     n = 0

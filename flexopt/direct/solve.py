@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
 from flexopt.direct.program import LIMIT_OUTPUTS, DirectProgram
 from flexopt.direct.spec import DirectSpec
@@ -184,8 +185,7 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
         The backend stopped without an answer (its own status kept).
     """
     t0 = time.perf_counter()
-    if method not in METHODS:
-        raise InvalidInputError("direct.method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+    validate.string("direct.method", method, METHODS)
     if method == "ipopt" and spec.objective == "time":
         raise InvalidInputError("direct.method", "'ipopt' cannot certify infeasibility for the minimum-time "
                                                  "bisection; use 'cvxpy' or 'casadi'")
@@ -230,16 +230,21 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
         except SearchFailed as exc:
             raise NoSolutionError(f"infeasible: no feasible move time found up to {exc.last:.6g} s (rigid-body "
                                   f"bound {bound:.6g} s)", status=Status.INFEASIBLE, bound=bound) from None
-        refinements = 0
         step = 1 + 10 * spec.time_tol
-        while refinements < spec.max_refinements and _check(prog, model, spec, br.hi, br.hi_value)[2]:
-            refinements += 1
-            ok, u2 = sol(br.hi)  # note: last_status now describes u2
-            if ok:  # re-verify at the same tf
-                br = replace(br, hi_value=u2, evaluations=br.evaluations + 1)
-                continue
-            br = search_minimum_time(sol, br.hi, rel_tol=spec.time_tol, hi=br.hi * step, check_lo=False, grow=step,
-                                     max_expansions=10**6)
+        state = {"br": br, "rounds": 0}
+
+        def solve():  # the search's answer first; after cuts, the same tf again or, if now infeasible, upward
+            state["rounds"] += 1
+            b = state["br"]
+            if state["rounds"] > 1:
+                ok, u2 = sol(b.hi)  # note: last_status now describes u2
+                b = replace(b, hi_value=u2) if ok else search_minimum_time(
+                    sol, b.hi, rel_tol=spec.time_tol, hi=b.hi * step, check_lo=False, grow=step, max_expansions=10**6)
+                state["br"] = b
+            return b.hi, b.hi_value
+
+        out = refine(solve, lambda s: _check(prog, model, spec, *s), spec.max_refinements + 1)
+        br, refinements = state["br"], out.rounds - 1
         tf, u = br.hi, br.hi_value
         bracket = (float(br.lo), float(tf))
     edges = prog.edges(tf)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
 
@@ -290,8 +291,7 @@ def solve_program(prog: ConicProgram, backend: str = "cvxpy", options: dict | No
     and maps the answer back. A returned ``x`` that is non-finite becomes ``solver_error`` (never
     NaNs downstream).
     """
-    if backend not in BACKENDS:
-        raise InvalidInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    validate.string("backend", backend, BACKENDS)
     options = dict(options or {})
     prog, P = _precondition(prog) if options.get("precondition") else (prog, None)
     res = BACKENDS[backend](prog, options)

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.engine import conic
-from flexopt.errors import InvalidInputError, SingularConditionsError, SolverError
+from flexopt.errors import SingularConditionsError, SolverError
 from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status
 
 __all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "qr_precondition",
@@ -221,8 +222,7 @@ BACKENDS = {"analytic": _analytic, "cvxpy": _cvxpy, "casadi": _casadi}
 
 def solve_qp(qp: EqualityQP, method: str = "analytic", options: dict | None = None) -> BackendResult:
     """Solve with a registered backend; unknown names raise ``InvalidInputError``."""
-    if method not in BACKENDS:
-        raise InvalidInputError("inversion.method", f"must be one of {', '.join(BACKENDS)}, got {method!r}")
+    validate.string("inversion.method", method, BACKENDS)
     if method != "analytic":  # the conic solvers get the n + 1-row objective
         qp = compress(qp)
     return BACKENDS[method](qp, dict(options or {}))

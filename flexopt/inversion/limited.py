@@ -321,10 +321,8 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
 def _check(plant, plan, limits, objective, method):
     if isinstance(plant, FlexibleArm):
         plant = TransferFunctionPlant.from_arm(plant)
-    if not isinstance(limits, Limits):
-        raise InvalidInputError("limits", f"must be a Limits, got {type(limits).__name__}")
-    if objective not in OBJECTIVES:
-        raise InvalidInputError("objective.kind", f"must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    validate.instance("limits", limits, Limits)
+    validate.string("objective.kind", objective, OBJECTIVES)
     if method not in LIMITED_METHODS:
         raise InvalidInputError("inversion.method", f"limited designs need one of {', '.join(LIMITED_METHODS)}, "
                                                     f"got {method!r} (the analytic method has no inequalities)")

@@ -89,7 +89,7 @@ class LinearPlant:
     @cached_property
     def zeros(self) -> np.ndarray:
         """Finite transmission zeros: generalised eigenvalues of the Rosenbrock pencil, sorted."""
-        n, m = self.n, self.m
+        n = self.n
         M = np.block([[self.A, self.B], [self.C, self.D]])
         E = np.zeros_like(M)
         E[:n, :n] = np.eye(n)

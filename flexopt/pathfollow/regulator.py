@@ -131,7 +131,7 @@ class RegulatorSolution:
 
 
 def _kron_system(plant: LinearPlant, exo: Exosystem, v: float):
-    n, m, q = plant.n, plant.m, exo.n_states
+    n, q = plant.n, exo.n_states
     p = plant.C.shape[0]
     Iq = np.eye(q)
     # column-major vec: vec(Pi S) = (S' kron I) vec(Pi), vec(A Pi) = (I kron A) vec(Pi)
