@@ -24,6 +24,7 @@ from typing import Callable, Protocol, runtime_checkable
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from flexopt import validate
 from flexopt.arm.model import FlexibleArm, STATE_NAMES
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.status import Status
@@ -290,8 +291,7 @@ def simulate(
     """
     if not isinstance(arm, FlexibleArm):
         raise InvalidInputError("arm", f"must be a FlexibleArm, got {type(arm).__name__}")
-    if model not in MODELS:
-        raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
+    validate.string("model", model, MODELS)
     if np.ndim(t_eval) == 0:
         T = float(t_eval)
         if not np.isfinite(T) or T <= 0:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
+from flexopt import validate
 from flexopt.errors import InvalidInputError
 from flexopt.pathfollow.exosystem import Exosystem
 from flexopt.pathfollow.plant import LinearPlant
@@ -152,11 +153,8 @@ def _residual(plant, exo, v, Pi, Gam) -> float:
 
 
 def _check_speed(field_name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(v):
-        raise InvalidInputError(field_name, f"must be a finite number, got {v!r}")
-    if v < 0:
-        raise InvalidInputError(field_name, f"must be >= 0 (the path is followed forwards), got {v!r}")
-    return float(v)
+    """A path speed: the path is followed forwards, so ``>= 0``."""
+    return validate.number(field_name, v, nonnegative=True)
 
 
 def _check_compatible(plant: LinearPlant, exo: Exosystem) -> None:

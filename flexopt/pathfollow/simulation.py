@@ -18,12 +18,12 @@ a run that ends before the path end has not converged either, whatever its error
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
@@ -143,15 +143,11 @@ class PathSpec:
             raise InvalidInputError("timing", f"must be a TimingLaw, got {type(self.timing).__name__}")
         if not (isinstance(self.lqr, LQRWeights) or self.lqr == "eq30"):
             raise InvalidInputError("lqr", f"must be LQRWeights or 'eq30', got {self.lqr!r}")
-        if self.gain not in GAIN_SOURCES:
-            raise InvalidInputError("gain", f"must be one of {', '.join(GAIN_SOURCES)}, got {self.gain!r}")
-        if self.output not in PATH_OUTPUTS:
-            raise InvalidInputError("output", f"must be one of {', '.join(PATH_OUTPUTS)}, got {self.output!r}")
-        for name, lo in (("duration", 0.0), ("sample_rate", 2000.0 - 1e-9), ("singular_tol", 0.0),
-                         ("schedule_tol", 0.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > lo:
-                raise InvalidInputError(name, f"must be a finite number > {lo:g}, got {v!r}")
+        validate.string("gain", self.gain, GAIN_SOURCES)
+        validate.string("output", self.output, PATH_OUTPUTS)
+        for name in ("duration", "singular_tol", "schedule_tol"):
+            validate.number(name, getattr(self, name), positive=True)
+        validate.number("sample_rate", self.sample_rate, minimum=2000.0 - 1e-9)  # 2 kHz, to round-off
         if self.allow_beyond_singular and self.timing.scheduled:
             raise InvalidInputError("allow_beyond_singular", f"only for the speed-assigned law; the "
                                                              f"{self.timing.kind!r} law passes through every "
