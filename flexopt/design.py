@@ -21,11 +21,11 @@ peak, the per-limit report ``{"worst", "limit", "ratio", "at_s"}``
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from flexopt import validate
 from flexopt.arm import FlexibleArm
 from flexopt.baselines.flatness import flatness_min_time
 from flexopt.direct import DirectSpec, RobustSet, direct_design
@@ -61,20 +61,17 @@ class MotionTask:
     objective: str = "energy"
 
     def __post_init__(self):
-        if isinstance(self.yf, bool) or not isinstance(self.yf, (int, float)) or not math.isfinite(self.yf) \
-                or self.yf == 0:
-            raise InvalidInputError("task.yf", f"must be a finite nonzero number [m], got {self.yf!r}")
-        if self.objective not in OBJECTIVES:
-            raise InvalidInputError("task.objective", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
-        if not isinstance(self.limits, Limits):
-            raise InvalidInputError("task.limits", f"must be a Limits, got {type(self.limits).__name__}")
+        object.__setattr__(self, "yf", validate.number("task.yf", self.yf, nonzero=True))
+        validate.string("task.objective", self.objective, OBJECTIVES)
+        validate.instance("task.limits", self.limits, Limits)
         if self.objective == "time":
             if not self.limits.any:
                 raise InvalidInputError("task.limits", "objective 'time' needs at least one limit")
-        elif self.tf is None or isinstance(self.tf, bool) or not isinstance(self.tf, (int, float)) \
-                or not (math.isfinite(self.tf) and self.tf > 0):
-            raise InvalidInputError("task.tf", f"must be a finite time > 0 [s] for objective {self.objective!r}, "
-                                               f"got {self.tf!r} (or use objective 'time')")
+        elif self.tf is None:
+            raise InvalidInputError("task.tf", f"a move time [s] is needed for objective {self.objective!r} "
+                                               "(or use objective 'time')")
+        else:
+            object.__setattr__(self, "tf", validate.number("task.tf", self.tf, positive=True))
 
 
 @dataclass(frozen=True)
