@@ -103,20 +103,29 @@ def verify_limits(model: ModalModel, spec: DirectSpec, edges, values, factor: in
     -------
     dict limit name -> {"worst", "limit", "ratio", "at_s"}
     """
+    return _report(_limited_traces(model, spec, edges, values, spec.verify_factor if factor is None else factor),
+                   spec.limits)
+
+
+def _report(traces: dict, limits) -> dict:
+    return {k: limit_entry(v, t, getattr(limits, k)) for k, (v, t) in traces.items()}
+
+
+def _limited_traces(model: ModalModel, spec: DirectSpec, edges, values, factor: int) -> dict:
+    """Each given limit's quantity and its times: |tau| per sample, the rate per jump, eta1/theta_dot
+    simulated exactly on a grid ``factor`` x denser than the samples."""
     lim = spec.limits
-    factor = spec.verify_factor if factor is None else factor
     out = {}
     if lim.torque is not None:
-        out["torque"] = limit_entry(values, edges[:-1], lim.torque)
+        out["torque"] = (values, edges[:-1])
     if lim.torque_rate is not None:
         jumps = np.abs(np.diff(np.concatenate([[0.0], values, [0.0]])))
-        out["torque_rate"] = limit_entry(jumps / float(edges[1] - edges[0]), edges, lim.torque_rate)
+        out["torque_rate"] = (jumps / float(edges[1] - edges[0]), edges)
     keys = [k for k in LIMIT_OUTPUTS if getattr(lim, k) is not None]
     if keys:
         t = np.linspace(edges[0], edges[-1], (edges.size - 1) * factor + 1)
         ys = simulate_pc(model, edges, values, t, [LIMIT_OUTPUTS[k] for k in keys])
-        for k in keys:
-            out[k] = limit_entry(ys[LIMIT_OUTPUTS[k]], t, getattr(lim, k))
+        out.update({k: (ys[LIMIT_OUTPUTS[k]], t) for k in keys})
     return out
 
 
@@ -266,15 +275,15 @@ def _check(prog: DirectProgram, model, spec, tf, u):
     """Dense check of ``u`` at ``tf``: adds cut times where a state limit is exceeded beyond the
     tolerance; ``(report, passed, added, summary)`` for :func:`flexopt.engine.verify.refine`."""
     edges = prog.edges(tf)
-    viol = verify_limits(model, spec, edges, u)
+    traces = _limited_traces(model, spec, edges, u, spec.verify_factor)  # simulated once, for both uses
+    viol = _report(traces, spec.limits)
     added = False
-    for key, out in LIMIT_OUTPUTS.items():
+    for key in LIMIT_OUTPUTS:
         v = viol.get(key)
         if v is None or v["ratio"] <= 1.0 + LIMIT_TOLERANCE:
             continue
+        y, t = np.abs(traces[key][0]), traces[key][1]
         L = getattr(spec.limits, key)
-        t = np.linspace(edges[0], edges[-1], (edges.size - 1) * spec.verify_factor + 1)
-        y = np.abs(simulate_pc(model, edges, u, t, [out])[out])
         new = {float(t[i] / edges[-1]) for i in local_maxima(y, L * (1.0 - 0.1 * LIMIT_TOLERANCE))} - prog.cuts[key]
         if new:
             prog.cuts[key] |= new

@@ -214,17 +214,12 @@ def _highs(prog: ConicProgram, options: dict) -> ProgramResult:
     A = ca.DM(prog.A)
     highs = {"output_flag": False}
     highs.update(options.get("highs", {}))
-    solver = _casadi_solver(lambda: ca.conic("program", "highs", {"h": H.sparsity(), "a": A.sparsity()},
-                                             {"error_on_fail": False, "highs": highs}), "highs")
     big = 1e20
-    t0 = time.perf_counter()
-    try:
-        sol = solver(h=H, g=g, a=A, lba=np.maximum(prog.lba, -big), uba=np.minimum(prog.uba, big),
-                     lbx=np.maximum(prog.lbx, -big), ubx=np.minimum(prog.ubx, big))
-    except RuntimeError as exc:
-        raise SolverError(str(exc), backend="casadi[highs]", backend_status="exception",
-                          status=Status.SOLVER_ERROR) from None
-    dt = time.perf_counter() - t0
+    solver, sol, dt = _casadi_solve(
+        lambda: ca.conic("program", "highs", {"h": H.sparsity(), "a": A.sparsity()},
+                         {"error_on_fail": False, "highs": highs}), "highs",
+        h=H, g=g, a=A, lba=np.maximum(prog.lba, -big), uba=np.minimum(prog.uba, big),
+        lbx=np.maximum(prog.lbx, -big), ubx=np.minimum(prog.ubx, big))
     st = solver.stats()
     word = str(st.get("return_status", "Unknown"))
     status = HIGHS_STATUS.get(word, Status.SOLVER_ERROR)
@@ -248,16 +243,10 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
         f = f + ca.sumsqr(ca.mtimes(ca.DM(prog.R), x) + ca.DM(prog.r))
     ipopt = {"print_level": 0, "sb": "yes", "max_iter": 500, "tol": 1e-10, "constr_viol_tol": 1e-10}
     ipopt.update(options.get("ipopt", {}))
-    solver = _casadi_solver(lambda: ca.nlpsol("program", "ipopt", {"x": x, "f": f, "g": ca.mtimes(ca.DM(prog.A), x)},
-                                              {"print_time": False, "error_on_fail": False, "ipopt": ipopt}), "ipopt")
-    t0 = time.perf_counter()
-    try:
-        sol = solver(x0=np.clip(np.zeros(prog.n), prog.lbx, prog.ubx), lbg=prog.lba, ubg=prog.uba,
-                     lbx=prog.lbx, ubx=prog.ubx)
-    except RuntimeError as exc:
-        raise SolverError(str(exc), backend="casadi[ipopt]", backend_status="exception",
-                          status=Status.SOLVER_ERROR) from None
-    dt = time.perf_counter() - t0
+    solver, sol, dt = _casadi_solve(
+        lambda: ca.nlpsol("program", "ipopt", {"x": x, "f": f, "g": ca.mtimes(ca.DM(prog.A), x)},
+                          {"print_time": False, "error_on_fail": False, "ipopt": ipopt}), "ipopt",
+        x0=np.clip(np.zeros(prog.n), prog.lbx, prog.ubx), lbg=prog.lba, ubg=prog.uba, lbx=prog.lbx, ubx=prog.ubx)
     stats = solver.stats()
     word = str(stats.get("return_status", "unknown"))
     x_ = np.asarray(sol["x"], float).ravel()
@@ -271,13 +260,24 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
                          solve_time_s=dt, info=info)
 
 
-def _casadi_solver(build, name: str):
-    """A CasADi solver from ``build()``; CasADi's error on a bad option is the caller's input error."""
+def _casadi_solve(build, name: str, **args):
+    """``(solver, solution, solve time)``: the CasADi solver from ``build()``, called on ``args``.
+
+    CasADi's refusal of an option while building is the caller's input error; an exception while
+    solving is a solver failure.
+    """
     try:
-        return build()
+        solver = build()
     except RuntimeError as exc:
         raise InvalidInputError(f"options.{name}", f"CasADi refused the {name} options: "
                                                    f"{str(exc).strip().splitlines()[-1]}") from None
+    t0 = time.perf_counter()
+    try:
+        sol = solver(**args)
+    except RuntimeError as exc:
+        raise SolverError(str(exc), backend=f"casadi[{name}]", backend_status="exception",
+                          status=Status.SOLVER_ERROR) from None
+    return solver, sol, time.perf_counter() - t0
 
 
 #: backend name -> solver function
