@@ -212,11 +212,11 @@ METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12, 
 LIMITED_METHODS = tuple(METHODS)
 
 
-def _program_at(prog, rows, objective) -> ConicProgram:
+def _program_at(prog, rows, objective, energy=None) -> ConicProgram:
     """The conic program of one exchange round: the cancellation equalities, each limit row
     ``|M c + m| <= bound`` scaled to ``<= 1`` (``<= s`` for the rows the objective scales: the
     torque rows for ``peak``, every row for ``ratio``), and the objective (energy: the
-    least-squares factor of :func:`_energy_factor`; peak / ratio: ``s``)."""
+    least-squares factor ``energy`` of :func:`_energy_factor`, the same every round; peak / ratio: ``s``)."""
     M, m, bound, kinds = rows
     if len(kinds):
         M, m = M / bound[:, None], m / bound
@@ -244,7 +244,7 @@ def _program_at(prog, rows, objective) -> ConicProgram:
     if has_s:
         g[-1] = 1.0
     else:
-        R, r = _energy_factor(prog)
+        R, r = energy
     return ConicProgram(g=g, A=np.vstack([b[0] for b in blocks]), lba=np.concatenate([b[1] for b in blocks]),
                         uba=np.concatenate([b[2] for b in blocks]), lbx=np.full(n, -np.inf), ubx=np.full(n, np.inf),
                         R=R, r=r)
@@ -276,11 +276,13 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
     state = {"pts": lp.points.copy(),
              "sim": lp.sim_points.copy() if lp.sim is not None else np.zeros(0, int)}
     backend, opts = METHODS[method][0], merge_options(METHODS[method][1], options)
-    last = {"total": 0.0}
+    t0 = time.perf_counter()
+    energy = _energy_factor(prog) if objective == "energy" else None  # once, not per round
+    last = {"total": time.perf_counter() - t0}
 
     def solve():  # timed whole: the program's rows, the backend's set-up and its solve
         t0 = time.perf_counter()
-        res = solve_program(_program_at(prog, lp.rows(state["pts"], state["sim"]), objective), backend, opts)
+        res = solve_program(_program_at(prog, lp.rows(state["pts"], state["sim"]), objective, energy), backend, opts)
         last.update(res=res, total=last["total"] + time.perf_counter() - t0)
         if res.x is None or not res.status.ok:
             return None
