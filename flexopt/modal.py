@@ -98,7 +98,8 @@ class ModalModel:
         """Modal form of a :class:`~flexopt.arm.FlexibleArm`'s linear model (mass-normalised modes).
 
         ``K phi = omega^2 M phi`` with ``phi^T M phi = 1``; ``q = Phi p``; ``b = Phi^T e_theta``
-        (torque acts on the hub angle). Signs are fixed so that ``b_i > 0``.
+        (torque acts on the hub angle). Signs are fixed so that ``b_i > 0``. The arm's modal damping
+        ``damping_ratio`` is diagonal in these coordinates and becomes ``zeta`` exactly.
         """
         from scipy.linalg import eigh
 
@@ -124,7 +125,8 @@ class ModalModel:
             "theta_dot": (zero, c_th @ Phi),
             "eta1_dot": (zero, c_e1 @ Phi),
         }
-        return cls(np.sqrt(w2), np.zeros(n), b, outputs, name=f"arm:{arm.params.name}")
+        zeta = np.concatenate([[0.0], arm.damping_ratio])  # the arm's damping is modal, diagonal here
+        return cls(np.sqrt(w2), zeta, b, outputs, name=f"arm:{arm.params.name}")
 
     @classmethod
     def from_plant(cls, plant) -> "ModalModel":

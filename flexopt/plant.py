@@ -59,6 +59,9 @@ def _refine_roots(coeffs: np.ndarray, roots: np.ndarray, steps: int = 4) -> np.n
     return np.array(out, dtype=complex)
 
 
+_TF_ACCURACY = 1e-8  # largest relative error of an arm's monomial transfer function accepted for design
+
+
 @dataclass(frozen=True)
 class TransferFunctionPlant:
     """A proper SISO plant ``y/u = N(s)/D(s)``, i.e. ``N(d/dt) u = D(d/dt) y``.
@@ -118,8 +121,22 @@ class TransferFunctionPlant:
     # ----------------------------------------------------------------- factories
     @classmethod
     def from_arm(cls, arm, output: str = "tip") -> "TransferFunctionPlant":
-        """Torque-to-output plant of a :class:`~flexopt.arm.FlexibleArm`."""
+        """Torque-to-output plant of a :class:`~flexopt.arm.FlexibleArm`.
+
+        Raises
+        ------
+        InvalidInputError
+            (field ``arm``) when the arm has so many modes that its transfer function in monomial
+            coefficients is off by more than 1e-8 somewhere across its poles and zeros
+            (:meth:`~flexopt.arm.FlexibleArm.tf_accuracy`).
+        """
         num, den = arm.tf_coefficients(output)
+        err = arm.tf_accuracy(output)
+        if not err <= _TF_ACCURACY:
+            raise InvalidInputError("arm", f"the arm's {arm.n_e} elastic coordinates give a transfer function whose "
+                                           f"monomial coefficients are off by {err:.2g} (relative) at its own poles "
+                                           f"and zeros, above {_TF_ACCURACY:g}: design on fewer modes "
+                                           "(FlexibleArm(..., modes=k) or the [arm] key modes)")
         return cls(num, den, name=f"{arm.params.name}:{output}")
 
     @classmethod

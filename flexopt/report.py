@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flexopt.arm.model import STATE_NAMES, FlexibleArm
+from flexopt.arm.model import FlexibleArm
 
 __all__ = ["model_report", "format_model_report"]
 
@@ -27,7 +27,7 @@ def model_report(arm: FlexibleArm) -> dict:
         "clamped_frequencies_rad_s": arm.clamped_frequencies().tolist(),
         "rigid_inertia_kg_m2": arm.rigid_inertia,
         "rigid_gain": arm.rigid_gain,
-        "state_order": list(STATE_NAMES),
+        "state_order": list(arm.state_names),
     }
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from flexopt import validate
-from flexopt.arm.model import FlexibleArm, STATE_NAMES
+from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.status import Status
 
@@ -169,7 +169,7 @@ class SimulationResult:
     t : ndarray, shape (N,)
         Time points [s].
     x : ndarray, shape (6, N)
-        States, ordered as :data:`flexopt.arm.model.STATE_NAMES` (velocities first).
+        States, ordered as the arm's ``state_names`` (velocities first).
     tau : ndarray, shape (N,)
         Total torque applied (feedforward + feedback) [N m].
     tip, theta, eta1 : ndarray, shape (N,)
@@ -207,7 +207,7 @@ class SimulationResult:
     def columns(self) -> dict[str, np.ndarray]:
         """Named 1-D columns (``t``, states, ``tau``, outputs) for CSV export."""
         cols = {"t": self.t}
-        cols.update({name: self.x[i] for i, name in enumerate(STATE_NAMES)})
+        cols.update({name: self.x[i] for i, name in enumerate(self.arm.state_names)})
         cols.update(tau=self.tau, tip=self.tip)
         return cols
 
@@ -304,7 +304,7 @@ def simulate(
     if x0.shape != (arm.n_x,) or not np.all(np.isfinite(x0)):
         raise InvalidInputError("x0", f"must be a finite array of shape ({arm.n_x},), got shape {x0.shape}")
     if model == "nonlinear" and not arm.mass_matrix_margin(x0) > DOMAIN_MARGIN:
-        raise InvalidInputError("x0", f"deformation (eta1, eta2) = ({x0[4]:.4g}, {x0[5]:.4g}) m is outside the "
+        raise InvalidInputError("x0", f"deformation (eta1, eta2, ...) = {np.round(x0[arm.n_q + 1:], 6).tolist()} m is outside the "
                                       f"nonlinear model's domain (mass matrix singular, margin "
                                       f"{arm.mass_matrix_margin(x0):.3g}); start from a smaller deformation")
 
@@ -370,7 +370,7 @@ def simulate(
             te, se = sol.t_events[0][0], sol.y_events[0][0]
             raise SimulationDivergedError(
                 f"nonlinear simulation diverged: it left the model's domain, its mass matrix is singular (margin "
-                f"{DOMAIN_MARGIN:g} of the undeformed arm's reached at the tip deflection eta1 = {se[4]:.4g} m; "
+                f"{DOMAIN_MARGIN:g} of the undeformed arm's reached at the tip deflection eta1 = {se[arm.n_q + 1]:.4g} m; "
                 "the model quadratic in the deformation does not hold there: reduce the speed or the torque, "
                 "or use a stiffer arm)", backend=backend, t=te, state=se, backend_status="left_domain")
         if sol.status != 0:

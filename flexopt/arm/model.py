@@ -22,6 +22,7 @@ from functools import cached_property
 import numpy as np
 
 from flexopt.arm.params import IST_ARM, ArmParameters
+from flexopt import validate
 from flexopt.errors import InvalidInputError
 
 __all__ = ["FlexibleArm", "STATE_NAMES", "OUTPUT_NAMES", "even_poly_to_s"]
@@ -29,9 +30,31 @@ __all__ = ["FlexibleArm", "STATE_NAMES", "OUTPUT_NAMES", "even_poly_to_s"]
 STATE_NAMES = ("theta_dot", "eta1_dot", "eta2_dot", "theta", "eta1", "eta2")
 OUTPUT_NAMES = ("tip", "theta", "eta1")
 
-# Hermite shape functions in xi, coefficients lowest power first (numpy.polynomial convention)
-_PHI = (np.array([0.0, 0.0, 3.0, -2.0]), np.array([0.0, 0.0, 1.0, -1.0]))
-_N_MODES = 2
+
+# Hermite shape functions of one element in its local coordinate xi in [0, 1], coefficients lowest
+# power first, for the node's (w, psi = -L w') with the factor each needs as a function of h/L.
+_RIGHT = ((np.array([0.0, 0.0, 3.0, -2.0]), lambda hl: 1.0), (np.array([0.0, 0.0, 1.0, -1.0]), lambda hl: hl))
+_LEFT = ((np.array([1.0, 0.0, -3.0, 2.0]), lambda hl: 1.0), (np.array([0.0, 1.0, -2.0, 1.0]), lambda hl: -hl))
+_MAX_ELEMENTS = 64
+_SCALAR_LIMIT = 2  # elastic coordinates up to which the scalar right-hand side is used
+
+
+def _state_names(n_e: int) -> tuple[str, ...]:
+    eta = [f"eta{i + 1}" for i in range(n_e)]
+    return ("theta_dot", *(f"{e}_dot" for e in eta), "theta", *eta)
+
+
+def _damping(value, modes: int) -> np.ndarray:
+    """Damping ratio per kept elastic mode, each in [0, 1)."""
+    if np.ndim(value) == 0:
+        z = validate.number("damping_ratio", value, nonnegative=True, below=1.0)
+        return np.full(modes, z)
+    vals = list(value)
+    if len(vals) != modes:
+        raise InvalidInputError("damping_ratio", f"needs one ratio per kept elastic mode ({modes}), got {len(vals)}; "
+                                                 "or give one number for every mode")
+    return np.array([validate.number(f"damping_ratio[{i}]", v, nonnegative=True, below=1.0)
+                     for i, v in enumerate(vals)])
 
 
 def even_poly_to_s(coeffs_lambda: np.ndarray) -> np.ndarray:
@@ -47,83 +70,168 @@ class _NonlinearConstants:
     """Constant matrices of the nonlinear model, as nested tuples of floats."""
 
     j0: float
-    m_te: tuple  # (M12, M13)
-    m_ee: tuple  # 2x2
-    k_ee: tuple  # 2x2
-    h_ee: tuple  # M_ee - G, 2x2
-    m_ee_inv: tuple  # 2x2
+    m_te: tuple  # (M12, M13, ...)
+    m_ee: tuple  # n_e x n_e
+    k_ee: tuple  # n_e x n_e
+    h_ee: tuple  # M_ee - G, n_e x n_e
+    m_ee_inv: tuple  # n_e x n_e
+    damping: tuple | None  # n_q x n_q, None without damping
 
 
 class FlexibleArm:
-    """The assumed-modes model of a one-link flexible arm.
+    """The assumed-modes (finite-element) model of a one-link flexible arm.
+
+    The link is ``elements`` cubic Hermite beam elements of equal length ``h = L/elements``,
+    clamped at the hub radius. Each node ``k = 1 .. elements`` carries two elastic degrees of
+    freedom: its deflection ``w_k`` [m] and ``psi_k = -L w'(x_k)`` [m] (the slope scaled by the
+    link length, so that one element is exactly the two shape functions of the module docstring).
+    The elastic coordinates are ordered tip node first, ``[w_N, psi_N, w_{N-1}, psi_{N-1}, ...]``,
+    so ``eta1`` is the tip deflection for every ``elements``.
+
+    With ``modes`` below ``2 elements`` the elastic coordinates are replaced by the amplitudes of
+    the first ``modes`` hub-clamped (cantilever) modes of the element model, each scaled to a unit
+    tip deflection (a Ritz reduction: every matrix of the linear and the nonlinear model is
+    projected on the same basis). ``damping_ratio`` adds modal damping ``zeta_i`` to every elastic
+    mode ``i`` of the (reduced) arm, hub free: the damping matrix is
+    ``M Phi diag(2 zeta_i omega_i) Phi^T M`` over the mass-normalised elastic modes, so the
+    linear model's poles are exactly ``-zeta_i omega_i +- j omega_i sqrt(1 - zeta_i^2)`` and rigid
+    rotation is not damped. The nonlinear model carries the same linear damping force.
+
+    ``FlexibleArm(params)`` (one element, both DOF kept, no damping) is the paper's two-mode model.
 
     Parameters
     ----------
     params : ArmParameters, optional
         Physical parameters; defaults to the IST preset fitted to eq. (17).
+    elements : int, optional
+        Number of beam elements N >= 1 (default 1).
+    modes : int, optional
+        Elastic modes kept, 1 .. 2N (default all 2N: the element coordinates themselves).
+    damping_ratio : float or sequence of float, optional
+        Modal damping ratio in [0, 1) of every kept elastic mode, or one per mode (default 0).
 
     Attributes
     ----------
-    M, K : ndarray, shape (3, 3)
-        Mass and stiffness matrices for ``q = [theta, eta1, eta2]``.
-    G : ndarray, shape (2, 2)
+    n_q, n_x : int
+        Generalised coordinates ``1 + n_e`` and states ``2 n_q`` (``n_e`` elastic coordinates).
+    state_names : tuple of str
+        ``theta_dot, eta1_dot .. eta{n_e}_dot, theta, eta1 .. eta{n_e}`` (velocities first, as
+        :data:`STATE_NAMES` for one element).
+    M, K, Cd : ndarray, shape (n_q, n_q)
+        Mass, stiffness and damping matrices for ``q = [theta, eta1, ...]``.
+    G : ndarray, shape (n_e, n_e)
         Geometric-stiffness (foreshortening) matrix of the elastic coordinates per unit
         ``theta_dot^2``; the nonlinear model (:meth:`qdd`) uses it.
     A, B, C, D : ndarray
-        Linear state-space matrices for the state ordering :data:`STATE_NAMES` and outputs
-        :data:`OUTPUT_NAMES`; shapes (6, 6), (6, 1), (3, 6), (3, 1).
+        Linear state-space matrices for the state ordering :attr:`state_names` and outputs
+        :data:`OUTPUT_NAMES` (``"eta1"`` is the tip deflection); shapes (n_x, n_x), (n_x, 1),
+        (3, n_x), (3, 1).
     """
 
-    n_q = 1 + _N_MODES
-    n_x = 2 * n_q
-
-    def __init__(self, params: ArmParameters | None = None):
+    def __init__(self, params: ArmParameters | None = None, *, elements: int = 1, modes: int | None = None,
+                 damping_ratio=0.0):
         if params is None:
             params = IST_ARM
         if not isinstance(params, ArmParameters):
             raise TypeError(f"params must be ArmParameters, got {type(params).__name__}")
         self.params = params
+        self.elements = validate.integer("elements", elements, minimum=1, maximum=_MAX_ELEMENTS)
+        n_fe = 2 * self.elements
+        self.modes = n_fe if modes is None else validate.integer("modes", modes, minimum=1, maximum=n_fe)
+        self.damping_ratio = _damping(damping_ratio, self.modes)
+        self.n_e = self.modes
+        self.n_q = 1 + self.n_e
+        self.n_x = 2 * self.n_q
+        self.state_names = _state_names(self.n_e)
         self._build_matrices()
 
     # ------------------------------------------------------------------ matrices
     def _build_matrices(self):
         p = self.params
         r, L, rho_a, ei, mp = p.hub_radius, p.link_length, p.rho_a, p.ei, p.tip_mass
-        # Gauss-Legendre on [0, L], exact for the polynomial integrands (degree <= 15)
+        N = self.elements
+        h = L / N
+        # Gauss-Legendre on each element, exact for the polynomial integrands (degree <= 15)
         xg, wg = np.polynomial.legendre.leggauss(8)
-        x = 0.5 * L * (xg + 1.0)
-        w = 0.5 * L * wg
-        xi = x / L
         P = np.polynomial.polynomial
-        phi = np.array([P.polyval(xi, c) for c in _PHI])  # (2, ng)
-        dphi = np.array([P.polyval(xi, P.polyder(c)) / L for c in _PHI])
-        ddphi = np.array([P.polyval(xi, P.polyder(c, 2)) / L**2 for c in _PHI])
-        phi_tip = np.array([P.polyval(1.0, c) for c in _PHI])
+        n_fe = 2 * N
+        ng = xg.size
+        x_local = 0.5 * h * (xg + 1.0)
+        xi = x_local / h
+        x = np.concatenate([e * h + x_local for e in range(N)])
+        w = np.tile(0.5 * h * wg, N)
+        phi = np.zeros((n_fe, N * ng))
+        dphi = np.zeros_like(phi)
+        ddphi = np.zeros_like(phi)
+        for e in range(N):
+            cols = slice(e * ng, (e + 1) * ng)
+            for node, shapes in ((e + 1, _RIGHT), (e, _LEFT)):
+                if node == 0:
+                    continue  # clamped at the hub radius
+                for k, (c, scale) in enumerate(shapes):
+                    row = 2 * (N - node) + k
+                    s = scale(h / L)
+                    phi[row, cols] = s * P.polyval(xi, c)
+                    dphi[row, cols] = s * P.polyval(xi, P.polyder(c)) / h
+                    ddphi[row, cols] = s * P.polyval(xi, P.polyder(c, 2)) / h**2
+        phi_tip = np.zeros(n_fe)
+        phi_tip[0] = 1.0  # w_N
+
+        m_ee = (phi * (w * rho_a)) @ phi.T + mp * np.outer(phi_tip, phi_tip)
+        k_ee = (ddphi * (w * ei)) @ ddphi.T
+        m_te = phi @ (w * rho_a * (r + x)) + mp * (r + L) * phi_tip
+        axial = rho_a * ((r + L) ** 2 - (r + x) ** 2) / 2.0 + mp * (r + L)  # centrifugal load / theta_dot^2
+        g_ee = (dphi * (w * axial)) @ dphi.T
+        tip_row = phi_tip
+        if self.modes < n_fe:  # Ritz reduction on the hub-clamped modes, unit tip deflection each
+            from scipy.linalg import eigh
+
+            _, T = eigh(k_ee, m_ee, subset_by_index=[0, self.modes - 1])
+            tip = T[0]
+            if np.any(np.abs(tip) <= 1e-9 * np.max(np.abs(T), axis=0)):
+                raise InvalidInputError("modes", "a kept cantilever mode does not move the tip; keep fewer modes")
+            T = T / tip
+            m_ee, k_ee, g_ee = T.T @ m_ee @ T, T.T @ k_ee @ T, T.T @ g_ee @ T
+            m_te = m_te @ T
+            tip_row = np.ones(self.modes)
 
         n = self.n_q
         M = np.zeros((n, n))
         K = np.zeros((n, n))
         M[0, 0] = p.hub_inertia + np.sum(w * rho_a * (r + x) ** 2) + mp * (r + L) ** 2
-        M[0, 1:] = phi @ (w * rho_a * (r + x)) + mp * (r + L) * phi_tip
+        M[0, 1:] = m_te
         M[1:, 0] = M[0, 1:]
-        M[1:, 1:] = (phi * (w * rho_a)) @ phi.T + mp * np.outer(phi_tip, phi_tip)
-        K[1:, 1:] = (ddphi * (w * ei)) @ ddphi.T
-        axial = rho_a * ((r + L) ** 2 - (r + x) ** 2) / 2.0 + mp * (r + L)  # centrifugal load / theta_dot^2
-        G = (dphi * (w * axial)) @ dphi.T
-        self.M, self.K, self.G = M, K, G
+        M[1:, 1:] = m_ee
+        K[1:, 1:] = k_ee
+        self.M, self.K, self.G = M, K, g_ee
+        self.Cd = self._damping_matrix()
 
         Minv = np.linalg.inv(M)
         A = np.zeros((self.n_x, self.n_x))
         A[:n, n:] = -Minv @ K
+        if self.Cd is not None:
+            A[:n, :n] = -Minv @ self.Cd
         A[n:, :n] = np.eye(n)
         B = np.zeros((self.n_x, 1))
         B[:n, 0] = Minv[:, 0]
         C = np.zeros((3, self.n_x))
-        C[0, n + 0] = r + L  # tip = (r+L) theta + eta1
-        C[0, n + 1] = 1.0
+        C[0, n + 0] = r + L  # tip = (r+L) theta + tip deflection
+        C[0, n + 1:] = tip_row
         C[1, n + 0] = 1.0
-        C[2, n + 1] = 1.0
+        C[2, n + 1:] = tip_row
         self.A, self.B, self.C, self.D = A, B, C, np.zeros((3, 1))
+
+    def _damping_matrix(self):
+        """Modal damping matrix (None without damping): ``M Phi diag(2 zeta omega) Phi^T M``."""
+        if not np.any(self.damping_ratio):
+            return None
+        from scipy.linalg import eigh
+
+        w2, Phi = eigh(self.K, self.M)  # mass-normalised, ascending: the rigid mode first
+        om = np.sqrt(np.maximum(w2[1:], 0.0))
+        Pe = self.M @ Phi[:, 1:]
+        Cd = (Pe * (2.0 * self.damping_ratio * om)) @ Pe.T
+        return 0.5 * (Cd + Cd.T)
 
     @property
     def rigid_inertia(self) -> float:
@@ -141,7 +249,17 @@ class FlexibleArm:
             k_ee=t(self.K[1:, 1:]),
             h_ee=t(m_ee - self.G),
             m_ee_inv=t(np.linalg.inv(m_ee)),
+            damping=None if self.Cd is None else t(self.Cd),
         )
+
+    @cached_property
+    def _nl_arrays(self) -> dict:
+        """The nonlinear model's constants as arrays (the vectorised numpy right-hand side)."""
+        m_ee = self.M[1:, 1:]
+        minv = np.linalg.inv(m_ee)
+        m_te = self.M[0, 1:]
+        return {"h": m_ee - self.G, "k": self.K[1:, 1:], "minv": minv, "minv_m": minv @ m_te, "m_te": m_te,
+                "schur0": float(self.M[0, 0] - m_te @ minv @ m_te), "cd": self.Cd}
 
     # ----------------------------------------------------------- linear model
     def statespace(self):
@@ -175,31 +293,44 @@ class FlexibleArm:
     def tf_coefficients(self, output: str = "tip") -> tuple[np.ndarray, np.ndarray]:
         """Torque-to-output transfer function ``N(s)/D(s)``, highest power first, ``D`` monic.
 
-        Computed from the mass and stiffness matrices, not from the state space:
-        ``D(s) = det(M s^2 + K)/det(M)`` from the generalised eigenvalues and
-        ``N(s) = -det([[M s^2 + K, b], [c, 0]])/det(M)``, a polynomial in ``s^2`` recovered by
-        interpolation at well-spread points (both are even polynomials: no damping).
+        Built from the poles, the transmission zeros (:meth:`zeros`) and the leading coefficient
+        ``c M^-1 b`` (the Markov parameter ``C A B``), never by expanding determinants. Without damping both are even
+        polynomials, formed in ``lambda = s^2`` from the symmetric problems ``det(K + lambda M) = 0``
+        and ``det([[K + lambda M, b], [c, 0]]) = 0``, so the odd coefficients are exactly 0.
+        Monomial coefficients lose accuracy as the degree grows (many elements): for analysis of
+        large models use :meth:`zeros`, :meth:`poles` and the state space.
         """
-        c = self.output_matrix(output)[self.n_q:]  # output in terms of q
-        b = np.zeros(self.n_q)
-        b[0] = 1.0
+        c = self.output_matrix(output)
+        minv_b = np.linalg.solve(self.M, np.eye(self.n_q)[:, 0])
+        lead = float(c[self.n_q:] @ minv_b)  # c A b: every output reads positions only
+        if lead == 0.0:
+            raise InvalidInputError("output", f"output {output!r} has relative degree above 2: not supported")
+        if self.Cd is None:
+            den_lam = np.poly(-self.squared_natural_frequencies)  # prod (lambda + w^2), monic
+            num_lam = lead * np.real(np.poly(self._zeros_lambda(c[self.n_q:])))
+            return even_poly_to_s(num_lam), even_poly_to_s(den_lam)
+        den = np.real(np.poly(self.poles()))
+        den[-2:] = 0.0  # the rigid double integrator, exactly
+        num = lead * np.real(np.poly(self.zeros(output)))
+        return num, den
+
+    def _zeros_lambda(self, cq: np.ndarray) -> np.ndarray:
+        """Zeros in ``lambda = s^2`` of an undamped output ``cq`` on the positions: the finite
+        eigenvalues of the bordered pencil ``[[K, b], [cq, 0]] + lambda [[M, 0], [0, 0]]``."""
+        from scipy.linalg import eig
+
         n = self.n_q
-        den_lam = np.poly(-self.squared_natural_frequencies)  # prod (lambda + w^2), monic
-        detM = np.linalg.det(self.M)
-        scale = float(np.max(self.squared_natural_frequencies))
-        mu = np.cos(np.pi * (np.arange(n) + 0.5) / n)  # Chebyshev nodes in [-1, 1]
-        vals = []
-        for m in mu:
-            lam = m * scale
-            bordered = np.zeros((n + 1, n + 1))
-            bordered[:n, :n] = self.K + lam * self.M
-            bordered[:n, n] = b
-            bordered[n, :n] = c
-            vals.append(-np.linalg.det(bordered) / detM)
-        coef_mu = np.linalg.solve(np.vander(mu, n), np.array(vals))  # numerator degree <= n-1 in lambda
-        coef_lam = coef_mu / scale ** np.arange(n - 1, -1, -1)
-        coef_lam = np.trim_zeros(np.where(np.abs(coef_lam) < 1e-14 * np.max(np.abs(coef_lam)), 0.0, coef_lam), "f")
-        return even_poly_to_s(coef_lam), even_poly_to_s(den_lam)
+        Aa = np.zeros((n + 1, n + 1))
+        Bb = np.zeros((n + 1, n + 1))
+        Aa[:n, :n] = self.K
+        Aa[:n, n] = 0.0
+        Aa[0, n] = 1.0  # torque on the hub angle
+        Aa[n, :n] = cq
+        Bb[:n, :n] = -self.M
+        al, be = eig(Aa, Bb, right=False, homogeneous_eigvals=True)
+        finite = np.abs(be) > 1e-12 * np.abs(al)
+        lam = al[finite] / be[finite]
+        return np.sort(np.real_if_close(lam, tol=1e6))
 
     def transfer_function(self, output: str = "tip"):
         """Torque-to-output transfer function as a python-control ``TransferFunction``."""
@@ -213,17 +344,48 @@ class FlexibleArm:
         return np.sort_complex(np.linalg.eigvals(self.A))
 
     def zeros(self, output: str = "tip") -> np.ndarray:
-        """Transmission zeros of torque -> output, from the numerator of :meth:`tf_coefficients`."""
-        num, _ = self.tf_coefficients(output)
-        lam = np.roots(num[::2]).astype(complex)
-        s = np.sqrt(lam)
-        return np.sort_complex(np.concatenate([s, -s]))
+        """Transmission zeros of torque -> output, sorted.
+
+        Undamped: ``s = +-sqrt(lambda)`` of the bordered pencil in ``lambda = s^2`` (see
+        :meth:`tf_coefficients`); damped: the finite generalised eigenvalues of the state-space
+        (Rosenbrock) pencil.
+        """
+        c = self.output_matrix(output)
+        if self.Cd is None:
+            s = np.sqrt(self._zeros_lambda(c[self.n_q:]).astype(complex))
+            return np.sort_complex(np.concatenate([s, -s]))
+        from scipy.linalg import eig
+
+        n = self.n_x
+        Aa = np.block([[self.A, self.B], [c[None, :], np.zeros((1, 1))]])
+        Bb = np.zeros((n + 1, n + 1))
+        Bb[:n, :n] = np.eye(n)
+        al, be = eig(Aa, Bb, right=False, homogeneous_eigvals=True)
+        finite = np.abs(be) > 1e-12 * np.abs(al)
+        return np.sort_complex(al[finite] / be[finite])
 
     @property
     def rigid_gain(self) -> float:
-        """``g = N(0) / (D(s)/s^2)(0)``: tip acceleration per unit torque of the rigid mode."""
-        num, den = self.tf_coefficients("tip")
-        return float(num[-1] / den[-3])
+        """``g = (r + L) / J0``: tip acceleration per unit torque of the rigid mode [m/(N m s^2)].
+
+        The rigid mode is the hub angle alone (``K`` has a zero first row and column), so this is
+        ``N(0) / (D(s)/s^2)(0)`` of the torque-to-tip transfer function for every model size.
+        """
+        return float(self.output_matrix("tip")[self.n_q] / self.M[0, 0])
+
+    def tf_accuracy(self, output: str = "tip") -> float:
+        """Largest relative error of :meth:`tf_coefficients`' monomial form against the state space,
+        over frequencies spread across the poles and zeros (round-off grows with the model size)."""
+        num, den = self.tf_coefficients(output)
+        w_all = np.abs(np.concatenate([self.poles(), self.zeros(output)]))
+        w_all = w_all[w_all > 0]
+        w = np.geomspace(0.3 * w_all.min(), 3.0 * w_all.max(), 40)
+        s = 1j * w
+        c = self.output_matrix(output)
+        ref = np.array([c @ np.linalg.solve(si * np.eye(self.n_x) - self.A, self.B[:, 0]) for si in s])
+        with np.errstate(all="ignore"):
+            err = np.max(np.abs(np.polyval(num, s) / np.polyval(den, s) - ref) / np.abs(ref))
+        return float(err) if np.isfinite(err) else float("inf")
 
     # -------------------------------------------------------- nonlinear model
     def qdd(self, q, qd, tau):
@@ -233,22 +395,24 @@ class FlexibleArm:
         second order in ``eta`` (checked in tests/test_nonlinear_model.py). Written once in scalar
         arithmetic so that it works for floats and for CasADi symbols alike::
 
-            [J0 + e'He] thdd + m'edd + 2 thd e'H ed = tau
-            m thdd + M_ee edd + [K_ee - thd^2 H] e = 0,   H = M_ee - G
+            [J0 + e'He] thdd + m'edd + 2 thd e'H ed + (Cd qd)_0 = tau
+            m thdd + M_ee edd + [K_ee - thd^2 H] e + (Cd qd)_e = 0,   H = M_ee - G
+
+        (``Cd`` the modal damping matrix, absent without damping).
 
         Parameters
         ----------
-        q, qd : sequence of 3 scalars
-            ``[theta, eta1, eta2]`` and their rates.
+        q, qd : sequence of n_q scalars
+            ``[theta, eta1, ...]`` and their rates.
         tau : scalar
             Hub torque [N m].
 
         Returns
         -------
-        list of 3 scalars: ``[theta_ddot, eta1_ddot, eta2_ddot]``.
+        list of n_q scalars: ``[theta_ddot, eta1_ddot, ...]``.
         """
         c = self._nl
-        nm = _N_MODES
+        nm = self.n_e
         e = [q[1 + i] for i in range(nm)]
         ed = [qd[1 + i] for i in range(nm)]
         thd = qd[0]
@@ -258,6 +422,9 @@ class FlexibleArm:
         thd2 = thd * thd
         f_th = tau - 2.0 * thd * edhe
         f_e = [-sum((c.k_ee[i][j] - thd2 * c.h_ee[i][j]) * e[j] for j in range(nm)) for i in range(nm)]
+        if c.damping is not None:
+            f_th = f_th - sum(c.damping[0][j] * qd[j] for j in range(nm + 1))
+            f_e = [f_e[i] - sum(c.damping[1 + i][j] * qd[j] for j in range(nm + 1)) for i in range(nm)]
         # block elimination with the constant M_ee: edd = M_ee^-1 (f_e - m thdd)
         minv_fe = [sum(c.m_ee_inv[i][j] * f_e[j] for j in range(nm)) for i in range(nm)]
         minv_m = [sum(c.m_ee_inv[i][j] * c.m_te[j] for j in range(nm)) for i in range(nm)]
@@ -266,10 +433,28 @@ class FlexibleArm:
         edd = [minv_fe[i] - minv_m[i] * thdd for i in range(nm)]
         return [thdd, *edd]
 
+    def _qdd_arrays(self, x, tau) -> np.ndarray:
+        """:meth:`qdd` in numpy matrix arithmetic (same equations), for states with many coordinates."""
+        a = self._nl_arrays
+        n = self.n_q
+        qd, e = x[:n], x[n + 1:]
+        thd, ed = qd[0], qd[1:]
+        he = a["h"] @ e
+        f_th = tau - 2.0 * thd * (ed @ he)
+        f_e = -(a["k"] @ e) + thd * thd * he
+        if a["cd"] is not None:
+            cq = a["cd"] @ qd
+            f_th -= cq[0]
+            f_e -= cq[1:]
+        minv_fe = a["minv"] @ f_e
+        thdd = (f_th - a["m_te"] @ minv_fe) / (a["schur0"] + e @ he)
+        return np.concatenate([[thdd], minv_fe - a["minv_m"] * thdd])
+
     @cached_property
     def _schur0(self) -> float:
         c = self._nl
-        return c.j0 - sum(c.m_te[i] * c.m_ee_inv[i][j] * c.m_te[j] for i in range(_N_MODES) for j in range(_N_MODES))
+        nm = self.n_e
+        return c.j0 - sum(c.m_te[i] * c.m_ee_inv[i][j] * c.m_te[j] for i in range(nm) for j in range(nm))
 
     def mass_matrix_margin(self, x):
         """Distance of a state from the edge of the nonlinear model's domain, 1 for the undeformed arm.
@@ -285,31 +470,41 @@ class FlexibleArm:
 
         Parameters
         ----------
-        x : array_like, shape (6,) or (6, N)
-            State(s), velocities first (only ``eta1, eta2`` enter).
+        x : array_like, shape (n_x,) or (n_x, N)
+            State(s), velocities first (only the deformation ``eta1, ...`` enters).
 
         Returns
         -------
         float or ndarray, shape (N,)
         """
         x = np.asarray(x, dtype=float)
-        c = self._nl
         e = x[self.n_q + 1:]
-        ehe = sum(e[i] * c.h_ee[i][j] * e[j] for i in range(_N_MODES) for j in range(_N_MODES))
+        if self.n_e > _SCALAR_LIMIT:
+            ehe = np.einsum("i...,ij,j...->...", e, self._nl_arrays["h"], e)
+        else:
+            c = self._nl
+            nm = self.n_e
+            ehe = sum(e[i] * c.h_ee[i][j] * e[j] for i in range(nm) for j in range(nm))
         return (self._schur0 + ehe) / self._schur0
 
     def nonlinear_rhs(self, x, tau) -> np.ndarray:
-        """``dx/dt`` of the nonlinear model for a numpy state ``x`` (shape (6,)) and torque."""
+        """``dx/dt`` of the nonlinear model for a numpy state ``x`` (shape (n_x,)) and torque.
+
+        Scalar arithmetic (:meth:`qdd`) for up to two elastic coordinates, where it is the faster;
+        numpy matrix arithmetic beyond.
+        """
         n = self.n_q
+        if self.n_e > _SCALAR_LIMIT:
+            return np.concatenate([self._qdd_arrays(x, tau), x[:n]])
         acc = self.qdd(x[n:], x[:n], tau)
-        return np.array([*acc, x[0], x[1], x[2]])
+        return np.array([*acc, *x[:n]])
 
     def linear_rhs(self, x, tau) -> np.ndarray:
-        """``dx/dt = A x + B tau`` for a numpy state ``x`` (shape (6,))."""
+        """``dx/dt = A x + B tau`` for a numpy state ``x`` (shape (n_x,))."""
         return self.A @ x + self.B[:, 0] * tau
 
     def casadi_rhs(self, kind: str = "nonlinear"):
-        """CasADi ``Function('rhs', [x(6), tau], [xdot(6)])`` of the nonlinear (or linear) model."""
+        """CasADi ``Function('rhs', [x(n_x), tau], [xdot(n_x)])`` of the nonlinear (or linear) model."""
         import casadi as ca
 
         x = ca.SX.sym("x", self.n_x)
@@ -317,7 +512,7 @@ class FlexibleArm:
         if kind == "nonlinear":
             n = self.n_q
             acc = self.qdd([x[n + i] for i in range(n)], [x[i] for i in range(n)], u)
-            xdot = ca.vertcat(*acc, x[0], x[1], x[2])
+            xdot = ca.vertcat(*acc, *(x[i] for i in range(n)))
         elif kind == "linear":
             xdot = ca.mtimes(ca.DM(self.A), x) + ca.DM(self.B) * u
         else:
@@ -327,7 +522,8 @@ class FlexibleArm:
     def energy(self, x) -> float:
         """Total mechanical energy of the nonlinear model [J] (conserved when tau = 0).
 
-        Works for a single state (shape (6,)) or a trajectory (shape (6, N)).
+        Works for a single state (shape (n_x,)) or a trajectory (shape (n_x, N)). With damping it
+        decreases by the dissipated power ``qd' Cd qd``.
         """
         x = np.asarray(x, dtype=float)
         n = self.n_q
