@@ -33,7 +33,14 @@ def _kind(code: int, status=None) -> str:
 
 
 def _cmd_model(args) -> int:
-    rep = model_report(FlexibleArm(preset(args.preset)))
+    if args.arm is not None:
+        from flexopt.io.problem import TableReader, load_problem, read_arm_model
+
+        doc = load_problem(args.arm)
+        arm = read_arm_model(TableReader(doc["arm"], "arm") if "arm" in doc else None)
+    else:
+        arm = FlexibleArm(preset(args.preset))
+    rep = model_report(arm)
     print(json.dumps(rep, indent=2) if args.json else format_model_report(rep))
     return 0
 
@@ -55,7 +62,10 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flexopt", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     m = sub.add_parser("model", help="print the arm model: parameters, transfer function, poles, zeros")
-    m.add_argument("--preset", default="ist", help="parameter preset (default: ist)")
+    g = m.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="ist", help="parameter preset (default: ist)")
+    g.add_argument("--arm", default=None, metavar="FILE",
+                   help="a problem file: print the model of its [arm] table (the IST preset if it has none)")
     m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=_cmd_model)
     s = sub.add_parser("solve", help="solve a TOML problem file, write summary.json, trajectory.csv, figures")

@@ -548,5 +548,24 @@ class FlexibleArm:
         w2 = eigh(self.K[1:, 1:] - hub_speed**2 * H, self.M[1:, 1:], eigvals_only=True)
         return np.sqrt(np.sort(w2))
 
+    @property
+    def discretisation(self) -> dict:
+        """``elements``, ``modes`` and ``damping_ratio`` (one float when all modes share it)."""
+        z = self.damping_ratio
+        return {"elements": self.elements, "modes": self.modes,
+                "damping_ratio": float(z[0]) if np.all(z == z[0]) else z.tolist()}
+
+    def with_params(self, params: ArmParameters) -> "FlexibleArm":
+        """The same discretisation (elements, modes, damping) on other physical parameters."""
+        return FlexibleArm(params, elements=self.elements, modes=self.modes, damping_ratio=self.damping_ratio)
+
+    def scaled(self, **factors: float) -> "FlexibleArm":
+        """:meth:`with_params` of ``params.scaled(**factors)``, e.g. ``scaled(ei=1.05)`` (mismatch studies)."""
+        return self.with_params(self.params.scaled(**factors))
+
     def __repr__(self) -> str:
-        return f"FlexibleArm({self.params!r})"
+        if self.elements == 1 and self.modes == 2 and not np.any(self.damping_ratio):
+            return f"FlexibleArm({self.params!r})"
+        d = self.discretisation
+        return (f"FlexibleArm({self.params!r}, elements={d['elements']}, modes={d['modes']}, "
+                f"damping_ratio={d['damping_ratio']!r})")

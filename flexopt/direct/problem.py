@@ -80,7 +80,8 @@ def max_deflection(res, arm_params) -> tuple[float, str]:
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
-    root, arm_params = read_header(doc, _TABLES)
+    root, arm_model = read_header(doc, _TABLES)
+    arm_params = arm_model.params
     plant = _read_plant(root.table("plant", None), arm_params)
     limits = read_limits(root.table("limits", None))
     kind = read_objective(root.table("objective", None))

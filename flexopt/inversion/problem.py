@@ -73,10 +73,11 @@ def simulate_arm_deflection(arm: FlexibleArm, plan, t: np.ndarray) -> np.ndarray
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
-    root, arm_params = read_header(doc, _TABLES)
+    root, arm_model = read_header(doc, _TABLES)
+    arm_params = arm_model.params
     own_plant = read_plant_table(root.table("plant", None))
     plant_is_arm = own_plant is None  # the [arm]'s own transfer function: its simulation is the arm's
-    plant = own_plant if own_plant is not None else TransferFunctionPlant.from_arm(FlexibleArm(arm_params))
+    plant = own_plant if own_plant is not None else TransferFunctionPlant.from_arm(arm_model)
     limits = read_limits(root.table("limits", None))
     objective = read_objective(root.table("objective", None))
     constrained = limits.any or objective != "energy"
@@ -128,7 +129,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
 
     design = None
     if constrained:
-        design = design_with_limits(plant, plan, limits, objective, method, arm=FlexibleArm(arm_params))
+        design = design_with_limits(plant, plan, limits, objective, method, arm=arm_model)
         result = design.result
         plan = result.spec.plan
     else:
@@ -206,7 +207,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         summary["plant_tracking_error_max"] = float(np.max(np.abs(y_lin - columns["y_d"])))
     tracking = {}
     if closed is not None and not diverges:
-        arm = FlexibleArm(arm_params)
+        arm = arm_model
         for m in closed["models"]:
             try:
                 tracking[m] = reference_tracking(result, arm, kp=closed["kp"], kv=closed["kv"], model=m,
@@ -236,7 +237,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         deflection = max(float(np.max(np.abs(tr.sim.eta1))) for tr in tracking.values())
         deflection_src = "closed_loop"
     elif plant_is_arm and not diverges:
-        deflection = float(np.max(np.abs(simulate_arm_deflection(FlexibleArm(arm_params), result, t))))
+        deflection = float(np.max(np.abs(simulate_arm_deflection(arm_model, result, t))))
         deflection_src = "open_loop_linear_arm"
     summary["deflection_source"] = deflection_src
     if deflection is None:

@@ -14,7 +14,7 @@ from flexopt import validate
 from flexopt.arm.params import preset
 from flexopt.errors import InvalidInputError
 
-__all__ = ["load_problem", "TableReader", "MISSING"]
+__all__ = ["load_problem", "TableReader", "MISSING", "read_arm", "read_arm_model", "ARM_KEYS"]
 
 
 class _Missing:
@@ -73,6 +73,10 @@ class TableReader:
 
     def has(self, key: str) -> bool:
         return key in self._data
+
+    def get_raw(self, key: str, default=None):
+        """The value as given (not marking the key read), to choose how to read it."""
+        return self._data.get(key, default)
 
     def _raw(self, key, default):
         self._seen.add(key)
@@ -153,7 +157,8 @@ def read_header(doc: dict, tables: tuple[str, ...]) -> tuple["TableReader", obje
     """Open a problem document: refuse unknown top-level keys, read ``title``, ``description`` and
     ``[arm]``. ``tables`` are the other top-level tables this problem kind accepts.
 
-    Returns the root reader (for the remaining tables) and the arm parameters.
+    Returns the root reader (for the remaining tables) and the arm model
+    (:func:`read_arm_model`, a :class:`~flexopt.arm.FlexibleArm`).
     """
     allowed = ("title", "description", "arm", *tables)
     for key in doc:
@@ -162,18 +167,34 @@ def read_header(doc: dict, tables: tuple[str, ...]) -> tuple["TableReader", obje
     root = TableReader(doc, "")
     root.string("title", None)
     root.string("description", None)
-    return root, read_arm(root.table("arm", None))
+    return root, read_arm_model(root.table("arm", None))
 
 
 def read_arm(table: "TableReader | None"):
-    """Arm parameters from an ``[arm]`` table: ``preset`` (default ``"ist"``) and overrides.
+    """Arm parameters from an ``[arm]`` table (its physical keys; see :func:`read_arm_model`)."""
+    return read_arm_model(table).params
 
-    Keys: ``preset``, ``hub_inertia``, ``hub_radius``, ``link_length``, ``rho_a``, ``ei``,
-    ``tip_mass`` (SI units), and multiplicative factors ``ei_factor``, ``rho_a_factor``,
-    ``hub_inertia_factor`` for mismatch studies.
+
+#: Keys of an ``[arm]`` table: the preset, the physical overrides (SI), the mismatch factors and the
+#: discretisation of :class:`~flexopt.arm.FlexibleArm`.
+ARM_KEYS = ("preset", "hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass",
+            "ei_factor", "rho_a_factor", "hub_inertia_factor", "elements", "modes", "damping_ratio")
+
+
+def read_arm_model(table: "TableReader | None"):
+    """The arm model of an ``[arm]`` table: a :class:`~flexopt.arm.FlexibleArm`.
+
+    Keys (:data:`ARM_KEYS`): ``preset`` (default ``"ist"``), overrides ``hub_inertia``,
+    ``hub_radius``, ``link_length``, ``rho_a``, ``ei``, ``tip_mass`` (SI units), multiplicative
+    factors ``ei_factor``, ``rho_a_factor``, ``hub_inertia_factor`` for mismatch studies, and the
+    model's discretisation: ``elements`` (beam elements, default 1), ``modes`` (elastic modes kept,
+    default all ``2 elements``) and ``damping_ratio`` (modal damping of every kept elastic mode: a
+    number, or an array with one per mode; default 0).
     """
+    from flexopt.arm.model import FlexibleArm
+
     if table is None:
-        return preset("ist")
+        return FlexibleArm(preset("ist"))
     base = preset(table.string("preset", "ist"))
     changes = {}
     for name in ("hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass"):
@@ -185,9 +206,14 @@ def read_arm(table: "TableReader | None"):
         f = table.number(f"{name}_factor", None, positive=True)
         if f is not None:
             factors[name] = f
+    elements = table.integer("elements", 1, minimum=1)
+    modes = table.integer("modes", None, minimum=1)
+    damping = table.numbers("damping_ratio", None) if isinstance(table.get_raw("damping_ratio"), list) \
+        else table.number("damping_ratio", 0.0)
     table.finish()
     try:
         params = base.replace(**changes) if changes else base
-        return params.scaled(**factors) if factors else params
+        params = params.scaled(**factors) if factors else params
+        return FlexibleArm(params, elements=elements, modes=modes, damping_ratio=damping)
     except InvalidInputError as exc:
         raise InvalidInputError(table.key(exc.field), exc.message) from None

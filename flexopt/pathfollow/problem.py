@@ -46,7 +46,7 @@ import numpy as np
 
 from flexopt.arm.model import STATE_NAMES, FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.io.problem import TableReader, read_arm
+from flexopt.io.problem import TableReader, read_arm_model
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
 from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
@@ -129,7 +129,7 @@ def read_path_problem(doc: dict):
     """
     top = TableReader(doc, "")
     t = top.table("path")
-    arm = FlexibleArm(read_arm(top.table("arm", None)))
+    arm = read_arm_model(top.table("arm", None))
     top.string("title", None)
     top.string("description", None)
     top.finish()
