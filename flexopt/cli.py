@@ -14,6 +14,7 @@ from pathlib import Path
 
 from flexopt.arm import FlexibleArm, preset
 from flexopt.errors import FlexoptError
+from flexopt.io.problem import TableReader, load_problem, read_arm_model
 from flexopt.registry import solve_file
 from flexopt.report import format_model_report, model_report
 from flexopt.reproduce import reproduce
@@ -34,8 +35,6 @@ def _kind(code: int, status=None) -> str:
 
 def _cmd_model(args) -> int:
     if args.arm is not None:
-        from flexopt.io.problem import TableReader, load_problem, read_arm_model
-
         doc = load_problem(args.arm)
         arm = read_arm_model(TableReader(doc["arm"], "arm") if "arm" in doc else None)
     else:

@@ -103,6 +103,7 @@ class ModalModel:
         """
         from scipy.linalg import eigh
 
+        arm.require_design_model()  # a modal model has no feedthrough
         w2, Phi = eigh(arm.K, arm.M)
         order = np.argsort(w2)
         w2, Phi = w2[order], Phi[:, order]

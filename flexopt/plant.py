@@ -126,10 +126,12 @@ class TransferFunctionPlant:
         Raises
         ------
         InvalidInputError
-            (field ``arm``) when the arm has so many modes that its transfer function in monomial
+            (field ``arm``) for an arm with appended residual modes (an evaluation plant: design
+            on ``arm.design_model()``), and when the arm has so many modes that its transfer function in monomial
             coefficients is off by more than 1e-8 somewhere across its poles and zeros
             (:meth:`~flexopt.arm.FlexibleArm.tf_accuracy`).
         """
+        arm.require_design_model()
         num, den = arm.tf_coefficients(output)
         err = arm.tf_accuracy(output)
         if not err <= _TF_ACCURACY:

@@ -392,6 +392,6 @@ def simulate(
 
     x, z = states[:nx], states[nx:]
     tau = np.array([total_torque(t, x[:, i], z[:, i]) for i, t in enumerate(t_eval)])
-    outputs = arm.C @ x
+    outputs = arm.C @ x + arm.D @ tau[None, :]  # the feedthrough of appended (residual) modes
     return SimulationResult(t=t_eval, x=x, tau=tau, tip=outputs[0], theta=outputs[1], eta1=outputs[2], z=z,
                             model=model, status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall, arm=arm)

@@ -21,8 +21,8 @@ from functools import cached_property
 
 import numpy as np
 
-from flexopt.arm.params import IST_ARM, ArmParameters
 from flexopt import validate
+from flexopt.arm.params import IST_ARM, ArmParameters
 from flexopt.errors import InvalidInputError
 
 __all__ = ["FlexibleArm", "STATE_NAMES", "OUTPUT_NAMES", "even_poly_to_s"]
@@ -39,9 +39,23 @@ _MAX_ELEMENTS = 64
 _SCALAR_LIMIT = 2  # elastic coordinates up to which the scalar right-hand side is used
 
 
-def _state_names(n_e: int) -> tuple[str, ...]:
-    eta = [f"eta{i + 1}" for i in range(n_e)]
-    return ("theta_dot", *(f"{e}_dot" for e in eta), "theta", *eta)
+def _state_names(n_e: int, n_r: int = 0) -> tuple[str, ...]:
+    pos = [f"eta{i + 1}" for i in range(n_e)] + [f"r{i + 1}" for i in range(n_r)]
+    return ("theta_dot", *(f"{e}_dot" for e in pos), "theta", *pos)
+
+
+def _modal_damping(M: np.ndarray, K: np.ndarray, zeta: np.ndarray):
+    """Modal damping matrix ``M Phi diag(2 zeta omega) Phi^T M`` over the mass-normalised elastic
+    modes of ``(K, M)`` (the rigid mode first, undamped); None without damping."""
+    if not np.any(zeta):
+        return None
+    from scipy.linalg import eigh
+
+    w2, Phi = eigh(K, M)  # mass-normalised, ascending: the rigid mode first
+    om = np.sqrt(np.maximum(w2[1:], 0.0))
+    Pe = M @ Phi[:, 1:]
+    Cd = (Pe * (2.0 * zeta * om)) @ Pe.T
+    return 0.5 * (Cd + Cd.T)
 
 
 def _damping(value, modes: int) -> np.ndarray:
@@ -97,6 +111,17 @@ class FlexibleArm:
     linear model's poles are exactly ``-zeta_i omega_i +- j omega_i sqrt(1 - zeta_i^2)`` and rigid
     rotation is not damped. The nonlinear model carries the same linear damping force.
 
+    ``residual_modes = k`` makes the arm an evaluation plant: it appends the elastic modes
+    ``n_e + 1 .. n_e + k`` of the undamped ``residual_elements``-element beam with the same
+    parameters (hub free) as a linear modal bank, each mode ``i`` with its torque participation
+    ``b_i`` and its participation ``c_i`` in each output, statically corrected: it adds
+    ``b_i c_i (1/(s^2 + 2 zeta_i omega_i s + omega_i^2) - 1/omega_i^2)`` to every transfer function,
+    so the arm's own model keeps its static and low-frequency behaviour (the correction is the
+    feedthrough ``D``). In the nonlinear model the bank is driven by the applied torque and adds to
+    the outputs (tip, hub angle, tip deflection) without coupling back into the arm's nonlinear
+    dynamics. Designs refuse such an arm (:meth:`require_design_model`); :meth:`design_model` drops
+    the bank.
+
     ``FlexibleArm(params)`` (one element, both DOF kept, no damping) is the paper's two-mode model.
 
     Parameters
@@ -108,17 +133,24 @@ class FlexibleArm:
     modes : int, optional
         Elastic modes kept, 1 .. 2N (default all 2N: the element coordinates themselves).
     damping_ratio : float or sequence of float, optional
-        Modal damping ratio in [0, 1) of every kept elastic mode, or one per mode (default 0).
+        Modal damping ratio in [0, 1) of every elastic mode (the kept ones, then the appended
+        ones), or one per mode (default 0).
+    residual_modes : int, optional
+        Modes appended as an evaluation plant (default 0).
+    residual_elements : int, optional
+        Elements of the beam the appended modes come from (default 16).
 
     Attributes
     ----------
     n_q, n_x : int
-        Generalised coordinates ``1 + n_e`` and states ``2 n_q`` (``n_e`` elastic coordinates).
+        Generalised coordinates ``1 + n_e + residual_modes`` and states ``2 n_q`` (``n_e`` elastic
+        coordinates of the arm itself).
     state_names : tuple of str
-        ``theta_dot, eta1_dot .. eta{n_e}_dot, theta, eta1 .. eta{n_e}`` (velocities first, as
-        :data:`STATE_NAMES` for one element).
+        ``theta_dot, eta1_dot .. eta{n_e}_dot, r1_dot .. r{k}_dot, theta, eta1 .. eta{n_e}, r1 ..
+        r{k}`` (velocities first, as :data:`STATE_NAMES` for one element; ``r`` the appended modes).
     M, K, Cd : ndarray, shape (n_q, n_q)
-        Mass, stiffness and damping matrices for ``q = [theta, eta1, ...]``.
+        Mass, stiffness and damping matrices for ``q = [theta, eta1, ..., r1, ...]`` (the appended
+        modes block-diagonal, mass-normalised; ``Cd`` None without damping).
     G : ndarray, shape (n_e, n_e)
         Geometric-stiffness (foreshortening) matrix of the elastic coordinates per unit
         ``theta_dot^2``; the nonlinear model (:meth:`qdd`) uses it.
@@ -129,7 +161,7 @@ class FlexibleArm:
     """
 
     def __init__(self, params: ArmParameters | None = None, *, elements: int = 1, modes: int | None = None,
-                 damping_ratio=0.0):
+                 damping_ratio=0.0, residual_modes: int = 0, residual_elements: int = 16):
         if params is None:
             params = IST_ARM
         if not isinstance(params, ArmParameters):
@@ -138,11 +170,18 @@ class FlexibleArm:
         self.elements = validate.integer("elements", elements, minimum=1, maximum=_MAX_ELEMENTS)
         n_fe = 2 * self.elements
         self.modes = n_fe if modes is None else validate.integer("modes", modes, minimum=1, maximum=n_fe)
-        self.damping_ratio = _damping(damping_ratio, self.modes)
+        self.residual_modes = validate.integer("residual_modes", residual_modes, minimum=0)
+        self.residual_elements = validate.integer("residual_elements", residual_elements, minimum=1,
+                                                  maximum=_MAX_ELEMENTS)
+        if self.residual_modes and 2 * self.residual_elements < self.modes + self.residual_modes:
+            raise InvalidInputError("residual_elements", f"{self.residual_elements} elements have "
+                                    f"{2 * self.residual_elements} elastic modes, fewer than the {self.modes} kept "
+                                    f"plus the {self.residual_modes} appended; use more residual_elements")
+        self.damping_ratio = _damping(damping_ratio, self.modes + self.residual_modes)
         self.n_e = self.modes
-        self.n_q = 1 + self.n_e
+        self.n_q = 1 + self.n_e + self.residual_modes
         self.n_x = 2 * self.n_q
-        self.state_names = _state_names(self.n_e)
+        self.state_names = _state_names(self.n_e, self.residual_modes)
         self._build_matrices()
 
     # ------------------------------------------------------------------ matrices
@@ -195,43 +234,77 @@ class FlexibleArm:
             m_te = m_te @ T
             tip_row = np.ones(self.modes)
 
-        n = self.n_q
-        M = np.zeros((n, n))
-        K = np.zeros((n, n))
-        M[0, 0] = p.hub_inertia + np.sum(w * rho_a * (r + x) ** 2) + mp * (r + L) ** 2
-        M[0, 1:] = m_te
-        M[1:, 0] = M[0, 1:]
-        M[1:, 1:] = m_ee
-        K[1:, 1:] = k_ee
-        self.M, self.K, self.G = M, K, g_ee
-        self.Cd = self._damping_matrix()
+        na = 1 + self.n_e  # the arm's own coordinates; the residual bank follows them
+        Ma = np.zeros((na, na))
+        Ka = np.zeros((na, na))
+        Ma[0, 0] = p.hub_inertia + np.sum(w * rho_a * (r + x) ** 2) + mp * (r + L) ** 2
+        Ma[0, 1:] = m_te
+        Ma[1:, 0] = Ma[0, 1:]
+        Ma[1:, 1:] = m_ee
+        Ka[1:, 1:] = k_ee
+        self.G = g_ee
+        Cda = _modal_damping(Ma, Ka, self.damping_ratio[:self.n_e])
+        Mainv = np.linalg.inv(Ma)
+        bank = self._residual_bank() if self.residual_modes else None
 
-        Minv = np.linalg.inv(M)
+        n = self.n_q
+        if bank is None:
+            M, K, Cd, Minv = Ma, Ka, Cda, Mainv
+        else:
+            om, zeta, b, _ = bank
+            M, K, Minv = np.eye(n), np.zeros((n, n)), np.eye(n)
+            M[:na, :na], K[:na, :na], Minv[:na, :na] = Ma, Ka, Mainv
+            K[na:, na:] = np.diag(om**2)
+            Cd = np.zeros((n, n))
+            if Cda is not None:
+                Cd[:na, :na] = Cda
+            Cd[na:, na:] = np.diag(2.0 * zeta * om)
+            Cd = Cd if np.any(Cd) else None
+        self.M, self.K, self.Cd = M, K, Cd
+        self._na, self._bank = na, bank
+        self._b_in = np.zeros(n)  # the torque's generalised force on q: the hub, and each appended mode
+        self._b_in[0] = 1.0
+        if bank is not None:
+            self._b_in[na:] = bank[2]
+
         A = np.zeros((self.n_x, self.n_x))
         A[:n, n:] = -Minv @ K
         if self.Cd is not None:
             A[:n, :n] = -Minv @ self.Cd
         A[n:, :n] = np.eye(n)
         B = np.zeros((self.n_x, 1))
-        B[:n, 0] = Minv[:, 0]
+        B[:na, 0] = Mainv[:, 0]
         C = np.zeros((3, self.n_x))
+        D = np.zeros((3, 1))
         C[0, n + 0] = r + L  # tip = (r+L) theta + tip deflection
-        C[0, n + 1:] = tip_row
+        C[0, n + 1:n + na] = tip_row
         C[1, n + 0] = 1.0
-        C[2, n + 1:] = tip_row
-        self.A, self.B, self.C, self.D = A, B, C, np.zeros((3, 1))
+        C[2, n + 1:n + na] = tip_row
+        if bank is not None:  # each appended mode adds c_o (p - b tau / omega^2) to output o
+            om, _, b, c = bank
+            B[na:n, 0] = b
+            C[:, n + na:] = c
+            D[:, 0] = -(c * b / om**2).sum(axis=1)
+        self.A, self.B, self.C, self.D = A, B, C, D
 
-    def _damping_matrix(self):
-        """Modal damping matrix (None without damping): ``M Phi diag(2 zeta omega) Phi^T M``."""
-        if not np.any(self.damping_ratio):
-            return None
+    def _residual_bank(self):
+        """The appended modes: ``(omega, zeta, b, c)`` with ``c`` of shape (3, k) (tip, theta, eta1).
+
+        The elastic modes ``n_e + 1 .. n_e + k`` of the undamped ``residual_elements``-element beam
+        with the same parameters, hub free, mass-normalised: ``b`` is the mode's torque
+        participation (its hub-angle component, made > 0), ``c`` its participation in each output.
+        """
         from scipy.linalg import eigh
 
-        w2, Phi = eigh(self.K, self.M)  # mass-normalised, ascending: the rigid mode first
-        om = np.sqrt(np.maximum(w2[1:], 0.0))
-        Pe = self.M @ Phi[:, 1:]
-        Cd = (Pe * (2.0 * self.damping_ratio * om)) @ Pe.T
-        return 0.5 * (Cd + Cd.T)
+        ref = FlexibleArm(self.params, elements=self.residual_elements)
+        w2, Phi = eigh(ref.K, ref.M)
+        cols = np.arange(1 + self.n_e, 1 + self.n_e + self.residual_modes)
+        Phi = Phi[:, cols]
+        b = Phi[0].copy()
+        Phi = Phi * np.where(b < 0, -1.0, 1.0)
+        b = Phi[0].copy()
+        c = ref.C[:, ref.n_q:] @ Phi
+        return np.sqrt(w2[cols]), self.damping_ratio[self.n_e:], b, c
 
     @property
     def rigid_inertia(self) -> float:
@@ -241,25 +314,29 @@ class FlexibleArm:
     @cached_property
     def _nl(self) -> _NonlinearConstants:
         t = lambda a: tuple(map(tuple, np.asarray(a, dtype=float).tolist()))  # noqa: E731
-        m_ee = self.M[1:, 1:]
+        na = self._na
+        m_ee = self.M[1:na, 1:na]
+        cd = None if self.Cd is None or not np.any(self.Cd[:na, :na]) else self.Cd[:na, :na]
         return _NonlinearConstants(
             j0=float(self.M[0, 0]),
-            m_te=tuple(self.M[0, 1:].tolist()),
+            m_te=tuple(self.M[0, 1:na].tolist()),
             m_ee=t(m_ee),
-            k_ee=t(self.K[1:, 1:]),
+            k_ee=t(self.K[1:na, 1:na]),
             h_ee=t(m_ee - self.G),
             m_ee_inv=t(np.linalg.inv(m_ee)),
-            damping=None if self.Cd is None else t(self.Cd),
+            damping=None if cd is None else t(cd),
         )
 
     @cached_property
     def _nl_arrays(self) -> dict:
         """The nonlinear model's constants as arrays (the vectorised numpy right-hand side)."""
-        m_ee = self.M[1:, 1:]
+        na = self._na
+        m_ee = self.M[1:na, 1:na]
         minv = np.linalg.inv(m_ee)
-        m_te = self.M[0, 1:]
-        return {"h": m_ee - self.G, "k": self.K[1:, 1:], "minv": minv, "minv_m": minv @ m_te, "m_te": m_te,
-                "schur0": float(self.M[0, 0] - m_te @ minv @ m_te), "cd": self.Cd}
+        m_te = self.M[0, 1:na]
+        cd = None if self.Cd is None or not np.any(self.Cd[:na, :na]) else self.Cd[:na, :na]
+        return {"h": m_ee - self.G, "k": self.K[1:na, 1:na], "minv": minv, "minv_m": minv @ m_te, "m_te": m_te,
+                "schur0": float(self.M[0, 0] - m_te @ minv @ m_te), "cd": cd}
 
     # ----------------------------------------------------------- linear model
     def statespace(self):
@@ -301,31 +378,32 @@ class FlexibleArm:
         large models use :meth:`zeros`, :meth:`poles` and the state space.
         """
         c = self.output_matrix(output)
-        minv_b = np.linalg.solve(self.M, np.eye(self.n_q)[:, 0])
-        lead = float(c[self.n_q:] @ minv_b)  # c A b: every output reads positions only
+        d = float(self.D[OUTPUT_NAMES.index(output), 0])
+        # the feedthrough (appended modes), else c A b: every output reads positions only
+        lead = d if d != 0.0 else float(c[self.n_q:] @ self.B[:self.n_q, 0])
         if lead == 0.0:
             raise InvalidInputError("output", f"output {output!r} has relative degree above 2: not supported")
         if self.Cd is None:
             den_lam = np.poly(-self.squared_natural_frequencies)  # prod (lambda + w^2), monic
-            num_lam = lead * np.real(np.poly(self._zeros_lambda(c[self.n_q:])))
+            num_lam = lead * np.real(np.poly(self._zeros_lambda(c[self.n_q:], d)))
             return even_poly_to_s(num_lam), even_poly_to_s(den_lam)
         den = np.real(np.poly(self.poles()))
         den[-2:] = 0.0  # the rigid double integrator, exactly
         num = lead * np.real(np.poly(self.zeros(output)))
         return num, den
 
-    def _zeros_lambda(self, cq: np.ndarray) -> np.ndarray:
-        """Zeros in ``lambda = s^2`` of an undamped output ``cq`` on the positions: the finite
-        eigenvalues of the bordered pencil ``[[K, b], [cq, 0]] + lambda [[M, 0], [0, 0]]``."""
+    def _zeros_lambda(self, cq: np.ndarray, d: float = 0.0) -> np.ndarray:
+        """Zeros in ``lambda = s^2`` of an undamped output ``cq q + d tau``: the finite eigenvalues
+        of the bordered pencil ``[[K, b], [cq, -d]] + lambda [[M, 0], [0, 0]]``."""
         from scipy.linalg import eig
 
         n = self.n_q
         Aa = np.zeros((n + 1, n + 1))
         Bb = np.zeros((n + 1, n + 1))
         Aa[:n, :n] = self.K
-        Aa[:n, n] = 0.0
-        Aa[0, n] = 1.0  # torque on the hub angle
+        Aa[:n, n] = self._b_in  # the torque on the hub angle (and on each appended mode)
         Aa[n, :n] = cq
+        Aa[n, n] = -d
         Bb[:n, :n] = -self.M
         al, be = eig(Aa, Bb, right=False, homogeneous_eigvals=True)
         finite = np.abs(be) > 1e-12 * np.abs(al)
@@ -351,13 +429,14 @@ class FlexibleArm:
         (Rosenbrock) pencil.
         """
         c = self.output_matrix(output)
+        d = self.D[OUTPUT_NAMES.index(output):OUTPUT_NAMES.index(output) + 1]
         if self.Cd is None:
-            s = np.sqrt(self._zeros_lambda(c[self.n_q:]).astype(complex))
+            s = np.sqrt(self._zeros_lambda(c[self.n_q:], float(d[0, 0])).astype(complex))
             return np.sort_complex(np.concatenate([s, -s]))
         from scipy.linalg import eig
 
         n = self.n_x
-        Aa = np.block([[self.A, self.B], [c[None, :], np.zeros((1, 1))]])
+        Aa = np.block([[self.A, self.B], [c[None, :], d]])
         Bb = np.zeros((n + 1, n + 1))
         Bb[:n, :n] = np.eye(n)
         al, be = eig(Aa, Bb, right=False, homogeneous_eigvals=True)
@@ -382,7 +461,8 @@ class FlexibleArm:
         w = np.geomspace(0.3 * w_all.min(), 3.0 * w_all.max(), 40)
         s = 1j * w
         c = self.output_matrix(output)
-        ref = np.array([c @ np.linalg.solve(si * np.eye(self.n_x) - self.A, self.B[:, 0]) for si in s])
+        d = float(self.D[OUTPUT_NAMES.index(output), 0])
+        ref = np.array([c @ np.linalg.solve(si * np.eye(self.n_x) - self.A, self.B[:, 0]) + d for si in s])
         with np.errstate(all="ignore"):
             err = np.max(np.abs(np.polyval(num, s) / np.polyval(den, s) - ref) / np.abs(ref))
         return float(err) if np.isfinite(err) else float("inf")
@@ -413,6 +493,7 @@ class FlexibleArm:
         """
         c = self._nl
         nm = self.n_e
+        na = self._na
         e = [q[1 + i] for i in range(nm)]
         ed = [qd[1 + i] for i in range(nm)]
         thd = qd[0]
@@ -431,13 +512,18 @@ class FlexibleArm:
         schur = c.j0 + ehe - sum(c.m_te[i] * minv_m[i] for i in range(nm))
         thdd = (f_th - sum(c.m_te[i] * minv_fe[i] for i in range(nm))) / schur
         edd = [minv_fe[i] - minv_m[i] * thdd for i in range(nm)]
-        return [thdd, *edd]
+        if self._bank is None:
+            return [thdd, *edd]
+        om, zeta, b, _ = self._bank  # the appended modes: linear, driven by the torque alone
+        pdd = [-float(om[j] ** 2) * q[na + j] - float(2.0 * zeta[j] * om[j]) * qd[na + j] + float(b[j]) * tau
+               for j in range(self.residual_modes)]
+        return [thdd, *edd, *pdd]
 
     def _qdd_arrays(self, x, tau) -> np.ndarray:
         """:meth:`qdd` in numpy matrix arithmetic (same equations), for states with many coordinates."""
         a = self._nl_arrays
-        n = self.n_q
-        qd, e = x[:n], x[n + 1:]
+        n, na = self.n_q, self._na
+        qd, e = x[:na], x[n + 1:n + na]
         thd, ed = qd[0], qd[1:]
         he = a["h"] @ e
         f_th = tau - 2.0 * thd * (ed @ he)
@@ -448,7 +534,11 @@ class FlexibleArm:
             f_e -= cq[1:]
         minv_fe = a["minv"] @ f_e
         thdd = (f_th - a["m_te"] @ minv_fe) / (a["schur0"] + e @ he)
-        return np.concatenate([[thdd], minv_fe - a["minv_m"] * thdd])
+        if self._bank is None:
+            return np.concatenate([[thdd], minv_fe - a["minv_m"] * thdd])
+        om, zeta, b, _ = self._bank
+        pdd = -om**2 * x[n + na:] - 2.0 * zeta * om * x[na:n] + b * tau
+        return np.concatenate([[thdd], minv_fe - a["minv_m"] * thdd, pdd])
 
     @cached_property
     def _schur0(self) -> float:
@@ -478,7 +568,7 @@ class FlexibleArm:
         float or ndarray, shape (N,)
         """
         x = np.asarray(x, dtype=float)
-        e = x[self.n_q + 1:]
+        e = x[self.n_q + 1:self.n_q + self._na]
         if self.n_e > _SCALAR_LIMIT:
             ehe = np.einsum("i...,ij,j...->...", e, self._nl_arrays["h"], e)
         else:
@@ -494,7 +584,7 @@ class FlexibleArm:
         numpy matrix arithmetic beyond.
         """
         n = self.n_q
-        if self.n_e > _SCALAR_LIMIT:
+        if self.n_e > _SCALAR_LIMIT or self._bank is not None:
             return np.concatenate([self._qdd_arrays(x, tau), x[:n]])
         acc = self.qdd(x[n:], x[:n], tau)
         return np.array([*acc, *x[:n]])
@@ -523,49 +613,73 @@ class FlexibleArm:
         """Total mechanical energy of the nonlinear model [J] (conserved when tau = 0).
 
         Works for a single state (shape (n_x,)) or a trajectory (shape (n_x, N)). With damping it
-        decreases by the dissipated power ``qd' Cd qd``.
+        decreases by the dissipated power ``qd' Cd qd``. Appended modes add their modal energy
+        ``(p'^2 + omega^2 p^2)/2`` (mass-normalised).
         """
         x = np.asarray(x, dtype=float)
-        n = self.n_q
-        qd, q = x[:n], x[n:]
+        n, na = self.n_q, self._na
+        qd, q = x[:na], x[n:n + na]
         e, ed, thd = q[1:], qd[1:], qd[0]
-        H = self.M[1:, 1:] - self.G
+        H = self.M[1:na, 1:na] - self.G
         ehe = np.einsum("i...,ij,j...->...", e, H, e)
-        kin = 0.5 * (self.M[0, 0] + ehe) * thd**2 + thd * np.einsum("i,i...->...", self.M[0, 1:], ed) \
-            + 0.5 * np.einsum("i...,ij,j...->...", ed, self.M[1:, 1:], ed)
-        pot = 0.5 * np.einsum("i...,ij,j...->...", e, self.K[1:, 1:], e)
+        kin = 0.5 * (self.M[0, 0] + ehe) * thd**2 + thd * np.einsum("i,i...->...", self.M[0, 1:na], ed) \
+            + 0.5 * np.einsum("i...,ij,j...->...", ed, self.M[1:na, 1:na], ed)
+        pot = 0.5 * np.einsum("i...,ij,j...->...", e, self.K[1:na, 1:na], e)
+        if self._bank is not None:
+            om = self._bank[0].reshape((-1,) + (1,) * (x.ndim - 1))
+            kin = kin + 0.5 * np.sum(x[na:n] ** 2, axis=0)
+            pot = pot + 0.5 * np.sum((om * x[n + na:]) ** 2, axis=0)
         return kin + pot
 
     def clamped_frequencies(self, hub_speed: float = 0.0) -> np.ndarray:
         """Frequencies of the elastic modes with the hub spun at a constant ``hub_speed`` [rad/s].
 
         From the nonlinear model's elastic equations, ``M_ee edd + (K_ee - Omega^2 H) e = 0``;
-        at ``hub_speed = 0`` these are the hub-clamped (cantilever) frequencies.
+        at ``hub_speed = 0`` these are the hub-clamped (cantilever) frequencies (of the arm's own
+        coordinates: appended modes are not included).
         """
         from scipy.linalg import eigh
 
-        H = self.M[1:, 1:] - self.G
-        w2 = eigh(self.K[1:, 1:] - hub_speed**2 * H, self.M[1:, 1:], eigvals_only=True)
+        na = self._na
+        H = self.M[1:na, 1:na] - self.G
+        w2 = eigh(self.K[1:na, 1:na] - hub_speed**2 * H, self.M[1:na, 1:na], eigvals_only=True)
         return np.sqrt(np.sort(w2))
 
     @property
     def discretisation(self) -> dict:
-        """``elements``, ``modes`` and ``damping_ratio`` (one float when all modes share it)."""
+        """``elements``, ``modes``, ``damping_ratio`` (one float when all modes share it),
+        ``residual_modes`` and ``residual_elements``: the keyword arguments that rebuild this model."""
         z = self.damping_ratio
         return {"elements": self.elements, "modes": self.modes,
-                "damping_ratio": float(z[0]) if np.all(z == z[0]) else z.tolist()}
+                "damping_ratio": float(z[0]) if np.all(z == z[0]) else z.tolist(),
+                "residual_modes": self.residual_modes, "residual_elements": self.residual_elements}
 
     def with_params(self, params: ArmParameters) -> "FlexibleArm":
         """The same discretisation (elements, modes, damping) on other physical parameters."""
-        return FlexibleArm(params, elements=self.elements, modes=self.modes, damping_ratio=self.damping_ratio)
+        return FlexibleArm(params, elements=self.elements, modes=self.modes, damping_ratio=self.damping_ratio,
+                           residual_modes=self.residual_modes, residual_elements=self.residual_elements)
+
+    def require_design_model(self, field: str = "arm") -> None:
+        """Raise :class:`~flexopt.errors.InvalidInputError` (``field``) if this arm appends residual
+        modes: designs take the arm's own model, the appended modes belong to the evaluation plant."""
+        if self.residual_modes:
+            raise InvalidInputError(field, f"this arm appends {self.residual_modes} residual modes: it is an "
+                                           "evaluation plant (the modes a design ignores, statically corrected); "
+                                           "design on arm.design_model(), i.e. without residual_modes")
+
+    def design_model(self) -> "FlexibleArm":
+        """This arm without its appended modes (itself when it has none): the model designs use."""
+        if not self.residual_modes:
+            return self
+        return FlexibleArm(self.params, elements=self.elements, modes=self.modes,
+                           damping_ratio=self.damping_ratio[:self.n_e])
 
     def scaled(self, **factors: float) -> "FlexibleArm":
         """:meth:`with_params` of ``params.scaled(**factors)``, e.g. ``scaled(ei=1.05)`` (mismatch studies)."""
         return self.with_params(self.params.scaled(**factors))
 
     def __repr__(self) -> str:
-        if self.elements == 1 and self.modes == 2 and not np.any(self.damping_ratio):
+        if self.elements == 1 and self.modes == 2 and not np.any(self.damping_ratio) and not self.residual_modes:
             return f"FlexibleArm({self.params!r})"
-        d = self.discretisation
-        return (f"FlexibleArm({self.params!r}, elements={d['elements']}, modes={d['modes']}, "
-                f"damping_ratio={d['damping_ratio']!r})")
+        d = ", ".join(f"{k}={v!r}" for k, v in self.discretisation.items())
+        return f"FlexibleArm({self.params!r}, {d})"

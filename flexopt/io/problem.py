@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from flexopt import validate
+from flexopt.arm.model import FlexibleArm
 from flexopt.arm.params import preset
 from flexopt.errors import InvalidInputError
 
@@ -178,7 +179,8 @@ def read_arm(table: "TableReader | None"):
 #: Keys of an ``[arm]`` table: the preset, the physical overrides (SI), the mismatch factors and the
 #: discretisation of :class:`~flexopt.arm.FlexibleArm`.
 ARM_KEYS = ("preset", "hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass",
-            "ei_factor", "rho_a_factor", "hub_inertia_factor", "elements", "modes", "damping_ratio")
+            "ei_factor", "rho_a_factor", "hub_inertia_factor", "elements", "modes", "damping_ratio",
+            "residual_modes", "residual_elements")
 
 
 def read_arm_model(table: "TableReader | None"):
@@ -188,11 +190,11 @@ def read_arm_model(table: "TableReader | None"):
     ``hub_radius``, ``link_length``, ``rho_a``, ``ei``, ``tip_mass`` (SI units), multiplicative
     factors ``ei_factor``, ``rho_a_factor``, ``hub_inertia_factor`` for mismatch studies, and the
     model's discretisation: ``elements`` (beam elements, default 1), ``modes`` (elastic modes kept,
-    default all ``2 elements``) and ``damping_ratio`` (modal damping of every kept elastic mode: a
-    number, or an array with one per mode; default 0).
+    default all ``2 elements``), ``damping_ratio`` (modal damping of every elastic mode, appended
+    ones included: a number, or an array with one per mode; default 0), ``residual_modes`` (the
+    next modes of a ``residual_elements``-element beam appended, statically corrected, as an
+    evaluation plant; default 0) and ``residual_elements`` (default 16).
     """
-    from flexopt.arm.model import FlexibleArm
-
     if table is None:
         return FlexibleArm(preset("ist"))
     base = preset(table.string("preset", "ist"))
@@ -210,10 +212,12 @@ def read_arm_model(table: "TableReader | None"):
     modes = table.integer("modes", None, minimum=1)
     damping = table.numbers("damping_ratio", None) if isinstance(table.get_raw("damping_ratio"), list) \
         else table.number("damping_ratio", 0.0)
+    residual = {"residual_modes": table.integer("residual_modes", 0, minimum=0),
+                "residual_elements": table.integer("residual_elements", 16, minimum=1)}
     table.finish()
     try:
         params = base.replace(**changes) if changes else base
         params = params.scaled(**factors) if factors else params
-        return FlexibleArm(params, elements=elements, modes=modes, damping_ratio=damping)
+        return FlexibleArm(params, elements=elements, modes=modes, damping_ratio=damping, **residual)
     except InvalidInputError as exc:
         raise InvalidInputError(table.key(exc.field), exc.message) from None
