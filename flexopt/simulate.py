@@ -168,7 +168,7 @@ class SimulationResult:
     ----------
     t : ndarray, shape (N,)
         Time points [s].
-    x : ndarray, shape (6, N)
+    x : ndarray, shape (n_x, N)
         States, ordered as the arm's ``state_names`` (velocities first).
     tau : ndarray, shape (N,)
         Total torque applied (feedforward + feedback) [N m].
@@ -268,7 +268,7 @@ def simulate(
         Feedback torque added to the feedforward.
     model : {"linear", "nonlinear"}
         Plant model: the linear assumed-modes model or the one quadratic in the deformation.
-    x0 : array_like, shape (6,), optional
+    x0 : array_like, shape (arm.n_x,), optional
         Initial state (velocities first); default rest at the origin.
     breakpoints : sequence of float
         Times where the input is discontinuous; integration restarts there (sample times of a
