@@ -154,7 +154,7 @@ class JointPD:
 
     def torque(self, t, x, z):
         th_d, thd_d = self.reference(t) if self.reference is not None else (0.0, 0.0)
-        return self.kp * (th_d - x[3]) + self.kv * (thd_d - x[0])
+        return self.kp * (th_d - x[x.size // 2]) + self.kv * (thd_d - x[0])  # theta: the first position
 
     def dz(self, t, x, z):
         return self.z0

@@ -1,0 +1,176 @@
+"""Sampled controllers the evaluation runner drives: what each design becomes on a real loop.
+
+A controller gives a continuous feedforward torque (a planned design reaches the amplifier as the
+continuous signal it is, as from a DAC with reconstruction) and, at each control sample, a
+feedback command from what it measures; the runner holds that command until the next sample.
+Controllers keep per-run state (a velocity estimate, ...): the runner calls :meth:`reset` first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from flexopt import validate
+from flexopt.errors import InvalidInputError
+
+__all__ = ["Measurement", "Controller", "OpenLoop", "JointPDTracking", "StateFeedback",
+           "DEFAULT_VELOCITY_FILTER_HZ"]
+
+#: The joint PD's velocity estimate: the encoder's backward difference through a first-order
+#: low-pass at this cutoff [Hz] (the paper's loop reads a tachometer; a sampled loop has only the
+#: encoder).
+DEFAULT_VELOCITY_FILTER_HZ = 200.0
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a law reads at a control sample.
+
+    Attributes
+    ----------
+    t : float
+        Sample time [s].
+    theta : float
+        Encoder reading of the hub angle [rad] (quantised; appended modes included).
+    y : float
+        Tip sensor reading [m] (with its noise).
+    x : ndarray or None
+        The design model's state: the observer's estimate (``"kalman"``) or the true state
+        (``"full_state"``); None for laws that ask for no state.
+    """
+
+    t: float
+    theta: float
+    y: float
+    x: np.ndarray | None
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The interface :func:`flexopt.evaluate.evaluate` drives."""
+
+    yf: float
+    needs_state: bool
+
+    def reset(self, dt: float) -> None: ...
+
+    def feedforward(self, t: float) -> float: ...
+
+    def command(self, m: Measurement) -> float: ...
+
+    def reference(self, t: np.ndarray) -> np.ndarray: ...
+
+
+class OpenLoop:
+    """A planned torque alone (no feedback).
+
+    Parameters
+    ----------
+    torque : callable
+        ``t -> tau`` [N m] (scalar in, scalar out), 0 after the plan ends.
+    yf : float
+        Final tip position [m].
+    reference : callable, optional
+        ``t (array) -> y_ref``; default the final value ``yf`` at all times.
+    """
+
+    needs_state = False
+
+    def __init__(self, torque: Callable[[float], float], yf: float, reference: Callable | None = None):
+        if not callable(torque):
+            raise InvalidInputError("torque", "must be callable t -> tau")
+        self._torque = torque
+        self.yf = validate.number("yf", yf)
+        self._reference = reference
+
+    def reset(self, dt: float) -> None:
+        pass
+
+    def feedforward(self, t: float) -> float:
+        return float(self._torque(t))
+
+    def command(self, m: Measurement) -> float:
+        return 0.0
+
+    def reference(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        return np.full(t.shape, self.yf) if self._reference is None else np.asarray(self._reference(t), float)
+
+
+class JointPDTracking(OpenLoop):
+    """Reference tracking: the planned torque plus the joint PD (22) on the encoder,
+    ``kp (theta_d - theta_meas) + kv (theta_dot_d - omega_est)``.
+
+    ``omega_est`` is the encoder's backward difference through a first-order low-pass at
+    ``velocity_filter_hz`` (exact discrete pole ``exp(-2 pi f dt)``).
+
+    Parameters
+    ----------
+    torque, yf, reference
+        As :class:`OpenLoop` (the plan's torque, final value and planned tip output).
+    joint_reference : callable
+        ``t -> (theta_d, theta_dot_d)`` (e.g. :func:`flexopt.inversion.tracking.joint_reference`).
+    kp, kv : float
+        PD gains [N m/rad], [N m s/rad]; the paper uses 4 and 0.33.
+    velocity_filter_hz : float
+        Cutoff of the velocity estimate [Hz].
+    """
+
+    def __init__(self, torque, yf, reference, joint_reference: Callable[[float], tuple[float, float]], *,
+                 kp: float = 4.0, kv: float = 0.33, velocity_filter_hz: float = DEFAULT_VELOCITY_FILTER_HZ):
+        super().__init__(torque, yf, reference)
+        self.joint_reference = joint_reference
+        self.kp = validate.number("kp", kp, nonnegative=True)
+        self.kv = validate.number("kv", kv, nonnegative=True)
+        self.velocity_filter_hz = validate.number("velocity_filter_hz", velocity_filter_hz, positive=True)
+
+    def reset(self, dt: float) -> None:
+        self._dt = dt
+        self._alpha = float(np.exp(-2.0 * np.pi * self.velocity_filter_hz * dt))
+        self._last = None
+        self._omega = 0.0
+
+    def command(self, m: Measurement) -> float:
+        if self._last is not None:
+            raw = (m.theta - self._last) / self._dt
+            self._omega = self._alpha * self._omega + (1.0 - self._alpha) * raw
+        self._last = m.theta
+        th_d, thd_d = self.joint_reference(m.t)
+        return self.kp * (th_d - m.theta) + self.kv * (thd_d - self._omega)
+
+
+class StateFeedback(OpenLoop):
+    """``u = u_ff(t) + K (x - x_ref(t))`` on the design model's state (paper's sign, ``u = K x``).
+
+    Parameters
+    ----------
+    K : array_like, shape (1, n) or (n,)
+        Gain on the design model's state (velocities first).
+    yf : float
+        Final tip position [m].
+    torque : callable, optional
+        Feedforward ``t -> tau``; default 0.
+    x_ref : callable, optional
+        ``t -> x_ref`` (shape (n,)); default the origin.
+    reference : callable, optional
+        Tip reference for the metrics, as :class:`OpenLoop`.
+    """
+
+    needs_state = True
+
+    def __init__(self, K, yf: float = 0.0, torque: Callable | None = None, x_ref: Callable | None = None,
+                 reference: Callable | None = None):
+        super().__init__(torque if torque is not None else (lambda t: 0.0), yf, reference)
+        K = validate.array("K", K, (1, 2))
+        self.K = K.reshape(-1)
+        self._x_ref = x_ref
+
+    def command(self, m: Measurement) -> float:
+        if m.x is None or m.x.shape != self.K.shape:
+            raise InvalidInputError("K", f"the gain has {self.K.size} entries, the design state "
+                                         f"{None if m.x is None else m.x.size}")
+        x = m.x if self._x_ref is None else m.x - self._x_ref(m.t)
+        return float(self.K @ x)

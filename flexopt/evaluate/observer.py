@@ -1,0 +1,121 @@
+"""The steady-state discrete Kalman filter on the design model, and the sampled closed loop's
+spectral radius (the stability of a sampled law with its observer on the evaluation arm)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm, solve_discrete_are
+
+from flexopt.arm.model import FlexibleArm
+from flexopt.errors import InvalidInputError, SolverError
+from flexopt.evaluate.spec import Sensing
+
+__all__ = ["zoh", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius",
+           "ENCODER_FLOOR_RAD", "TIP_FLOOR_M"]
+
+#: Measurement standard deviations the filter assumes at least, where the sensing is exact
+#: (encoder_counts None, tip_noise_m 0): a filter needs a positive definite R.
+ENCODER_FLOOR_RAD = 1e-6
+TIP_FLOOR_M = 1e-7
+
+
+def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation ``(Ad, Bd)`` (one matrix exponential)."""
+    n, m = B.shape
+    E = np.zeros((n + m, n + m))
+    E[:n, :n], E[:n, n:] = A, B
+    F = expm(E * dt)
+    return F[:n, :n], F[:n, n:]
+
+
+@dataclass(frozen=True)
+class KalmanObserver:
+    """A current-estimate steady-state Kalman filter (immutable gains; the state lives in the runner).
+
+    At sample k: ``xh = xp + L (z_k - Cm xp)`` (``z = [theta_meas, y_meas]``), the law uses ``xh``,
+    then ``xp = Ad xh + Bd u_k`` with ``u_k`` the torque the controller knows is applied over the
+    interval (its command clipped to the known saturation).
+
+    Attributes
+    ----------
+    Ad, Bd : ndarray
+        Design model's ZOH discretisation at the control rate.
+    Cm : ndarray, shape (2, n)
+        Measured outputs of the design model: hub angle, tip position.
+    L : ndarray, shape (n, 2)
+        Filter gain.
+    Q, R : ndarray
+        The covariances it was computed with.
+    """
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Cm: np.ndarray
+    L: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+    def correct(self, xp: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return xp + self.L @ (z - self.Cm @ xp)
+
+    def predict(self, xh: np.ndarray, u: float) -> np.ndarray:
+        return self.Ad @ xh + self.Bd[:, 0] * u
+
+
+def kalman_observer(design: FlexibleArm, sensing: Sensing) -> KalmanObserver:
+    """The filter of ``sensing`` (rate, encoder resolution, tip noise, process noise) on ``design``.
+
+    ``R = diag(step^2/12, sigma_tip^2)`` (the encoder's quantisation as uniform noise), floored at
+    :data:`ENCODER_FLOOR_RAD` and :data:`TIP_FLOOR_M`; ``Q = q I`` on every state (noise on the
+    torque channel alone leaves the undamped modes' Riccati equation without a stabilising
+    solution).
+
+    Raises
+    ------
+    InvalidInputError
+        For an arm with residual modes (the filter runs on the design model).
+    SolverError
+        When the discrete Riccati equation has no stabilising solution.
+    """
+    design.require_design_model("evaluate.design_arm")
+    Ad, Bd = zoh(design.A, design.B, sensing.dt)
+    Cm = design.C[[1, 0]]  # hub angle, tip
+    step = sensing.encoder_step
+    r_enc = max((step**2 / 12.0) if step is not None else 0.0, ENCODER_FLOOR_RAD**2)
+    r_tip = max(sensing.tip_noise_m**2, TIP_FLOOR_M**2)
+    R = np.diag([r_enc, r_tip])
+    Q = sensing.process_noise * np.eye(design.n_x)
+    try:
+        P = solve_discrete_are(Ad.T, Cm.T, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise SolverError(f"the Kalman filter's Riccati equation failed: {exc}", backend="scipy.solve_discrete_are",
+                          backend_status=type(exc).__name__) from exc
+    L = P @ Cm.T @ np.linalg.inv(Cm @ P @ Cm.T + R)
+    return KalmanObserver(Ad=Ad, Bd=Bd, Cm=Cm, L=L, Q=Q, R=R)
+
+
+def sampled_loop_spectral_radius(plant: FlexibleArm, design: FlexibleArm, K: np.ndarray, sensing: Sensing) -> float:
+    """Spectral radius of the linear sampled loop the runner simulates: ``plant`` (ZOH at the
+    control rate), the Kalman filter of ``sensing`` on ``design`` and ``u_k = K xh_k``.
+
+    Loop state ``[x_k, xp_k, u_{k-1}]`` (plant state, the filter's prediction, the command held
+    until sample k): the measurement at sample k is taken before the new command acts, so the
+    plant's feedthrough ``D`` (appended modes) sees ``u_{k-1}``. < 1: the sampled loop is stable
+    (without saturation).
+    """
+    K = np.atleast_2d(np.asarray(K, float))
+    if K.shape != (1, design.n_x):
+        raise InvalidInputError("K", f"must have shape (1, {design.n_x}) (the design model's state), got {K.shape}")
+    obs = kalman_observer(design, sensing)
+    Ap, Bp = zoh(plant.A, plant.B, sensing.dt)
+    Cp, Dp = plant.C[[1, 0]], plant.D[[1, 0]]
+    IL = np.eye(design.n_x) - obs.L @ obs.Cm
+    # xh = L Cp x + IL xp + L Dp u_prev ; u = K xh
+    xh = np.hstack([obs.L @ Cp, IL, obs.L @ Dp])
+    u = K @ xh
+    n, m = plant.n_x, design.n_x
+    top = np.hstack([Ap, np.zeros((n, m + 1))]) + Bp @ u
+    mid = obs.Ad @ xh + obs.Bd @ u
+    return float(np.max(np.abs(np.linalg.eigvals(np.vstack([top, mid, u])))))

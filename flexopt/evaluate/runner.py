@@ -1,0 +1,393 @@
+"""Run a controller on an evaluation plant: the sampled loop, and what it measures.
+
+The plant (any :class:`~flexopt.arm.FlexibleArm`, residual modes allowed, linear or nonlinear),
+the actuator (saturation, first-order lag, hub friction) and the feedforward torque act
+continuously; the feedback law and the observer run at the control rate and their command is
+held between samples. The continuous part is integrated by the classical fourth-order
+Runge-Kutta method with a fixed step of at most ``0.1 / omega_max`` (the fastest mode of the
+arm's own model, or of the actuator lag), compiled once per run with CasADi over a whole control
+interval: over one step its relative error in a mode of frequency ``omega`` is about
+``(omega h)^5 / 120 <= 1e-7``. Appended residual modes (linear, driven by the hub torque alone)
+take the exact step with the torque linear between the Runge-Kutta steps' ends. The tests check
+both against a tight adaptive integration. A measurement at sample ``k`` is taken before the new command acts (the torque of
+the previous command).
+
+Metrics are computed on the true tip, never the measured one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexopt import validate
+from flexopt.arm.model import FlexibleArm
+from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.evaluate.controllers import Controller, Measurement
+from flexopt.evaluate.observer import kalman_observer
+from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, DEFAULT_SETTLE_BAND_M, EvaluationPlant
+from flexopt.simulate import DOMAIN_MARGIN
+
+
+def ca_dm(v):
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    return ca.DM(v)
+from flexopt.status import Status
+from flexopt.validity import deflection_fields
+
+__all__ = ["Evaluation", "evaluate", "COLUMNS", "METRICS", "STEP_ACCURACY"]
+
+#: ``omega_max h`` of the fixed Runge-Kutta step.
+STEP_ACCURACY = 0.1
+#: ``evaluation.csv`` columns.
+COLUMNS = ("t", "y", "y_ref", "tau_cmd", "tau", "tip_deflection", "theta_meas", "y_meas")
+#: keys of the ``evaluation`` object of ``summary.json``.
+METRICS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "settle_band_m", "peak_torque",
+           "peak_command", "saturated_time_s", "max_deflection_m", "deflection_ratio", "max_tracking_error_m",
+           "window_s", "duration_s", "rate_hz", "observer", "model", "status")
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One run of a controller on an evaluation plant, sampled at the control rate.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Sample times [s].
+    y, y_ref : ndarray
+        True tip position and the design's tip reference [m].
+    tau_cmd, tau : ndarray
+        Command (feedforward + feedback, before saturation) and the torque the actuator applies
+        [N m] at the samples.
+    tip_deflection : ndarray
+        True tip deflection [m].
+    theta_meas, y_meas : ndarray
+        What the sensors read (encoder, tip sensor).
+    x : ndarray, shape (n_x, N)
+        The arm's state at the samples.
+    yf : float
+        Final value the metrics refer to.
+    metrics : dict
+        The ``evaluation`` object of ``summary.json`` (:data:`METRICS`), see :func:`evaluate`.
+    warnings : tuple of str
+    status : Status
+        ``optimal`` when the run completed.
+    wall_time_s : float
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    y_ref: np.ndarray
+    tau_cmd: np.ndarray
+    tau: np.ndarray
+    tip_deflection: np.ndarray
+    theta_meas: np.ndarray
+    y_meas: np.ndarray
+    x: np.ndarray = field(repr=False)
+    yf: float = 0.0
+    metrics: dict = field(default_factory=dict)
+    warnings: tuple = ()
+    status: Status = Status.OPTIMAL
+    wall_time_s: float = 0.0
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The ``evaluation.csv`` columns (:data:`COLUMNS`)."""
+        return {k: getattr(self, k) for k in COLUMNS}
+
+
+def _foh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact step of ``x' = A x + B u`` over ``h`` with ``u`` linear from ``u0`` to ``u1``:
+    ``x(h) = Phi x0 + G0 u0 + G1 (u1 - u0)`` (one matrix exponential)."""
+    from scipy.linalg import expm
+
+    n = A.shape[0]
+    E = np.zeros((n + 2, n + 2))
+    E[:n, :n], E[:n, n] = A * h, B * h
+    E[n, n + 1] = 1.0  # u(s) = u0 + s (u1 - u0), s in [0, 1]
+    F = expm(E)
+    return F[:n, :n], F[:n, n], F[:n, n + 1]
+
+
+def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
+    """CasADi functions over one control interval ``(s, u_fb, ff[2 sub + 1]) -> (s, info)`` and at
+    a sample ``(s, u_fb, ff) -> info`` (``info`` = outputs, applied torque, domain margin, state, as
+    read before a new command acts), and ``sub``.
+
+    The arm's own coordinates (and the actuator lag's state) take ``sub`` classical Runge-Kutta
+    steps with ``omega_max h <= STEP_ACCURACY`` (``omega_max`` of the arm's own model and the lag),
+    the feedback command held and the feedforward given at every stage time. Appended residual
+    modes are linear and driven by the hub torque alone: they take the exact step of each
+    Runge-Kutta step with the torque linear between its ends (:func:`_foh`)."""
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    own = arm.design_model()
+    lag = act.bandwidth_hz is not None
+    w_lag = 2.0 * math.pi * act.bandwidth_hz if lag else 0.0
+    sub = w_max_of(own, w_lag)
+    h = w_max_of.dt / sub
+    nx, nq, na = arm.n_x, arm.n_q, 1 + arm.n_e
+    arm_idx = np.r_[np.arange(na), nq + np.arange(na)]
+    bank = arm.residual_modes > 0
+    rhs = own.casadi_rhs(model)
+    s = ca.SX.sym("s", nx + (1 if lag else 0))
+    u_fb = ca.SX.sym("u_fb")
+    ffv = ca.SX.sym("ff", 2 * sub + 1)
+    lim = act.torque_limit
+
+    def torque(state, ff):
+        """(hub torque on the arm, the lag's derivative or None)"""
+        u = ff + u_fb
+        if lim is not None:
+            u = ca.fmin(ca.fmax(u, -lim), lim)
+        thd = state[0]
+        fr = -act.viscous * thd
+        if act.coulomb:
+            fr = fr - act.coulomb * ca.tanh(thd / COULOMB_SMOOTHING_RAD_S)
+        if lag:
+            ta = state[-1]
+            return ta + fr, w_lag * (u - ta)
+        return u + fr, None
+
+    def deriv(za, ff):  # za = [arm state (own model's layout), lag state]
+        tn, dlag = torque(za, ff)
+        d = rhs(za[:own.n_x], tn)
+        return d if dlag is None else ca.vertcat(d, dlag)
+
+    za = ca.vertcat(*[s[int(i)] for i in arm_idx], *([s[nx]] if lag else []))
+    if bank:
+        om, zeta, b, _ = arm._bank
+        k = arm.residual_modes
+        Ab = np.zeros((2 * k, 2 * k))  # [p; pd]
+        Ab[:k, k:] = np.eye(k)
+        Ab[k:, :k] = -np.diag(om**2)
+        Ab[k:, k:] = -np.diag(2.0 * zeta * om)
+        Phi, G0, G1 = (ca.DM(m) for m in _foh(Ab, np.r_[np.zeros(k), b], h))
+        zb = ca.vertcat(*[s[nq + na + j] for j in range(k)], *[s[na + j] for j in range(k)])
+    for j in range(sub):
+        f0, fm, f1 = ffv[2 * j], ffv[2 * j + 1], ffv[2 * j + 2]
+        t0 = torque(za, f0)[0]
+        k1 = deriv(za, f0)
+        k2 = deriv(za + 0.5 * h * k1, fm)
+        k3 = deriv(za + 0.5 * h * k2, fm)
+        k4 = deriv(za + h * k3, f1)
+        za = za + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if bank:
+            t1 = torque(za, f1)[0]
+            zb = ca.mtimes(Phi, zb) + G0 * t0 + G1 * (t1 - t0)
+    out = [None] * s.shape[0]
+    for pos, i in enumerate(arm_idx):
+        out[int(i)] = za[pos]
+    if lag:
+        out[nx] = za[own.n_x]
+    if bank:
+        k = arm.residual_modes
+        for j in range(k):
+            out[nq + na + j] = zb[j]
+            out[na + j] = zb[k + j]
+    s_next = ca.vertcat(*out)
+
+    def info(state, ff):
+        """[tip, theta, deflection, applied torque, domain margin, state]: what is read at a sample
+        (before a new command acts)."""
+        ta = state[nx] if lag else _sat(ff + u_fb, lim)
+        tn = torque(state, ff)[0]
+        y = ca.mtimes(ca.DM(arm.C), state[:nx]) + ca.DM(arm.D[:, 0]) * tn
+        if model == "nonlinear":
+            e = state[nq + 1:nq + na]
+            a = arm._nl_arrays
+            margin = (a["schur0"] + ca.dot(e, ca.mtimes(ca.DM(a["h"]), e))) / a["schur0"]
+        else:
+            margin = ca.DM(1.0)
+        return ca.vertcat(y, ta, margin, state)
+
+    first = ca.Function("first", [s, u_fb, ffv[0]], [info(s, ffv[0])])
+    step = ca.Function("interval", [s, u_fb, ffv], [s_next, info(s_next, ffv[2 * sub])])
+    return step, first, sub
+
+
+def _sat(u, lim):
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    return u if lim is None else ca.fmin(ca.fmax(u, -lim), lim)
+
+
+class _Substeps:
+    """Runge-Kutta steps per control interval for a model and a lag."""
+
+    def __init__(self, dt: float):
+        self.dt = dt
+
+    def __call__(self, own: FlexibleArm, w_lag: float) -> int:
+        w = max(float(np.max(own.natural_frequencies(), initial=0.0)), w_lag)
+        return max(1, int(math.ceil(self.dt * w / STEP_ACCURACY)))
+
+
+def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *, design_arm: FlexibleArm | None = None,
+             x0=None, window_s: float = 1.0, settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
+    """Run ``controller`` on ``plant`` for ``duration`` seconds from rest (or ``x0``).
+
+    Parameters
+    ----------
+    controller : Controller
+        E.g. :class:`~flexopt.evaluate.controllers.JointPDTracking` of a plan.
+    plant : EvaluationPlant
+    duration : float
+        Simulated time [s].
+    design_arm : FlexibleArm, optional
+        The model the observer runs on (default ``plant.arm.design_model()``).
+    x0 : array_like, optional
+        Initial state of the evaluation arm (the observer is not told).
+    window_s : float
+        The last window the final offset and the residual vibration are measured over [s].
+    settle_band_m : float
+        ``settle_time_s`` is the first sample after the last one with ``|y - yf| > band``.
+
+    Returns
+    -------
+    Evaluation
+        ``metrics``: ``final_offset_m`` (mean of ``y - yf`` over the last window),
+        ``residual_vibration_m`` (max ``|y - mean|`` there: the oscillation without the offset),
+        ``settle_time_s`` (None when the run ends outside the band), ``peak_torque`` (applied),
+        ``peak_command`` (before saturation), ``saturated_time_s`` (time with ``|command| >``
+        the limit), ``max_deflection_m``, ``deflection_ratio`` (over the link length; a warning
+        above 5 %), ``max_tracking_error_m`` (max ``|y - y_ref|``) and the run's settings.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad durations or windows; a ``full_state`` observer on an arm whose coordinates are not
+        the design model's.
+    SimulationDivergedError
+        When the state stops being finite or leaves the nonlinear model's domain.
+    """
+    validate.instance("evaluate", plant, EvaluationPlant)
+    if not isinstance(controller, Controller):
+        raise InvalidInputError("controller", f"must implement flexopt.evaluate.Controller, got {type(controller).__name__}")
+    duration = validate.number("evaluate.duration", duration, positive=True)
+    window_s = validate.number("evaluate.window_s", window_s, positive=True, maximum=duration)
+    settle_band_m = validate.number("evaluate.settle_band_m", settle_band_m, positive=True)
+    arm, act, sen = plant.arm, plant.actuator, plant.sensing
+    design = arm.design_model() if design_arm is None else validate.instance("design_arm", design_arm, FlexibleArm)
+    dt = sen.dt
+    n_samples = int(round(duration / dt))
+    if n_samples < 1 or abs(n_samples * dt - duration) > 1e-9 * duration:
+        raise InvalidInputError("evaluate.duration", f"must be a whole number of control periods (1/{sen.rate_hz:g} s), "
+                                                     f"got {duration!r}")
+    nx = arm.n_x
+    x = np.zeros(nx) if x0 is None else validate.array("x0", x0, 1).copy()
+    if x.shape != (nx,):
+        raise InvalidInputError("x0", f"must have shape ({nx},) (the evaluation arm's state), got {x.shape}")
+
+    # where the design model's state sits in the evaluation arm's (full_state observer)
+    state_idx = None
+    observer = None
+    if controller.needs_state:
+        if sen.observer == "kalman":
+            observer = kalman_observer(design, sen)
+        else:
+            own = arm.design_model()
+            if own.n_x != design.n_x:
+                raise InvalidInputError("evaluate.sensing.observer", f"'full_state' reads the design model's "
+                                        f"{design.n_x} states, but the evaluation arm has {own.n_x} of its own: use "
+                                        "'kalman' (an observer on the design model)")
+            na, nq = 1 + arm.n_e, arm.n_q
+            state_idx = np.r_[np.arange(na), nq + np.arange(na)]
+
+    lag = act.bandwidth_hz is not None
+    step_fn, first_fn, sub = _interval_step(arm, plant.model, act, _Substeps(dt))
+    enc = sen.encoder_step
+    noise = sen.tip_noise_m * np.random.default_rng(sen.seed).standard_normal(n_samples + 1) if sen.tip_noise_m \
+        else np.zeros(n_samples + 1)
+    lim = act.torque_limit
+    ff = controller.feedforward
+    # the feedforward at every Runge-Kutta stage time (it depends on t only): 2 sub + 1 per interval
+    ts = dt * np.arange(n_samples + 1)
+    tf_grid = (dt / (2 * sub)) * np.arange(2 * sub * n_samples + 1)
+    ff_grid = np.array([ff(float(v)) for v in tf_grid])
+
+    INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
+    tau_cmd = np.empty(n_samples + 1)
+    theta_meas = np.empty(n_samples + 1)
+    controller.reset(dt)
+    xp = np.zeros(design.n_x) if observer is not None else None
+    u_fb = 0.0
+    s = np.concatenate([x, [0.0]]) if lag else x
+    start = time.perf_counter()
+    info = np.asarray(first_fn(s, u_fb, ff_grid[0])).ravel()
+    s = ca_dm(s)
+    for k in range(n_samples + 1):
+        t = ts[k]
+        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
+            state = info[5:5 + nx]
+            if not np.all(np.isfinite(info)):
+                raise SimulationDivergedError("evaluation diverged: non-finite state",
+                                              backend="flexopt.evaluate[rk4]", t=t, state=None)
+            raise SimulationDivergedError(
+                "evaluation diverged: the nonlinear model left its domain (mass matrix singular); reduce the "
+                "speed or the torque", backend="flexopt.evaluate[rk4]", t=t, state=state,
+                backend_status="left_domain")
+        INFO[:, k] = info
+        theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
+        y_m = info[0] + noise[k]
+        xm = None
+        if observer is not None:
+            xm = observer.correct(xp, np.array([theta_m, y_m]))
+        elif state_idx is not None:
+            xm = info[5:5 + nx][state_idx]
+        u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
+        i0 = 2 * sub * k
+        tau_cmd[k], theta_meas[k] = ff_grid[i0] + u_fb, theta_m
+        if k == n_samples:
+            break
+        if observer is not None:  # the torque the controller knows it applies: mid-interval command, clipped
+            u_mid = ff_grid[i0 + sub] + u_fb
+            xp = observer.predict(xm, u_mid if lim is None else min(max(u_mid, -lim), lim))
+        s, info = step_fn(s, u_fb, ff_grid[i0:i0 + 2 * sub + 1])
+        info = info.full().ravel()
+    wall = time.perf_counter() - start
+    # the applied torque at each sample once the new command acts (ideal actuator: the clipped command)
+    tau = INFO[3].copy() if lag else (tau_cmd if lim is None else np.clip(tau_cmd, -lim, lim))
+    out = {"y": INFO[0], "theta_meas": theta_meas, "y_meas": INFO[0] + noise, "tau_cmd": tau_cmd, "tau": tau,
+           "tip_deflection": INFO[2]}
+    X = INFO[5:5 + nx]
+
+    y_ref = controller.reference(ts)
+    yf = controller.yf
+    metrics, warnings = _metrics(ts, out, y_ref, yf, window_s, settle_band_m, act, arm)
+    metrics.update(window_s=window_s, duration_s=duration, rate_hz=sen.rate_hz,
+                   observer=sen.observer if controller.needs_state else None, model=plant.model,
+                   status=Status.OPTIMAL.value)
+    return Evaluation(t=ts, y_ref=y_ref, x=X, yf=yf, metrics=metrics, warnings=tuple(warnings),
+                      status=Status.OPTIMAL, wall_time_s=wall, **out)
+
+
+def _metrics(t, out, y_ref, yf, window_s, band, act, arm):
+    y = out["y"]
+    last = t >= t[-1] - window_s - 1e-12
+    mean = float(np.mean(y[last]))
+    outside = np.nonzero(np.abs(y - yf) > band)[0]
+    if outside.size == 0:
+        settle = 0.0
+    elif outside[-1] == t.size - 1:
+        settle = None
+    else:
+        settle = float(t[outside[-1] + 1])
+    limit = act.torque_limit
+    saturated = 0.0 if limit is None else float(np.count_nonzero(np.abs(out["tau_cmd"]) > limit) * (t[1] - t[0]))
+    fields, warnings = deflection_fields(float(np.max(np.abs(out["tip_deflection"]))), arm.params.link_length)
+    return {
+        "final_offset_m": mean - yf,
+        "residual_vibration_m": float(np.max(np.abs(y[last] - mean))),
+        "settle_time_s": settle,
+        "settle_band_m": band,
+        "peak_torque": float(np.max(np.abs(out["tau"]))),
+        "peak_command": float(np.max(np.abs(out["tau_cmd"]))),
+        "saturated_time_s": saturated,
+        **fields,
+        "max_tracking_error_m": float(np.max(np.abs(y - y_ref))),
+    }, warnings
