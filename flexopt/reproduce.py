@@ -30,17 +30,20 @@ from flexopt.plotting import plot_model
 from flexopt.registry import solve_file
 from flexopt.report import model_report
 
-__all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS"]
+__all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"]
 
 #: the comparison studies, in run order
-STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo")
-#: files each study must write into ``tables/``
+STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "beam_fit")
+#: files each study must write into ``tables/`` (or into its directory of :data:`STUDY_DIRS`)
 STUDY_OUTPUTS = {
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
     "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
     "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
+    "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
 }
+#: studies that write somewhere other than ``tables/`` (name -> directory under the output directory)
+STUDY_DIRS = {"beam_fit": "model"}
 
 #: one line per figure a problem run writes (file name -> what it shows)
 FIGURE_NOTES = {
@@ -60,6 +63,8 @@ FIGURE_NOTES = {
     "mpc_torque.png": "MPC and the smooth baseline: torque against the limit.",
     "mpc_path_error.png": "MPC: path error y - y_d(gamma).",
     "torque.png": "The planned torque.",
+    "beam_fit.png": "Eq. (17) fitted by a uniform 16-element beam: every start's final cost and the best fits' "
+                    "error per pole, zero and rigid gain.",
 }
 
 
@@ -150,7 +155,7 @@ class _StudyIncomplete(Exception):
 
 def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) -> dict:
     """Run one study of :data:`STUDIES`; return its index entry (``status`` ``"ok"``)."""
-    outputs = [_rel(tables / f, out) for f in STUDY_OUTPUTS[name]]
+    outputs = [_rel(out / STUDY_DIRS.get(name, "tables") / f, out) for f in STUDY_OUTPUTS[name]]
     entry = {"study": name, "status": "ok", "outputs": outputs}
     if name == "analytic_vs_optimized":
         # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
@@ -206,6 +211,16 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               + written["result"].outcomes_text(),
                       "figures": [_rel(tables / "montecarlo.png", out)],
                       "tables": [_rel(tables / "montecarlo_summary.md", out)]})
+    elif name == "beam_fit":
+        # deferred: scipy.optimize and the fit stay off the CLI start-up; an unimportable study fails alone
+        from flexopt.studies.beam_fit import run_study as run_beam_fit
+
+        written = run_beam_fit(fast=fast, out_dir=out / STUDY_DIRS[name])
+        entry.update({"section": "The arm as a continuum beam", "title": "Eq. (17) against a uniform beam",
+                      "text": "Multi-start least squares of EI, rhoA, hub inertia and tip mass of the 16-element "
+                              "beam model to eq. (17)'s poles, zeros and rigid gain, and to its poles and gain "
+                              f"only; report `{_rel(written['paths'][0], out)}`. " + written["text"],
+                      "figures": [_rel(written["paths"][2], out)], "tables": []})
     else:  # pragma: no cover - STUDIES and this function change together
         raise _StudyIncomplete(f"unknown study {name!r}")
     return entry
