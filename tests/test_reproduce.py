@@ -41,7 +41,7 @@ EXPECTED = [
 
 @pytest.mark.slow
 def test_reproduce_fast_writes_every_listed_file(tmp_path):
-    from flexopt.reproduce import STUDIES, STUDY_OUTPUTS
+    from flexopt.reproduce import STUDIES, STUDY_DIRS, STUDY_OUTPUTS
 
     out = tmp_path / "results"
     assert main(["reproduce", "--out", str(out), "--problems", str(ROOT / "problems"), "--fast"]) == 0
@@ -64,7 +64,7 @@ def test_reproduce_fast_writes_every_listed_file(tmp_path):
     for name in STUDIES:
         e = by_study[name]
         assert e["status"] == "ok", e
-        assert {f"tables/{f}" for f in STUDY_OUTPUTS[name]} <= set(e["outputs"]), name
+        assert {f"{STUDY_DIRS.get(name, 'tables')}/{f}" for f in STUDY_OUTPUTS[name]} <= set(e["outputs"]), name
         for rel in e["outputs"]:
             assert (out / rel).is_file() and (out / rel).stat().st_size > 200, rel
         for rel in e["figures"]:
@@ -104,6 +104,13 @@ def _fake_studies(monkeypatch, incomplete=()):
     monkeypatch.setattr(mt, "write_table", writer("min_time_table.csv", "min_time_table.md"))
     monkeypatch.setattr(tvp, "compare_tracking_and_path", lambda cases=None: [])
     monkeypatch.setattr(tvp, "write_comparison", writer("tracking_vs_path.csv", "tracking_vs_path.md"))
+    import flexopt.studies.beam_fit as bf
+    from flexopt.reproduce import STUDY_OUTPUTS
+
+    def fake_beam_fit(fast=False, out_dir="results/model", **kw):
+        return {"paths": writer(*STUDY_OUTPUTS["beam_fit"])([], out_dir), "text": "fake"}
+
+    monkeypatch.setattr(bf, "run_study", fake_beam_fit)
 
 
 def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(tmp_path, monkeypatch, capsys):
@@ -119,7 +126,7 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     assert [e["study"] for e in failed] == ["montecarlo"]
     assert "montecarlo" in (out / "README.md").read_text()
     ok = {e["study"] for e in entries if e.get("status") == "ok"}
-    assert ok == {"analytic_vs_optimized", "min_time", "tracking_vs_path"}
+    assert ok == {"analytic_vs_optimized", "min_time", "tracking_vs_path", "beam_fit"}
 
 
 def test_a_study_that_does_not_write_its_outputs_is_an_error(tmp_path, monkeypatch, capsys):

@@ -202,17 +202,20 @@ class FlexibleArm:
         phi = np.zeros((n_fe, N * ng))
         dphi = np.zeros_like(phi)
         ddphi = np.zeros_like(phi)
+        local = {}  # the same on every element: (side, k) -> (value, slope, curvature) at the Gauss points
+        for side, shapes in (("right", _RIGHT), ("left", _LEFT)):
+            for k, (c, scale) in enumerate(shapes):
+                sc = scale(h / L)
+                local[side, k] = (sc * P.polyval(xi, c), sc * P.polyval(xi, P.polyder(c)) / h,
+                                  sc * P.polyval(xi, P.polyder(c, 2)) / h**2)
         for e in range(N):
             cols = slice(e * ng, (e + 1) * ng)
-            for node, shapes in ((e + 1, _RIGHT), (e, _LEFT)):
+            for node, side in ((e + 1, "right"), (e, "left")):
                 if node == 0:
                     continue  # clamped at the hub radius
-                for k, (c, scale) in enumerate(shapes):
+                for k in range(2):
                     row = 2 * (N - node) + k
-                    s = scale(h / L)
-                    phi[row, cols] = s * P.polyval(xi, c)
-                    dphi[row, cols] = s * P.polyval(xi, P.polyder(c)) / h
-                    ddphi[row, cols] = s * P.polyval(xi, P.polyder(c, 2)) / h**2
+                    phi[row, cols], dphi[row, cols], ddphi[row, cols] = local[side, k]
         phi_tip = np.zeros(n_fe)
         phi_tip[0] = 1.0  # w_N
 

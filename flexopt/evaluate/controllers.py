@@ -19,9 +19,9 @@ from flexopt.errors import InvalidInputError
 __all__ = ["Measurement", "Controller", "OpenLoop", "JointPDTracking", "StateFeedback",
            "DEFAULT_VELOCITY_FILTER_HZ"]
 
-#: The joint PD's velocity estimate: the encoder's backward difference through a first-order
-#: low-pass at this cutoff [Hz] (the paper's loop reads a tachometer; a sampled loop has only the
-#: encoder).
+#: The joint PD's rate estimate: the backward difference of the encoder's tracking error through
+#: a first-order low-pass at this cutoff [Hz] (a sampled loop with only an encoder has no
+#: tachometer).
 DEFAULT_VELOCITY_FILTER_HZ = 200.0
 
 
@@ -75,16 +75,27 @@ class OpenLoop:
         Final tip position [m].
     reference : callable, optional
         ``t (array) -> y_ref``; default the final value ``yf`` at all times.
+    torque_array : callable, optional
+        The same torque vectorised, ``t (array) -> tau (array)`` (faster).
     """
 
     needs_state = False
 
-    def __init__(self, torque: Callable[[float], float], yf: float, reference: Callable | None = None):
+    def __init__(self, torque: Callable[[float], float], yf: float, reference: Callable | None = None, *,
+                 torque_array: Callable | None = None):
         if not callable(torque):
             raise InvalidInputError("torque", "must be callable t -> tau")
         self._torque = torque
+        self._torque_array = torque_array
         self.yf = validate.number("yf", yf)
         self._reference = reference
+
+    def feedforward_array(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`feedforward` at many times."""
+        t = np.asarray(t, float)
+        if self._torque_array is not None:
+            return np.asarray(self._torque_array(t), float).reshape(t.shape)
+        return np.array([float(self._torque(v)) for v in t])
 
     def reset(self, dt: float) -> None:
         pass
@@ -102,26 +113,29 @@ class OpenLoop:
 
 class JointPDTracking(OpenLoop):
     """Reference tracking: the planned torque plus the joint PD (22) on the encoder,
-    ``kp (theta_d - theta_meas) + kv (theta_dot_d - omega_est)``.
+    ``kp e + kv de_est`` with ``e = theta_d - theta_meas``.
 
-    ``omega_est`` is the encoder's backward difference through a first-order low-pass at
-    ``velocity_filter_hz`` (exact discrete pole ``exp(-2 pi f dt)``).
+    ``de_est`` is the backward difference of the error through a first-order low-pass at
+    ``velocity_filter_hz`` (exact discrete pole ``exp(-2 pi f dt)``): the derivative of (22)'s
+    ``kv (theta_dot_d - theta_dot)`` as a sampled loop with only an encoder gets it. Filtering
+    the error rather than the angle keeps an exactly tracked plan exact (``e = 0`` gives no torque).
 
     Parameters
     ----------
-    torque, yf, reference
+    torque, yf, reference, torque_array
         As :class:`OpenLoop` (the plan's torque, final value and planned tip output).
     joint_reference : callable
         ``t -> (theta_d, theta_dot_d)`` (e.g. :func:`flexopt.inversion.tracking.joint_reference`).
     kp, kv : float
         PD gains [N m/rad], [N m s/rad]; the paper uses 4 and 0.33.
     velocity_filter_hz : float
-        Cutoff of the velocity estimate [Hz].
+        Cutoff of the error-rate estimate [Hz].
     """
 
     def __init__(self, torque, yf, reference, joint_reference: Callable[[float], tuple[float, float]], *,
-                 kp: float = 4.0, kv: float = 0.33, velocity_filter_hz: float = DEFAULT_VELOCITY_FILTER_HZ):
-        super().__init__(torque, yf, reference)
+                 kp: float = 4.0, kv: float = 0.33, velocity_filter_hz: float = DEFAULT_VELOCITY_FILTER_HZ,
+                 torque_array: Callable | None = None):
+        super().__init__(torque, yf, reference, torque_array=torque_array)
         self.joint_reference = joint_reference
         self.kp = validate.number("kp", kp, nonnegative=True)
         self.kv = validate.number("kv", kv, nonnegative=True)
@@ -131,15 +145,14 @@ class JointPDTracking(OpenLoop):
         self._dt = dt
         self._alpha = float(np.exp(-2.0 * np.pi * self.velocity_filter_hz * dt))
         self._last = None
-        self._omega = 0.0
+        self._rate = 0.0
 
     def command(self, m: Measurement) -> float:
+        e = self.joint_reference(m.t)[0] - m.theta
         if self._last is not None:
-            raw = (m.theta - self._last) / self._dt
-            self._omega = self._alpha * self._omega + (1.0 - self._alpha) * raw
-        self._last = m.theta
-        th_d, thd_d = self.joint_reference(m.t)
-        return self.kp * (th_d - m.theta) + self.kv * (thd_d - self._omega)
+            self._rate = self._alpha * self._rate + (1.0 - self._alpha) * (e - self._last) / self._dt
+        self._last = e
+        return self.kp * e + self.kv * self._rate
 
 
 class StateFeedback(OpenLoop):

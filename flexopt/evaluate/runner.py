@@ -308,7 +308,8 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     # the feedforward at every Runge-Kutta stage time (it depends on t only): 2 sub + 1 per interval
     ts = dt * np.arange(n_samples + 1)
     tf_grid = (dt / (2 * sub)) * np.arange(2 * sub * n_samples + 1)
-    ff_grid = np.array([ff(float(v)) for v in tf_grid])
+    many = getattr(controller, "feedforward_array", None)
+    ff_grid = many(tf_grid) if many is not None else np.array([ff(float(v)) for v in tf_grid])
 
     INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
     tau_cmd = np.empty(n_samples + 1)

@@ -1,0 +1,67 @@
+"""One call that runs a design result on an evaluation plant (:func:`run_design`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexopt import validate
+from flexopt.arm.model import FlexibleArm
+from flexopt.errors import InvalidInputError
+from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking
+from flexopt.evaluate.runner import Evaluation, evaluate
+from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M, EvaluationPlant
+from flexopt.inversion.result import InversionResult
+from flexopt.inversion.tracking import joint_reference
+
+__all__ = ["run_design", "default_duration"]
+
+
+def default_duration(tf: float, rate_hz: float, extra_s: float = 2.0) -> float:
+    """``tf + extra_s`` rounded up to a whole number of control periods [s]."""
+    n = int(np.ceil((tf + extra_s) * rate_hz - 1e-9))
+    return n / rate_hz
+
+
+def run_design(design, plant: EvaluationPlant, duration: float | None = None, *, planning_arm: FlexibleArm | None = None,
+               kp: float = 4.0, kv: float = 0.33, velocity_filter_hz: float = DEFAULT_VELOCITY_FILTER_HZ, x0=None,
+               window_s: float = 1.0, settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
+    """Run a design on an evaluation plant the way it runs on a real arm.
+
+    A stable-inversion plan (an :class:`~flexopt.inversion.result.InversionResult`, with or
+    without limits, polynomial or spline) becomes reference tracking: its torque as the
+    feedforward and the joint PD (22) on the encoder around the planned joint trajectory
+    (:class:`~flexopt.evaluate.controllers.JointPDTracking`), the joint trajectory computed on
+    ``planning_arm`` (default the evaluation arm's design model).
+
+    Parameters
+    ----------
+    design : InversionResult
+        The design result.
+    plant : EvaluationPlant
+    duration : float, optional
+        Default ``tf + 2 s`` in whole control periods.
+    planning_arm : FlexibleArm, optional
+    kp, kv, velocity_filter_hz : float
+        Joint PD gains and the cutoff of its velocity estimate.
+    x0, window_s, settle_band_m
+        As :func:`~flexopt.evaluate.evaluate`.
+
+    Raises
+    ------
+    InvalidInputError
+        For a design this call cannot run yet (direct torque programs, path following and MPC:
+        their sampled controllers are still to come).
+    """
+    validate.instance("evaluate", plant, EvaluationPlant)
+    if not isinstance(design, InversionResult):
+        raise InvalidInputError("design", f"running a {type(design).__name__} on an evaluation plant is not "
+                                          "supported yet; supported: stable-inversion plans (InversionResult)")
+    planning = plant.arm.design_model() if planning_arm is None else planning_arm
+    rate = plant.sensing.rate_hz
+    T = default_duration(design.tf, rate) if duration is None else duration
+    t_ref = np.linspace(0.0, T, int(round(T * 1000.0)) + 1)
+    ref, _ = joint_reference(design, planning, t_ref)
+    f = design.torque_function()
+    ctl = JointPDTracking(f.scalar, design.yf, design.output, ref, kp=kp, kv=kv,
+                          velocity_filter_hz=velocity_filter_hz, torque_array=f)
+    return evaluate(ctl, plant, T, x0=x0, window_s=window_s, settle_band_m=settle_band_m)

@@ -1,0 +1,85 @@
+"""The ``[evaluate]`` table of a problem file, and the ``evaluation`` summary it produces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from flexopt.arm.model import FlexibleArm
+from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ
+from flexopt.evaluate.runner import Evaluation
+from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, MODELS, OBSERVERS, Actuator,
+                                   EvaluationPlant, Sensing)
+from flexopt.io.problem import TableReader, read_arm_model
+
+__all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "EVALUATE_KEYS"]
+
+#: keys of ``[evaluate]`` and of its sub-tables
+EVALUATE_KEYS = {
+    "evaluate": ("arm", "actuator", "sensing", "duration", "model", "window_s", "settle_band_m"),
+    "evaluate.actuator": ("torque_limit", "bandwidth_hz", "viscous", "coulomb"),
+    "evaluate.sensing": ("rate_hz", "encoder_counts", "tip_noise_m", "seed", "observer", "process_noise",
+                         "velocity_filter_hz"),
+}
+
+
+@dataclass(frozen=True)
+class EvaluateRequest:
+    """What ``[evaluate]`` asks for: the plant, the run's length (None: the design's default) and
+    the metrics' window and band."""
+
+    plant: EvaluationPlant
+    duration: float | None
+    window_s: float
+    settle_band_m: float
+    velocity_filter_hz: float
+
+
+def read_evaluate(table: TableReader | None, design_arm: FlexibleArm) -> EvaluateRequest | None:
+    """Read ``[evaluate]`` (None when absent). ``[evaluate.arm]`` takes the keys of ``[arm]``
+    (default: the design arm itself); ``[evaluate.actuator]``: ``torque_limit``, ``bandwidth_hz``,
+    ``viscous``, ``coulomb``; ``[evaluate.sensing]``: ``rate_hz`` (1000), ``encoder_counts``,
+    ``tip_noise_m`` (0), ``seed`` (0), ``observer`` (``"full_state"``), ``process_noise``,
+    ``velocity_filter_hz``; and ``duration``, ``model`` (``"nonlinear"``), ``window_s`` (1),
+    ``settle_band_m`` (1e-4)."""
+    if table is None:
+        return None
+    arm_t = table.table("arm", None)
+    arm = design_arm if arm_t is None else read_arm_model(arm_t)
+    a = table.table("actuator", None)
+    actuator = Actuator()
+    if a is not None:
+        actuator = Actuator(torque_limit=a.number("torque_limit", None, positive=True),
+                            bandwidth_hz=a.number("bandwidth_hz", None, positive=True),
+                            viscous=a.number("viscous", 0.0, nonnegative=True),
+                            coulomb=a.number("coulomb", 0.0, nonnegative=True))
+        a.finish()
+    s = table.table("sensing", None)
+    sensing, vf = Sensing(), DEFAULT_VELOCITY_FILTER_HZ
+    if s is not None:
+        sensing = Sensing(rate_hz=s.number("rate_hz", 1000.0, positive=True),
+                          encoder_counts=s.integer("encoder_counts", None, minimum=2),
+                          tip_noise_m=s.number("tip_noise_m", 0.0, nonnegative=True),
+                          seed=s.integer("seed", 0, minimum=0),
+                          observer=s.string("observer", "full_state", choices=OBSERVERS),
+                          process_noise=s.number("process_noise", DEFAULT_PROCESS_NOISE, positive=True))
+        vf = s.number("velocity_filter_hz", DEFAULT_VELOCITY_FILTER_HZ, positive=True)
+        s.finish()
+    duration = table.number("duration", None, positive=True)
+    model = table.string("model", "nonlinear", choices=MODELS)
+    window = table.number("window_s", 1.0, positive=True)
+    band = table.number("settle_band_m", DEFAULT_SETTLE_BAND_M, positive=True)
+    table.finish()
+    return EvaluateRequest(plant=EvaluationPlant(arm=arm, actuator=actuator, sensing=sensing, model=model),
+                           duration=duration, window_s=window, settle_band_m=band, velocity_filter_hz=vf)
+
+
+def evaluation_summary(ev: Evaluation, plant: EvaluationPlant) -> dict:
+    """The ``evaluation`` object of ``summary.json``: the metrics, the plant it ran on and the
+    run's warnings."""
+    arm = plant.arm
+    return {**ev.metrics, "arm": {"parameters": arm.params.as_dict(), **arm.discretisation},
+            "actuator": {"torque_limit": plant.actuator.torque_limit, "bandwidth_hz": plant.actuator.bandwidth_hz,
+                         "viscous": plant.actuator.viscous, "coulomb": plant.actuator.coulomb},
+            "sensing": {"rate_hz": plant.sensing.rate_hz, "encoder_counts": plant.sensing.encoder_counts,
+                        "tip_noise_m": plant.sensing.tip_noise_m, "seed": plant.sensing.seed},
+            "wall_time_s": ev.wall_time_s, "warnings": list(ev.warnings)}
