@@ -14,6 +14,8 @@ Keys (see README, "Problem files")::
                   basis = "polynomial" | "spline", spline_degree = 7 (spline: p = pieces + degree)
     [limits]      (optional) torque, torque_rate, tip_deflection, joint_speed
     [objective]   (optional) kind = "energy" | "peak" | "time" (with "time", inversion.tf may be omitted)
+    [evaluate]    (optional) run the plan as reference tracking on an evaluation plant, see
+                  flexopt.evaluate.problem.read_evaluate; summary "evaluation", evaluation.csv
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import numpy as np
 
 from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.evaluate.design import run_design
+from flexopt.evaluate.problem import evaluation_summary, read_evaluate
 from flexopt.inversion.backends import BACKENDS
 from flexopt.inversion.plots import plot_inversion, plot_torque_only
 from flexopt.inversion.solve import stable_inversion
@@ -43,7 +47,7 @@ from flexopt.validity import add_warning, deflection_fields
 
 __all__ = ["run", "simulate_plant", "simulate_arm_deflection"]
 
-_TABLES = ("plant", "inversion", "closed_loop", "limits", "objective")
+_TABLES = ("plant", "inversion", "closed_loop", "limits", "objective", "evaluate")
 
 
 def simulate_plant(plant: TransferFunctionPlant, plan, t: np.ndarray) -> np.ndarray:
@@ -127,6 +131,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         if closed["duration"] is not None and objective != "time" and closed["duration"] < plan.tf:
             raise InvalidInputError(cl.key("duration"), f"must be >= inversion.tf = {plan.tf}, got {closed['duration']}")
 
+    evaluate_req = read_evaluate(root.table("evaluate", None), arm_model)
     design = None
     if constrained:
         design = design_with_limits(plant, plan, limits, objective, method, arm=arm_model)
@@ -247,10 +252,25 @@ def run(doc: dict, source: Path) -> SolveOutput:
         summary.update(fields)
         add_warning(summary, *warns)
 
+    extra = {}
+    if evaluate_req is not None and not diverges:
+        kp, kv = (closed["kp"], closed["kv"]) if closed is not None else (4.0, 0.33)
+        try:
+            ev = run_design(result, evaluate_req.plant, evaluate_req.duration, planning_arm=arm_model, kp=kp, kv=kv,
+                            velocity_filter_hz=evaluate_req.velocity_filter_hz, window_s=evaluate_req.window_s,
+                            settle_band_m=evaluate_req.settle_band_m)
+        except SimulationDivergedError as exc:
+            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
+            add_warning(summary, f"the evaluation run diverged: {exc}")
+        else:
+            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant)
+            add_warning(summary, *ev.warnings)
+            extra["evaluation"] = ev.columns()
+
     def figures(d: Path):
         if tracking:
             plot_inversion(d, result, tracking)
         else:
             plot_torque_only(d, result)
 
-    return SolveOutput(summary=summary, columns=columns, figures=figures)
+    return SolveOutput(summary=summary, columns=columns, figures=figures, extra_tables=extra)

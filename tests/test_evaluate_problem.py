@@ -1,0 +1,78 @@
+"""The [evaluate] table of an [inversion] problem: keys, errors, summary and evaluation.csv."""
+
+import csv
+import json
+
+import pytest
+
+from flexopt.cli import main
+from flexopt.evaluate import COLUMNS, METRICS
+
+BASE = """
+[plant]
+preset = "ist"
+[inversion]
+tf = 2.7
+yf = -0.35
+cancellation = "finite"
+initial_conditions = "rest"
+"""
+
+
+def _solve(tmp_path, text, capsys=None):
+    f = tmp_path / "p.toml"
+    f.write_text(BASE + text)
+    out = tmp_path / "out"
+    code = main(["solve", str(f), "--out", str(out)])
+    return code, out
+
+
+def test_exact_plan_on_its_own_linear_model_stays_exact(tmp_path):
+    """The exact case (finite/rest, planned on the arm's own transfer function) run as a sampled
+    loop with an exact encoder on the design model: the joint PD sees zero error, so the tip follows
+    the plan to the integrator's accuracy (RK4, omega h <= 0.1: well below 1e-9 m)."""
+    code, out = _solve(tmp_path, '[evaluate]\nmodel = "linear"\nduration = 4.0\n')
+    assert code == 0
+    ev = json.loads((out / "summary.json").read_text())["evaluation"]
+    assert set(METRICS) <= set(ev)
+    assert ev["max_tracking_error_m"] < 1e-9 and abs(ev["final_offset_m"]) < 1e-9
+    assert ev["residual_vibration_m"] < 1e-9 and ev["settle_time_s"] < 2.7
+    assert ev["duration_s"] == 4.0 and ev["model"] == "linear" and ev["status"] == "optimal"
+    rows = list(csv.reader((out / "evaluation.csv").open()))
+    assert tuple(rows[0]) == COLUMNS and len(rows) == 4001 + 1
+
+
+def test_evaluation_arm_and_actuator_are_used(tmp_path):
+    code, out = _solve(tmp_path, """
+[evaluate]
+duration = 3.0
+window_s = 0.2
+[evaluate.arm]
+residual_modes = 2
+damping_ratio = 0.01
+[evaluate.actuator]
+torque_limit = 0.005
+""")
+    assert code == 0
+    ev = json.loads((out / "summary.json").read_text())["evaluation"]
+    assert ev["arm"]["residual_modes"] == 2 and ev["actuator"]["torque_limit"] == 0.005
+    # the plan peaks at 6.14e-3 N m: the 5e-3 limit clips it, and the applied torque never exceeds it
+    assert ev["peak_command"] > 0.006 and ev["peak_torque"] <= 0.005 * (1 + 1e-12)
+    assert ev["saturated_time_s"] > 0.0
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[evaluate]\nmodle = 'linear'\n", "evaluate.modle"),
+    ("[evaluate]\nmodel = 'exact'\n", "evaluate.model"),
+    ("[evaluate]\nduration = 3.0005\n", "evaluate.duration"),
+    ("[evaluate]\nwindow_s = 9.0\nduration = 3.0\n", "evaluate.window_s"),
+    ("[evaluate.arm]\nelements = 0\n", "evaluate.arm.elements"),
+    ("[evaluate.actuator]\ntorque_limit = -1.0\n", "evaluate.actuator.torque_limit"),
+    ("[evaluate.sensing]\nobserver = 'luenberger'\n", "evaluate.sensing.observer"),
+    ("[evaluate.sensing]\nencoder_counts = 1.5\n", "evaluate.sensing.encoder_counts"),
+    ("[evaluate.sensing]\nrate = 500.0\n", "evaluate.sensing.rate"),
+])
+def test_bad_evaluate_keys_exit_2_naming_the_dotted_key(tmp_path, capsys, text, key):
+    code, _ = _solve(tmp_path, text)
+    assert code == 2
+    assert key in capsys.readouterr().err
