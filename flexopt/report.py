@@ -6,7 +6,7 @@ import numpy as np
 
 from flexopt.arm.model import FlexibleArm
 
-__all__ = ["model_report", "format_model_report"]
+__all__ = ["model_report", "format_model_report", "evaluation_arm_table"]
 
 
 def _pairs(z) -> list[list[float]]:
@@ -69,3 +69,38 @@ def format_model_report(rep: dict) -> str:
     lines.append(f"rigid inertia J0 = {rep['rigid_inertia_kg_m2']:.6g} kg m^2, rigid gain = {rep['rigid_gain']:.6g}")
     lines += [f"warning: {w}" for w in rep["warnings"]]
     return "\n".join(lines)
+
+
+def _positive_real(z) -> list[float]:
+    z = np.asarray(z)
+    return sorted(float(v.real) for v in z if v.real > 0 and abs(v.imag) <= 1e-9 * abs(v))
+
+
+def evaluation_arm_table(design: FlexibleArm, ev: FlexibleArm) -> str:
+    """Markdown: the design model's poles and NMP zeros against an evaluation arm's, undamped with
+    the appended modes statically corrected, the same uncorrected (for comparison), and with the
+    evaluation arm's damping."""
+    bare = FlexibleArm(ev.params, elements=ev.elements, modes=ev.modes, residual_modes=ev.residual_modes,
+                       residual_elements=ev.residual_elements)
+    wd, we = design.natural_frequencies(), bare.natural_frequencies()
+    cols = [_positive_real(design.zeros()), _positive_real(bare.zeros()),
+            _positive_real(bare.zeros(static_correction=False)), _positive_real(ev.zeros())]
+    cell = lambda xs, i: f"{xs[i]:.3f}" if i < len(xs) else "–"  # noqa: E731
+    z = ev.damping_ratio
+    damp = f"{z[0]:g}" if np.all(z == z[0]) else ", ".join(f"{v:g}" for v in z)
+    lines = [f"Design model: {design!r}", "", f"Evaluation arm: {ev!r}", "",
+             f"| | design model | evaluation arm, undamped | appended uncorrected, undamped | evaluation arm, "
+             f"damping {damp} |", "| --- | --- | --- | --- | --- |"]
+    for i in range(len(we)):
+        lines.append(f"| elastic pole {i + 1} [rad/s] | {cell(wd, i)} | {cell(we, i)} | {cell(we, i)} | "
+                     f"{cell(we, i)} (undamped frequency) |")
+    for i in range(max(len(c) for c in cols)):
+        lines.append(f"| real NMP zero {i + 1} [rad/s] | " + " | ".join(cell(c, i) for c in cols) + " |")
+    cz = [v for v in np.asarray(bare.zeros()) if v.real > 0 and v.imag > 1e-9 * abs(v)]
+    if cz:
+        lines += ["", "Complex right-half-plane zeros of the undamped evaluation arm: "
+                  + ", ".join(f"{v.real:.2f} ± {v.imag:.2f}j" for v in cz) + " rad/s."]
+    lines += ["", "The appended modes are statically corrected: each adds b c (1/(s^2 + 2 zeta w s + w^2) - "
+              "1/w^2), so the design model's low-frequency behaviour is kept; appended uncorrected, the first "
+              "NMP zero moves onto the first pole. Modal damping moves the zeros too."]
+    return "\n".join(lines) + "\n"

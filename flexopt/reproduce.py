@@ -25,10 +25,12 @@ from pathlib import Path
 
 from flexopt.arm import FlexibleArm
 from flexopt.errors import FlexoptError
+from flexopt.evaluate.spec import evaluation_arm
 from flexopt.io import SolveOutput, write_results
+from flexopt.io.results import to_jsonable
 from flexopt.plotting import plot_model
 from flexopt.registry import solve_file
-from flexopt.report import model_report
+from flexopt.report import evaluation_arm_table, model_report
 
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"]
 
@@ -117,6 +119,15 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
                 entries.append({"section": "The arm model", "title": "model", "text": "The IST arm's assumed-modes "
                                 "model; `model/summary.json` has the parameters, eq. (17), poles and zeros.",
                                 "figures": [_rel(d / "model.png", out)], "tables": []})
+                ev = evaluation_arm(arm)
+                (d / "evaluation_arm.md").write_text(evaluation_arm_table(arm, ev))
+                (d / "evaluation_arm.json").write_text(json.dumps(to_jsonable(model_report(ev)), indent=2) + "\n")
+                entries.append({"section": "The arm model", "title": "evaluation arm",
+                                "text": "The standard evaluation arm: the design model with the 16-element beam's "
+                                        "modes 3-6 appended (statically corrected) and 1 % damping; "
+                                        "`model/evaluation_arm.md` compares its poles and zeros with the design "
+                                        "model's, `model/evaluation_arm.json` is its full model report.",
+                                "figures": [], "tables": [_rel(d / "evaluation_arm.md", out)]})
             elif kind == "problem":
                 f = problems / f"{name}.toml"
                 d, summary, code = solve_file(f, out / name)

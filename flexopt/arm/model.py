@@ -424,15 +424,18 @@ class FlexibleArm:
         """Poles of the linear model (``+-j omega_i``, the rigid mode a double pole at 0)."""
         return np.sort_complex(np.linalg.eigvals(self.A))
 
-    def zeros(self, output: str = "tip") -> np.ndarray:
+    def zeros(self, output: str = "tip", *, static_correction: bool = True) -> np.ndarray:
         """Transmission zeros of torque -> output, sorted.
 
         Undamped: ``s = +-sqrt(lambda)`` of the bordered pencil in ``lambda = s^2`` (see
         :meth:`tf_coefficients`); damped: the finite generalised eigenvalues of the state-space
-        (Rosenbrock) pencil.
+        (Rosenbrock) pencil. ``static_correction=False`` drops the appended modes' feedthrough
+        (their static correction), to show what appending them uncorrected would do.
         """
         c = self.output_matrix(output)
         d = self.D[OUTPUT_NAMES.index(output):OUTPUT_NAMES.index(output) + 1]
+        if not static_correction:
+            d = np.zeros_like(d)
         if self.Cd is None:
             s = np.sqrt(self._zeros_lambda(c[self.n_q:], float(d[0, 0])).astype(complex))
             return np.sort_complex(np.concatenate([s, -s]))
