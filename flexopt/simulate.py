@@ -23,6 +23,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicHermiteSpline
 
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
@@ -32,6 +33,7 @@ from flexopt.status import Status
 __all__ = [
     "simulate",
     "SimulationResult",
+    "joint_reference",
     "SampledTorque",
     "FeedbackLaw",
     "JointPD",
@@ -395,3 +397,26 @@ def simulate(
     outputs = arm.C @ x + arm.D @ tau[None, :]  # the feedthrough of appended (residual) modes
     return SimulationResult(t=t_eval, x=x, tau=tau, tip=outputs[0], theta=outputs[1], eta1=outputs[2], z=z,
                             model=model, status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall, arm=arm)
+
+
+def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
+    """The planned joint trajectory: the linear model's joint response to the planned torque.
+
+    ``plan`` is any design with a ``torque_function()`` (vectorised, with ``.scalar``) and a
+    final time ``tf`` (a stable-inversion plan).
+
+    Returns a callable ``t -> (theta_d, theta_dot_d)`` (cubic Hermite through the simulated
+    samples, held at the last value after ``t[-1]``) and the simulation it came from.
+    """
+    f = plan.torque_function()
+    sim = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
+    spline = CubicHermiteSpline(sim.t, sim.theta, sim.x[0])
+    dspline = spline.derivative()
+    t_end, th_end = sim.t[-1], sim.theta[-1]
+
+    def ref(tt: float) -> tuple[float, float]:
+        if tt >= t_end:
+            return th_end, 0.0
+        return float(spline(tt)), float(dspline(tt))
+
+    return ref, sim

@@ -87,7 +87,7 @@ def test_nonlinear_bank_is_driven_by_the_torque_alone(ev):
     f = ev.nonlinear_rhs(x, tau)
     arm_idx = [0, 1, 2, 7, 8, 9]
     np.testing.assert_allclose(f[arm_idx], design.nonlinear_rhs(x[arm_idx], tau), rtol=1e-13, atol=1e-300)
-    om, zeta, b, _ = ev._bank
+    om, zeta, b, _ = ev.residual_bank
     np.testing.assert_allclose(f[3:7], -om**2 * x[10:] - 2 * zeta * om * x[3:7] + b * tau, rtol=1e-13)
     np.testing.assert_allclose(f[7:], x[:7], rtol=0)
     # numpy and CasADi right-hand sides agree (the CasADi one is the scalar qdd)

@@ -665,6 +665,19 @@ class FlexibleArm:
         return FlexibleArm(params, elements=self.elements, modes=self.modes, damping_ratio=self.damping_ratio,
                            residual_modes=self.residual_modes, residual_elements=self.residual_elements)
 
+    @property
+    def residual_bank(self):
+        """The appended modes as ``(omega, zeta, b, c)`` (``c`` shape (3, k): tip, theta, tip
+        deflection), or None without any."""
+        return self._bank
+
+    @property
+    def domain_form(self) -> tuple[float, np.ndarray]:
+        """``(s0, H)`` of :meth:`mass_matrix_margin`: the margin is ``(s0 + e' H e) / s0`` over the
+        arm's own elastic coordinates ``e``."""
+        a = self._nl_arrays
+        return a["schur0"], a["h"]
+
     def require_design_model(self, field: str = "arm") -> None:
         """Raise :class:`~flexopt.errors.InvalidInputError` (``field``) if this arm appends residual
         modes: designs take the arm's own model, the appended modes belong to the evaluation plant."""

@@ -10,8 +10,7 @@ from flexopt.errors import InvalidInputError
 from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking
 from flexopt.evaluate.runner import Evaluation, evaluate
 from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M, EvaluationPlant
-from flexopt.inversion.result import InversionResult
-from flexopt.inversion.tracking import joint_reference
+from flexopt.simulate import joint_reference
 
 __all__ = ["run_design", "default_duration"]
 
@@ -53,7 +52,7 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
         their sampled controllers are still to come).
     """
     validate.instance("evaluate", plant, EvaluationPlant)
-    if not isinstance(design, InversionResult):
+    if not all(hasattr(design, a) for a in ("torque_function", "output", "tf", "yf")):  # an InversionResult
         raise InvalidInputError("design", f"running a {type(design).__name__} on an evaluation plant is not "
                                           "supported yet; supported: stable-inversion plans (InversionResult)")
     planning = plant.arm.design_model() if planning_arm is None else planning_arm

@@ -160,7 +160,7 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
 
     za = ca.vertcat(*[s[int(i)] for i in arm_idx], *([s[nx]] if lag else []))
     if bank:
-        om, zeta, b, _ = arm._bank
+        om, zeta, b, _ = arm.residual_bank
         k = arm.residual_modes
         Ab = np.zeros((2 * k, 2 * k))  # [p; pd]
         Ab[:k, k:] = np.eye(k)
@@ -199,8 +199,8 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
         y = ca.mtimes(ca.DM(arm.C), state[:nx]) + ca.DM(arm.D[:, 0]) * tn
         if model == "nonlinear":
             e = state[nq + 1:nq + na]
-            a = arm._nl_arrays
-            margin = (a["schur0"] + ca.dot(e, ca.mtimes(ca.DM(a["h"]), e))) / a["schur0"]
+            s0, H = arm.domain_form
+            margin = (s0 + ca.dot(e, ca.mtimes(ca.DM(H), e))) / s0
         else:
             margin = ca.DM(1.0)
         return ca.vertcat(y, ta, margin, state)

@@ -5,33 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.inversion.result import InversionResult
-from flexopt.simulate import JointPD, SimulationResult, simulate
+from flexopt.simulate import JointPD, SimulationResult, joint_reference, simulate
 
 __all__ = ["ReferenceTracking", "reference_tracking", "joint_reference"]
-
-
-def joint_reference(plan: InversionResult, arm: FlexibleArm, t: np.ndarray):
-    """The planned joint trajectory: the linear model's joint response to the planned torque.
-
-    Returns a callable ``t -> (theta_d, theta_dot_d)`` (cubic Hermite through the simulated
-    samples, held at the last value after ``t[-1]``) and the simulation it came from.
-    """
-    f = plan.torque_function()
-    sim = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
-    spline = CubicHermiteSpline(sim.t, sim.theta, sim.x[0])
-    dspline = spline.derivative()
-    t_end, th_end = sim.t[-1], sim.theta[-1]
-
-    def ref(tt: float) -> tuple[float, float]:
-        if tt >= t_end:
-            return th_end, 0.0
-        return float(spline(tt)), float(dspline(tt))
-
-    return ref, sim
 
 
 @dataclass(frozen=True)
