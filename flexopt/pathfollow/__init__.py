@@ -12,7 +12,7 @@
 """
 
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
-from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
+from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, eq30_gain, lqr_gain
 from flexopt.pathfollow.plant import LinearPlant
 from flexopt.pathfollow.regulator import (RegulatorSolution, SingularRegulatorError, SingularSpeed,
                                           conditioning_report, singular_speeds, solve_regulator)
@@ -29,7 +29,7 @@ from flexopt.pathfollow.timing import SmoothTiming, SpeedAssigned, TimingLaw
 
 __all__ = [
     "Exosystem", "decaying_step_path",
-    "LQRWeights", "LQRDesign", "lqr_gain", "EQ30_GAIN",
+    "LQRWeights", "LQRDesign", "lqr_gain", "eq30_gain", "EQ30_GAIN",
     "LinearPlant", "RegulatorSolution", "SingularSpeed", "SingularRegulatorError", "solve_regulator",
     "singular_speeds", "GainSchedule", "RationalSchedule", "conditioning_report",
     "TimingLaw", "SpeedAssigned", "SmoothTiming",

@@ -2,7 +2,11 @@
 
 ``J = int x' Q x + u' R u + 2 x' N u dt``; python-control's :func:`control.lqr` returns ``K_ctl``
 for ``u = -K_ctl x``, so the paper's gain is ``K = -K_ctl``. States are ordered velocities first,
-``x = [theta_dot, eta1_dot, eta2_dot, theta, eta1, eta2]``.
+as the arm's ``state_names``: ``x = [theta_dot, eta1_dot .. eta{n_e}_dot, theta, eta1 .. eta{n_e}]``
+(``[theta_dot, eta1_dot, eta2_dot, theta, eta1, eta2]`` for the one-element arm).
+
+The LQR (28) is solved on any arm's ``(A, B)``. The printed gain (30) exists only for the
+one-element (6-state) arm: :func:`eq30_gain` refuses other sizes.
 """
 
 from __future__ import annotations
@@ -13,16 +17,35 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError, SolverError
 
-__all__ = ["LQRWeights", "LQRDesign", "lqr_gain", "EQ30_GAIN", "EQ30_PRESET"]
+__all__ = ["LQRWeights", "LQRDesign", "lqr_gain", "eq30_gain", "EQ30_GAIN", "EQ30_PRESET"]
 
-#: The paper's printed gain (30), velocities-first ordering, ``u = K x``.
+#: The paper's printed gain (30), velocities-first ordering, ``u = K x`` (one-element arm, 6 states).
 EQ30_GAIN = np.array([[-10.25, -16.85, -2.32, -181.83, -126.24, 8.12]])
 EQ30_GAIN.setflags(write=False)
 
 #: Weights of the ``"eq30"`` preset: ``Q = q_tip C_tip' C_tip + q_theta_dot e1 e1'``, ``R = 1`` with
 #: the tip *position* output ``C_tip = [0, 0, 0, r + L, 1, 0]`` [m]; they reproduce every entry of
-#: (30) within about 1% (checked in tests/test_pathfollow_lqr.py).
+#: (30) within about 1% (checked in tests/test_pathfollow_lqr.py). ``q_diag`` is given for the
+#: one-element arm; on an arm with more elastic coordinates the same two terms (tip position and
+#: hub speed ``theta_dot``, the first state) are used, every other diagonal entry 0.
 EQ30_PRESET = {"q_tip": 1e5, "q_diag": (0.085, 0.0, 0.0, 0.0, 0.0, 0.0), "R": 1.0}
+
+
+def eq30_gain(arm, field_name: str = "gain") -> np.ndarray:
+    """The printed gain (30) (a copy, shape (1, 6)) for an arm of 6 states.
+
+    Raises
+    ------
+    InvalidInputError
+        (field ``field_name``) for an arm whose state is not the one-element arm's 6 states: (30)
+        is printed only for that model.
+    """
+    n = getattr(arm, "n_x", None)
+    if n != EQ30_GAIN.shape[1]:
+        raise InvalidInputError(field_name, f"the printed gain (30) exists only for the one-element arm (6 states); "
+                                            f"this arm has {n} states ({getattr(arm, 'n_e', '?')} elastic "
+                                            "coordinates): use gain = 'lqr'")
+    return np.array(EQ30_GAIN)
 
 
 def _mat(name: str, value, shape) -> np.ndarray:
@@ -112,8 +135,14 @@ class LQRWeights:
 
     @classmethod
     def eq30(cls, arm) -> "LQRWeights":
-        """The preset whose gain reproduces the paper's (30) (within 1 % per entry on the IST arm)."""
-        return cls.from_terms(arm, q_tip=EQ30_PRESET["q_tip"], q_diag=EQ30_PRESET["q_diag"], R=EQ30_PRESET["R"],
+        """The preset whose gain reproduces the paper's (30) (within 1 % per entry on the IST arm).
+
+        On any arm: weight ``q_tip`` on the tip position and ``0.085`` on the hub speed (the first
+        state), nothing else (:data:`EQ30_PRESET`); for the one-element arm exactly its weights.
+        """
+        q_diag = np.zeros(arm.n_x)
+        q_diag[0] = EQ30_PRESET["q_diag"][0]  # theta_dot; the preset's other entries are 0
+        return cls.from_terms(arm, q_tip=EQ30_PRESET["q_tip"], q_diag=q_diag, R=EQ30_PRESET["R"],
                               name="eq30")
 
 

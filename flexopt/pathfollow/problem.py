@@ -9,7 +9,7 @@ Keys (every one checked; unknown keys refused, errors name the dotted key)::
     duration = 5.0            # [s]
     model = "nonlinear"       # "linear" | "nonlinear"
     output = "tip_angle"      # "tip_angle" (y/(r+L), rad) | "tip" (m) | "theta" (rad)
-    gain = "lqr"              # "lqr" (solve (28)) | "eq30" (the printed gain (30) verbatim)
+    gain = "lqr"              # "lqr" (solve (28)) | "eq30" (the printed gain (30) verbatim; one-element arm only)
     sample_rate = 2000.0      # [Hz] >= 2000 (plus 200 log-spaced samples in the first 50 ms)
     compare = true            # also run the other timing law and the other model (summary "comparison")
 
@@ -19,7 +19,7 @@ Keys (every one checked; unknown keys refused, errors name the dotted key)::
     allow_beyond_singular = false   # speed_assigned only
 
     [path.lqr]
-    preset = "eq30"           # or explicit: q_tip (weight on tip position^2), q_diag (6), Q (6x6), R, N (6)
+    preset = "eq30"           # or explicit: q_tip (weight on tip position^2), q_diag (n_x), Q (n_x x n_x), R, N (n_x)
 
     [path.exosystem]          # optional, instead of yf/omega_d: any S (q x q), Q (1 x q), omega0 (q), gamma0
     [path.schedule]           # optional: speed_range = [0, 5], tol = 1e-10, singular_tol = 1e-3
@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexopt.arm.model import STATE_NAMES, FlexibleArm
+from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm
 from flexopt.io.results import SolveOutput, diverged_output
@@ -107,7 +107,8 @@ def _read_lqr(t: TableReader, arm: FlexibleArm) -> LQRWeights:
     q_diag = lq.numbers("q_diag", None)
     Q = lq.matrix("Q", None)
     if q_tip is None and q_diag is None and Q is None:
-        raise InvalidInputError(lq.key("Q"), "state weight is required but missing: give Q (6x6), q_diag (6) "
+        n = arm.n_x
+        raise InvalidInputError(lq.key("Q"), f"state weight is required but missing: give Q ({n}x{n}), q_diag ({n}) "
                                              "and/or q_tip, or preset = 'eq30'")
     R = lq.number("R", positive=True)
     N = lq.numbers("N", None)
@@ -229,7 +230,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "output": spec.output,
         "output_note": "tip angle y/(r+L) [rad] (the paper's yf = pi/8 is an angle)" if spec.output == "tip_angle"
         else spec.output,
-        "state_order": list(STATE_NAMES),
+        "state_order": list(arm.state_names),
         "speed": spec.speed,
         "timing": spec.timing.params(),
         "duration": spec.duration,
@@ -237,8 +238,10 @@ def run(doc: dict, source: Path) -> SolveOutput:
                       "eigenvalues": _pairs(exo.eigenvalues), "skew_symmetric": exo.skew_symmetric,
                       "bounded": exo.bounded},
         "lqr_gain": lqr_k,
-        "lqr_gain_eq30": EQ30_GAIN[0],
-        "lqr_gain_rel_diff_eq30": (lqr_k - EQ30_GAIN[0]) / np.abs(EQ30_GAIN[0]),
+        # the printed gain (30) exists only for the one-element arm: None for other arms
+        "lqr_gain_eq30": EQ30_GAIN[0] if lqr_k.size == EQ30_GAIN.shape[1] else None,
+        "lqr_gain_rel_diff_eq30": (lqr_k - EQ30_GAIN[0]) / np.abs(EQ30_GAIN[0]) if lqr_k.size == EQ30_GAIN.shape[1]
+        else None,
         "lqr_weights": {"name": ctrl.lqr.weights.name, "Q": ctrl.lqr.weights.Q, "R": ctrl.lqr.weights.R,
                         "N": ctrl.lqr.weights.N},
         "gain_source": spec.gain,

@@ -15,7 +15,7 @@ from flexopt.pathfollow.plant import LinearPlant
 from flexopt.pathfollow.regulator import check_schedule_interval, solve_regulator
 
 __all__ = ["GainSchedule", "ScheduledGain", "RationalSchedule", "regulator_denominator_roots",
-           "NUMERATOR_TRUNCATION"]
+           "NUMERATOR_TRUNCATION", "ROUNDOFF_FACTOR"]
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,10 @@ def regulator_denominator_roots(plant: LinearPlant, exo: Exosystem) -> np.ndarra
 #: noise of the interpolation (the true ones end abruptly: 6e-10 then ~4e-15 for the arm); the fit is validated after
 NUMERATOR_TRUNCATION = 1e-13
 
+#: the validation of :class:`RationalSchedule` cannot resolve errors below the direct solves' own, ``~ kappa eps``
+#: (a backward-stable solve of condition ``kappa``): a fit within ``ROUNDOFF_FACTOR kappa eps`` is at round-off
+ROUNDOFF_FACTOR = 10.0
+
 
 @dataclass(frozen=True)
 class RationalSchedule:
@@ -178,13 +182,21 @@ class RationalSchedule:
         """Fit on ``[v_lo, v_hi]`` (doubling the numerator's degree until the validation error is ``<= tol``;
         trailing coefficients at rounding level are then dropped).
 
-        Raises as :meth:`GainSchedule.fit`, and :class:`InvalidInputError` (field ``field_name``) when ``tol``
-        is not reached by ``max_degree``.
+        When ``tol`` is not reached by ``max_degree`` but the best fit's error is at the validation's own
+        round-off, ``ROUNDOFF_FACTOR * kappa * eps`` with ``kappa`` the largest condition number of the
+        validating solves (plants whose regulator equations are worse conditioned than the one-element
+        arm's, e.g. arms with more elastic coordinates), that fit is returned (its ``accuracy`` says how
+        close it is).
+
+        Raises as :meth:`GainSchedule.fit`, and :class:`InvalidInputError` (field ``field_name``) when neither
+        ``tol`` nor the round-off level is reached by ``max_degree``.
         """
         v_lo, v_hi = interval = check_schedule_interval(plant, exo, v_lo, v_hi, singular_tol, field_name)
+        conditions = []
 
         def solve(v):
             r = solve_regulator(plant, exo, v, singular_tol=singular_tol, field_name=field_name)
+            conditions.append(r.condition)
             return np.vstack([r.Pi, r.Gamma])
 
         roots = regulator_denominator_roots(plant, exo)
@@ -193,7 +205,9 @@ class RationalSchedule:
         checks = np.linspace(*interval, 257)
         den = den / float(np.max(np.abs(chebyshev.evaluate(den, interval, checks))))
         ref = np.array([solve(v) for v in checks])
+        floor = ROUNDOFF_FACTOR * max(conditions) * np.finfo(float).eps
         deg = 8
+        best = None
         while True:
             x = chebyshev.nodes(deg + 1, interval)
             vals = np.array([solve(v) for v in x]) * chebyshev.evaluate(den, interval, x)[:, None, None]
@@ -203,9 +217,14 @@ class RationalSchedule:
             err = float(np.max(np.linalg.norm(X - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))))
             if err <= tol:
                 return cls(interval, trial.num, den, plant.n, err, checks.size)
+            if best is None or err < best[0]:
+                best = (err, trial.num)
             if 2 * deg > max_degree:
+                if best[0] <= floor:
+                    return cls(interval, best[1], den, plant.n, best[0], checks.size)
                 raise InvalidInputError(field_name, f"rational gain schedule on [{v_lo:.6g}, {v_hi:.6g}] reached "
-                                                    f"only {err:.2e} (tol {tol:g}) at numerator degree {deg}")
+                                                    f"only {best[0]:.2e} (tol {tol:g}, round-off level {floor:.2g}) "
+                                                    f"by numerator degree {deg}")
             deg *= 2
 
     @property

@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexopt import validate
-from flexopt.arm.model import STATE_NAMES, FlexibleArm
+from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
 from flexopt.pathfollow.exosystem import Exosystem
-from flexopt.pathfollow.lqr import EQ30_GAIN, LQRDesign, LQRWeights, lqr_gain
+from flexopt.pathfollow.lqr import LQRDesign, LQRWeights, eq30_gain, lqr_gain
 from flexopt.pathfollow.plant import PATH_OUTPUTS, LinearPlant
 from flexopt.pathfollow.regulator import (RegulatorSolution, SingularRegulatorError, SingularSpeed, singular_speeds,
                                           solve_regulator)
@@ -48,6 +48,8 @@ __all__ = [
     "CONVERGENCE_TOL",
     "path_end_gamma",
     "crossing_time",
+    "state_names",
+    "check_gain_fits",
 ]
 
 #: relative bound of the path end and of the final tracking error of a converged run (module docstring)
@@ -89,6 +91,23 @@ def crossing_time(t: np.ndarray, gamma: np.ndarray, gamma_end: float) -> float |
     return float(t[i - 1] + (gamma_end - g0) / (g1 - g0) * (t[i] - t[i - 1]))
 
 
+def state_names(n_x: int, arm: FlexibleArm | None = None) -> tuple[str, ...]:
+    """The state names of an arm (``arm.state_names``), or those of an arm with ``n_x`` states."""
+    if arm is not None and getattr(arm, "n_x", None) == n_x:
+        return tuple(arm.state_names)
+    eta = [f"eta{i + 1}" for i in range(n_x // 2 - 1)]
+    return ("theta_dot", *(f"{e}_dot" for e in eta), "theta", *eta)
+
+
+def check_gain_fits(K, arm: FlexibleArm, field_name: str) -> None:
+    """Refuse a feedback gain designed for an arm with another number of states than ``arm``."""
+    n = np.shape(K)[-1]
+    if n != arm.n_x:
+        raise InvalidInputError(field_name, f"the controller's feedback gain has {n} entries but the simulated arm "
+                                            f"has {arm.n_x} states ({arm.n_e} elastic coordinates): design the "
+                                            "controller on an arm of the same elements and modes")
+
+
 #: where the applied feedback gain comes from: the LQR (28) of the spec's weights, or eq. (30) verbatim
 GAIN_SOURCES = ("lqr", "eq30")
 
@@ -104,9 +123,11 @@ class PathSpec:
     timing : TimingLaw
         :class:`~flexopt.pathfollow.timing.SpeedAssigned` or ``SmoothTiming``; carries ``v_d``.
     lqr : LQRWeights or "eq30"
-        Weights of (28); ``"eq30"`` is the preset reproducing the paper's gain (30).
+        Weights of (28); ``"eq30"`` is the preset reproducing the paper's gain (30) (on an arm of
+        any size: :meth:`~flexopt.pathfollow.lqr.LQRWeights.eq30`).
     gain : {"lqr", "eq30"}
-        Apply the LQR gain of ``lqr`` (default) or the printed gain (30) verbatim.
+        Apply the LQR gain of ``lqr`` (default) or the printed gain (30) verbatim; (30) exists only
+        for the one-element arm (6 states), other arms are refused at design.
     duration : float
         Simulated time [s], > 0.
     output : {"tip_angle", "tip", "theta"}
@@ -170,7 +191,7 @@ class PathController:
         The design model (torque -> steered output).
     lqr : LQRDesign
         The LQR solution of the spec's weights (reported as ``lqr_gain`` even when ``gain = "eq30"``).
-    K : ndarray, shape (1, 6)
+    K : ndarray, shape (1, n_x)
         Applied feedback gain, ``u = K x``.
     regulator : RegulatorSolution
         Solution of (27) at ``v_d``.
@@ -217,7 +238,8 @@ def design_path_controller(spec: PathSpec, arm: FlexibleArm) -> PathController:
         ``v_d`` at or near a singular speed (field ``speed``), or beyond one (the message says it
         cannot be reached continuously from rest).
     InvalidInputError
-        Exosystem not matching the plant (``exosystem.Q``).
+        Exosystem not matching the plant (``exosystem.Q``); ``gain = "eq30"`` on an arm other than
+        the one-element (6-state) arm (field ``gain``).
     """
     if not isinstance(arm, FlexibleArm):
         raise InvalidInputError("arm", f"must be a FlexibleArm, got {type(arm).__name__}")
@@ -225,7 +247,7 @@ def design_path_controller(spec: PathSpec, arm: FlexibleArm) -> PathController:
     exo = spec.exosystem
     weights = LQRWeights.eq30(arm) if isinstance(spec.lqr, str) else spec.lqr
     design = lqr_gain(arm.A, arm.B, weights)
-    K = design.K if spec.gain == "lqr" else np.array(EQ30_GAIN)
+    K = design.K if spec.gain == "lqr" else eq30_gain(arm)
     poles = np.linalg.eigvals(arm.A + arm.B @ K)
     poles = poles[np.argsort(poles.real)]
     if not np.all(poles.real < 0):
@@ -294,8 +316,8 @@ class PathFollowingResult:
         ``"linear"`` or ``"nonlinear"`` plant.
     t : ndarray, shape (N,)
         Time [s].
-    x : ndarray, shape (6, N)
-        Plant states, velocities first.
+    x : ndarray, shape (n_x, N)
+        Plant states, velocities first (the arm's ``state_names``).
     tau : ndarray, shape (N,)
         Torque ``K x + L omega`` [N m].
     y, y_d, error : ndarray, shape (N,)
@@ -472,11 +494,18 @@ class PathFollowingResult:
         }
 
     def columns(self) -> dict[str, np.ndarray]:
-        """CSV columns: ``t, y, y_d, error, gamma, gamma_dot, tau, eta1, tip, theta`` and the states."""
+        """CSV columns: ``t, y, y_d, error, gamma, gamma_dot, tau, eta1, tip, theta`` and the states
+        (``x_<name>`` for each of the arm's ``state_names`` but those equal to the columns ``theta``
+        and ``eta1``; on a modally reduced arm the tip deflection ``eta1`` sums the modal
+        coordinates, and the state ``x_eta1`` is kept)."""
         cols = {"t": self.t, "y": self.y, "y_d": self.y_d, "error": self.error, "gamma": self.gamma,
                 "gamma_dot": self.gamma_dot, "tau": self.tau, "eta1": self.eta1, "tip": self.tip,
                 "theta": self.theta}
-        cols.update({f"x_{n}": self.x[i] for i, n in enumerate(STATE_NAMES) if n not in ("theta", "eta1")})
+        names = state_names(self.x.shape[0], self.arm)
+        skip = {"theta"}
+        if self.arm is None or np.array_equal(self.arm.output_matrix("eta1"), np.eye(len(names))[names.index("eta1")]):
+            skip.add("eta1")
+        cols.update({f"x_{n}": self.x[i] for i, n in enumerate(names) if n not in skip})
         return cols
 
 
@@ -501,8 +530,8 @@ def simulate_path_following(spec: PathSpec, arm: FlexibleArm, model: str = "line
     model : {"linear", "nonlinear"}
     controller : PathController, optional
         Default: ``design_path_controller(spec, arm)``.
-    x0 : array_like, shape (6,), optional
-        Initial plant state; default rest at the origin.
+    x0 : array_like, shape (n_x,), optional
+        Initial plant state (the arm's ``state_names``); default rest at the origin.
     method, rtol, atol
         Integrator options for :func:`flexopt.simulate.simulate` (DOP853 at rtol 1e-9 resolves the
         speed-assigned torque step and the fast closed-loop pole; checked against rtol 1e-12).
@@ -515,10 +544,13 @@ def simulate_path_following(spec: PathSpec, arm: FlexibleArm, model: str = "line
     ------
     SimulationDivergedError
         When the simulation diverges or leaves the model's domain (see :func:`flexopt.simulate.simulate`).
+    InvalidInputError
+        A ``controller`` whose gain does not fit the simulated arm's states (field ``controller``).
     """
     if model not in MODELS:
         raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
     ctrl = design_path_controller(spec, arm) if controller is None else controller
+    check_gain_fits(ctrl.K, arm, "controller")
     law = ctrl.law()
     t_eval = sample_times(spec.duration, spec.sample_rate)
     start = time.perf_counter()
