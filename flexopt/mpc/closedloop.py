@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from flexopt.arm.model import STATE_NAMES, FlexibleArm
+from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC
-from flexopt.pathfollow.simulation import crossing_time, path_end_gamma
+from flexopt.pathfollow.simulation import check_gain_fits, crossing_time, path_end_gamma, state_names
 from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
 from flexopt.validity import deflection_fields
@@ -76,8 +76,8 @@ class MPCRun:
         Simulated plant, ``"linear"`` or ``"nonlinear"``.
     t : ndarray, shape (T,)
         Output times at the inner-loop rate [s].
-    x : ndarray, shape (6, T)
-        Plant states (velocities first).
+    x : ndarray, shape (n_x, T)
+        Plant states (velocities first, the arm's ``state_names``).
     tau, y, y_d, error, gamma, gamma_dot, accel, eta1 : ndarray, shape (T,)
         Torque [N m], steered output and its desired value (tip angle [rad]), ``y - y_d``, path
         variable, path speed, the held ``gamma_ddot``, deformation ``eta1`` [m].
@@ -197,10 +197,12 @@ class MPCRun:
         return out
 
     def columns(self) -> dict:
-        """CSV columns ``t, y, y_d, error, gamma, gamma_dot, gamma_ddot, tau, eta1`` and the states."""
+        """CSV columns ``t, y, y_d, error, gamma, gamma_dot, gamma_ddot, tau, eta1`` and the states
+        (``x_<name>`` for each of the simulated arm's ``state_names``)."""
         cols = {"t": self.t, "y": self.y, "y_d": self.y_d, "error": self.error, "gamma": self.gamma,
                 "gamma_dot": self.gamma_dot, "gamma_ddot": self.accel, "tau": self.tau, "eta1": self.eta1}
-        cols.update({f"x_{n}": self.x[i] for i, n in enumerate(STATE_NAMES)})
+        arm = self.design.arm if self.arm is None else self.arm
+        cols.update({f"x_{n}": self.x[i] for i, n in enumerate(state_names(self.x.shape[0], arm))})
         return cols
 
 
@@ -216,7 +218,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
         Simulated time [s] (rounded up to whole MPC samples).
     model : {"linear", "nonlinear"}
     arm : FlexibleArm, optional
-        Simulated plant (default the design arm).
+        Simulated plant (default the design arm), with as many states as the design arm.
     fast : FastMPC, optional
         The controller (built from ``design`` if omitted; reused solvers are reset, never rebuilt).
     reference : ReferenceMPC, optional
@@ -235,6 +237,8 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     ------
     SimulationDivergedError
         When the plant simulation diverges or leaves the model's domain (module docstring).
+    InvalidInputError
+        An ``arm`` with another number of states than the design arm (field ``arm``).
     """
     if model not in MODELS:
         raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
@@ -245,6 +249,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     n_steps = int(math.ceil(duration / Ts - 1e-9))
     sub = int(math.ceil(output_rate * Ts - 1e-9))
     plant_arm = design.arm if arm is None else arm
+    check_gain_fits(design.K, plant_arm, "arm")
     exo = design.path_spec.exosystem
     if y_final is None:
         y_final = float(exo.y_d([exo.gamma0 + 1e3])[0, 0])
@@ -291,6 +296,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     z = np.concatenate(Z, axis=1)
     y = design.baseline.plant.output_of(xs)[0]
     y_d = exo.y_d(z[0])[0]
+    eta1 = plant_arm.output_matrix("eta1") @ xs  # the tip deflection, for any number of elastic coordinates
     return MPCRun(design=design, model=model, t=t, x=xs, tau=np.concatenate(TAU), y=y, y_d=y_d, error=y - y_d,
-                  gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=xs[4], steps=steps,
+                  gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=eta1, steps=steps,
                   reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall, arm=plant_arm)
