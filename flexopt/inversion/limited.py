@@ -94,7 +94,7 @@ class LimitedDesign:
 
 
 class _ArmResponse:
-    """Exact first-order-hold response of the arm's linear model (eta1, theta_dot) to torques."""
+    """Exact first-order-hold response of the arm's linear model (tip deflection, theta_dot) to torques."""
 
     def __init__(self, arm: FlexibleArm, dt: float):
         n = arm.n_x
@@ -108,10 +108,14 @@ class _ArmResponse:
         G1, G2 = E[:n, n], E[:n, n + 1]
         self.B0 = G1 - G2  # x_{k+1} = Ad x_k + B0 u_k + B1 u_{k+1}
         self.B1 = G2
-        self.rows = {"tip_deflection": 4, "joint_speed": 0}
+        # output rows of the limited quantities: the tip deflection (the arm's "eta1" output, a sum of
+        # modal coordinates on a reduced arm) and theta_dot (state 0), for any number of elastic coordinates
+        speed = np.zeros(n)
+        speed[0] = 1.0
+        self.rows = {"tip_deflection": arm.output_matrix("eta1"), "joint_speed": speed}
 
     def simulate(self, U: np.ndarray) -> np.ndarray:
-        """States for torque samples ``U`` of shape (N, k): returns (N, 6, k)."""
+        """States for torque samples ``U`` of shape (N, k): returns (N, n_x, k)."""
         N, k = U.shape
         X = np.zeros((N, self.Ad.shape[0], k))
         x = np.zeros((self.Ad.shape[0], k))
@@ -120,6 +124,17 @@ class _ArmResponse:
             x = self.Ad @ x + b0 * U[i] + b1 * U[i + 1]
             X[i + 1] = x
         return X
+
+    def outputs(self, X: np.ndarray) -> dict:
+        """The limited quantities of states ``X`` (N, n_x, k): name -> (N, k)."""
+        out = {}
+        for name, c in self.rows.items():
+            idx = np.flatnonzero(c)
+            if idx.size == 1 and c[idx[0]] == 1.0:
+                out[name] = X[:, idx[0], :]  # a single state (one-element arm: eta1 is state 4)
+            else:
+                out[name] = np.einsum("n,Nnk->Nk", c, X)
+        return out
 
 
 class _LimitedProgram:
@@ -142,7 +157,7 @@ class _LimitedProgram:
             resp = _ArmResponse(arm, float(np.mean(np.diff(self.t_sim))))
             Phi, phi = prog.torque_matrix(self.t_sim)
             X = resp.simulate(np.column_stack([Phi, phi * prog.yf]))
-            self.sim = {name: X[:, row, :] for name, row in resp.rows.items()}  # (N, p+1)
+            self.sim = resp.outputs(X)  # name -> (N, p+1)
             self.sim_points = np.arange(0, self.t_sim.size, max(1, self.t_sim.size // n_points))
 
     def rows(self, pts_torque, sim_idx):
@@ -359,7 +374,14 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
         When the backend failed or stopped without a usable answer (status ``solver_error`` or
         ``iteration_limit``; the problem may have a solution), and
         :class:`~flexopt.errors.SingularConditionsError` when the conditions are numerically singular.
+
+    Notes
+    -----
+    ``arm`` is the model whose tip deflection ``eta1`` and hub speed ``theta_dot`` the state limits
+    bound (simulated, linear); default the ``plant`` itself when it is a
+    :class:`~flexopt.arm.FlexibleArm` (of any number of elements), else the IST arm.
     """
+    arm = plant if arm is None and isinstance(plant, FlexibleArm) else arm
     plant = _check(plant, plan, limits, objective, method)
     validate.integer("max_rounds", max_rounds, minimum=1)
     if objective == "time":
@@ -409,8 +431,10 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
 
     The feasibility program always has a solution (``s`` is free), so a backend that answers
     anything but a usable point on it has failed: :class:`SolverError` (never "infeasible at
-    this tf"), with the mapped status (``solver_error`` for an "infeasible" answer).
+    this tf"), with the mapped status (``solver_error`` for an "infeasible" answer). ``arm``: as
+    for :func:`design_with_limits`.
     """
+    arm = plant if arm is None and isinstance(plant, FlexibleArm) else arm
     plant = _check(plant, plan, limits, "time", method)
     validate.number("rel_tol", rel_tol, positive=True, maximum=0.5)
     if not limits.any:

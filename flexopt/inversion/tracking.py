@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
@@ -12,6 +12,21 @@ from flexopt.inversion.result import InversionResult
 from flexopt.simulate import JointPD, SimulationResult, simulate
 
 __all__ = ["ReferenceTracking", "reference_tracking", "joint_reference"]
+
+
+@dataclass(frozen=True)
+class _ArmJointPD(JointPD):
+    """:class:`~flexopt.simulate.JointPD` reading the hub angle at its index in the arm's state.
+
+    The state is velocities first, so ``theta`` is entry ``n_q`` (3 for the one-element arm) and
+    ``theta_dot`` entry 0, for any number of elastic coordinates.
+    """
+
+    theta_index: int = field(default=3, kw_only=True)
+
+    def torque(self, t, x, z):
+        th_d, thd_d = self.reference(t) if self.reference is not None else (0.0, 0.0)
+        return self.kp * (th_d - x[self.theta_index]) + self.kv * (thd_d - x[0])
 
 
 def joint_reference(plan: InversionResult, arm: FlexibleArm, t: np.ndarray):
@@ -49,7 +64,8 @@ class ReferenceTracking:
     tracking_error : ndarray, shape (N,)
         ``y_d - y`` [m].
     max_tracking_error, final_error, residual_vibration : float
-        ``max |y_d - y|``; ``|y(T) - yf|``; ``max |y - yf|`` over ``t >= tf`` [m].
+        ``max |y_d - y|``; ``|y(T) - yf|``; ``max |y - yf|`` over ``t >= tf`` [m] (NaN for a run
+        that ends before ``tf``).
     """
 
     sim: SimulationResult
@@ -79,8 +95,8 @@ def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *,
         Simulated time [s]; default ``tf + 1``.
     planning_arm : FlexibleArm, optional
         The model the joint reference is computed on (default: ``arm``'s nominal, IST).
-    x0 : array_like, shape (6,), optional
-        Initial state of the simulated arm (a perturbation); default rest.
+    x0 : array_like, shape (n_x,), optional
+        Initial state of the simulated arm (a perturbation; its ``state_names``); default rest.
     """
     arm = arm if arm is not None else FlexibleArm()
     planning_arm = planning_arm if planning_arm is not None else FlexibleArm()
@@ -88,12 +104,13 @@ def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *,
     t = np.linspace(0.0, T, int(round(T * rate_hz)) + 1)
     ref, _ = joint_reference(plan, planning_arm, t)
     f = plan.torque_function()
-    sim = simulate(arm, t, f.scalar, JointPD(kp, kv, ref), model=model, breakpoints=[plan.tf],
-                   rtol=1e-10, atol=1e-13, x0=x0)
+    law = _ArmJointPD(kp, kv, ref, theta_index=arm.n_q)
+    sim = simulate(arm, t, f.scalar, law, model=model, breakpoints=[plan.tf], rtol=1e-10, atol=1e-13, x0=x0)
     y_d = plan.output(t)
     err = y_d - sim.tip
     after = t >= plan.tf
     return ReferenceTracking(sim=sim, y_d=y_d, theta_d=np.array([ref(x)[0] for x in t]), tracking_error=err,
                              max_tracking_error=float(np.max(np.abs(err))),
                              final_error=float(abs(sim.tip[-1] - plan.yf)),
-                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))))
+                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))) if after.any()
+                             else float("nan"))
