@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexopt.arm import IST_ARM, ArmParameters
+from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
 from flexopt.errors import InvalidInputError
 from flexopt.modal import ModalModel, modal_model, simulate_pc, terminal_state
 from flexopt.signals import PiecewiseConstantTorque, SmoothTorque, as_torque
@@ -136,12 +136,15 @@ def residual_vibration(torque, t_end: float, arm=None, yf: float = 0.0, window: 
     raise InvalidInputError("reference", f"must be 'rest' or 'target', got {reference!r}")
 
 
-def mismatch_residuals(torque, t_end: float, yf: float, base: ArmParameters = IST_ARM, cases: dict | None = None,
-                       window: float = 2.0, detail: bool = False) -> dict:
+def mismatch_residuals(torque, t_end: float, yf: float, base: ArmParameters | FlexibleArm = IST_ARM,
+                       cases: dict | None = None, window: float = 2.0, detail: bool = False) -> dict:
     """Residual vibration under parameter mismatch.
 
     Parameters
     ----------
+    base : ArmParameters or FlexibleArm
+        The nominal arm. ArmParameters give one-element arms; a FlexibleArm's off-nominal arms keep
+        its elements, modes and damping.
     cases : dict name -> dict of factors for :meth:`ArmParameters.scaled`
         Default :data:`MISMATCH_CASES` (nominal, EI +-5%, rho*A +-5%).
     detail : bool
@@ -157,8 +160,12 @@ def mismatch_residuals(torque, t_end: float, yf: float, base: ArmParameters = IS
         sig = sig.to_piecewise_constant()
     out = {}
     for name, factors in cases.items():
-        params = base.scaled(**factors) if factors else base
-        r = residual(sig, t_end, params, yf, window)
+        if isinstance(base, FlexibleArm):
+            model = FlexibleArm(base.params.scaled(**factors), elements=base.elements, modes=base.modes,
+                                damping_ratio=base.damping_ratio) if factors else base
+        else:
+            model = base.scaled(**factors) if factors else base
+        r = residual(sig, t_end, model, yf, window)
         out[name] = r if detail else r.vibration
     return out
 

@@ -181,7 +181,8 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
     method : {"cvxpy", "casadi", "ipopt"}
         ``ipopt`` does not detect infeasibility reliably, so it is refused for ``objective = "time"``.
     arm : ArmParameters, optional
-        Base of the robust models (default: the plant's own arm, else the IST arm).
+        Base of the robust models (default: the plant's own arm, else the IST arm). The robust
+        models keep a :class:`~flexopt.arm.FlexibleArm` plant's elements, modes and damping.
     options : dict, optional
         Passed to the backend untouched.
 
@@ -203,7 +204,11 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
     robust_models = []
     if spec.robust is not None:
         base = arm if arm is not None else (own if own is not None else IST_ARM)
-        robust_models = [ModalModel.from_arm(FlexibleArm(base.scaled(ei=e, rho_a=r))) for e, r in spec.robust.models]
+        # the off-nominal arms have the plant arm's discretisation (elements, modes, damping), else one element
+        disc = ({"elements": plant.elements, "modes": plant.modes, "damping_ratio": plant.damping_ratio}
+                if isinstance(plant, FlexibleArm) else {})
+        robust_models = [ModalModel.from_arm(FlexibleArm(base.scaled(ei=e, rho_a=r), **disc))
+                         for e, r in spec.robust.models]
     prog = DirectProgram(model, spec, robust_models)
     sol = _Solver(prog, method, options)
     lim = spec.limits

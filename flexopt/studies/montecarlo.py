@@ -324,7 +324,7 @@ def _run_mpc(d: Designs, arm: FlexibleArm) -> dict:
                   initial_plan=d.mpc_initial_plan)
     p = arm.params
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
-    tip = scale * run.x[3] + run.x[4]
+    tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
     ref = scale * run.y_d
     return {**_metrics(run.t, tip, ref, run.tau, scale * MPC_SHOWCASE["yf"], c.window), "status": str(run.status),
             "fallbacks": int(sum(bool(s.fallback) for s in run.steps))}

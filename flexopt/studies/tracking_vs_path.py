@@ -29,13 +29,20 @@ from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, desi
 from flexopt.plant import TransferFunctionPlant
 from flexopt.studies.tables import markdown_table, write_rows
 
-__all__ = ["compare_tracking_and_path", "MISMATCH_10", "write_comparison"]
+__all__ = ["compare_tracking_and_path", "MISMATCH_10", "write_comparison", "tip_deflected"]
 
 MISMATCH_10 = {"nominal": {}, "EI-10%": {"ei": 0.9}, "EI+10%": {"ei": 1.1}, "rhoA-10%": {"rho_a": 0.9},
                "rhoA+10%": {"rho_a": 1.1}}
 #: a perturbation: the tip deflected by 1 mm at t = 0 (the paper: path following "still removes the
-#: external perturbation")
+#: external perturbation"); the one-element arm's state, :func:`tip_deflected` for any arm
 PERTURBED_X0 = np.array([0.0, 0.0, 0.0, 0.0, 1e-3, 0.0])
+
+
+def tip_deflected(arm: FlexibleArm, deflection: float = 1e-3) -> np.ndarray:
+    """The arm at rest with its tip deflected: ``eta1 = deflection`` [m], every other state 0."""
+    x0 = np.zeros(arm.n_x)
+    x0[arm.state_names.index("eta1")] = deflection
+    return x0
 
 
 def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, model: str = "nonlinear",
@@ -51,8 +58,8 @@ def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, 
     for name, factors in cases.items():
         if progress is not None:
             progress(name)
-        x0 = PERTURBED_X0 if factors == "perturbed" else None
         arm = FlexibleArm(IST_ARM.scaled(**factors) if isinstance(factors, dict) and factors else IST_ARM)
+        x0 = tip_deflected(arm) if factors == "perturbed" else None
         rt = reference_tracking(plan, arm, model=model, duration=duration, planning_arm=nominal, x0=x0)
         pf = simulate_path_following(spec, arm, model, controller=controller, x0=x0)
         for method, t, y, ref, tau in (
