@@ -28,7 +28,8 @@ class ReferenceTracking:
     tracking_error : ndarray, shape (N,)
         ``y_d - y`` [m].
     max_tracking_error, final_error, residual_vibration : float
-        ``max |y_d - y|``; ``|y(T) - yf|``; ``max |y - yf|`` over ``t >= tf`` [m].
+        ``max |y_d - y|``; ``|y(T) - yf|``; ``max |y - yf|`` over ``t >= tf`` [m] (NaN for a run
+        that ends before ``tf``).
     """
 
     sim: SimulationResult
@@ -58,8 +59,8 @@ def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *,
         Simulated time [s]; default ``tf + 1``.
     planning_arm : FlexibleArm, optional
         The model the joint reference is computed on (default: ``arm``'s nominal, IST).
-    x0 : array_like, shape (6,), optional
-        Initial state of the simulated arm (a perturbation); default rest.
+    x0 : array_like, shape (n_x,), optional
+        Initial state of the simulated arm (a perturbation; its ``state_names``); default rest.
     """
     arm = arm if arm is not None else FlexibleArm()
     planning_arm = planning_arm if planning_arm is not None else FlexibleArm()
@@ -67,12 +68,13 @@ def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *,
     t = np.linspace(0.0, T, int(round(T * rate_hz)) + 1)
     ref, _ = joint_reference(plan, planning_arm, t)
     f = plan.torque_function()
-    sim = simulate(arm, t, f.scalar, JointPD(kp, kv, ref), model=model, breakpoints=[plan.tf],
-                   rtol=1e-10, atol=1e-13, x0=x0)
+    law = JointPD(kp, kv, ref)
+    sim = simulate(arm, t, f.scalar, law, model=model, breakpoints=[plan.tf], rtol=1e-10, atol=1e-13, x0=x0)
     y_d = plan.output(t)
     err = y_d - sim.tip
     after = t >= plan.tf
     return ReferenceTracking(sim=sim, y_d=y_d, theta_d=np.array([ref(x)[0] for x in t]), tracking_error=err,
                              max_tracking_error=float(np.max(np.abs(err))),
                              final_error=float(abs(sim.tip[-1] - plan.yf)),
-                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))))
+                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))) if after.any()
+                             else float("nan"))
