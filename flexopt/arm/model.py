@@ -1,17 +1,21 @@
 """Assumed-modes model of the one-link flexible arm: linear and "quadratic in the deformation".
 
-Generalised coordinates ``q = [theta, eta1, eta2]``: hub angle and the amplitudes of the two
-cubic Hermite shape functions ``phi1 = 3 xi^2 - 2 xi^3`` and ``phi2 = xi^2 - xi^3`` (``xi = x/L``)
-of a beam clamped at the hub radius.
+One element (the paper's model): generalised coordinates ``q = [theta, eta1, eta2]``, the hub
+angle and the amplitudes of the two cubic Hermite shape functions ``phi1 = 3 xi^2 - 2 xi^3`` and
+``phi2 = xi^2 - xi^3`` (``xi = x/L``) of a beam clamped at the hub radius. ``elements = N``
+chains N such elements (:class:`FlexibleArm`), optionally reduced to fewer modes, damped, and
+with appended residual modes.
 
 State ordering (one ordering everywhere in flexopt, the paper's, velocities first)::
 
-    x = [theta_dot, eta1_dot, eta2_dot, theta, eta1, eta2]
+    x = [theta_dot, eta1_dot, eta2_dot, theta, eta1, eta2]        (one element: STATE_NAMES)
+    x = [theta_dot, eta1_dot, ..., theta, eta1, ...]             (any size: FlexibleArm.state_names)
 
 Under this ordering the paper's LQR gain (30) stabilises the model (tests/test_pathfollow_lqr.py).
 
-Outputs of the linear model: tip position ``y = (r + L) theta + eta1`` [m] (``phi1(L) = 1``,
-``phi2(L) = 0``), joint angle ``theta`` [rad] and tip deflection ``eta1`` [m].
+Outputs of the linear model: tip position ``y = (r + L) theta + w(L)`` [m], joint angle ``theta``
+[rad] and tip deflection ``w(L)`` [m], named ``"tip"``, ``"theta"``, ``"eta1"`` (for one element
+``w(L) = eta1``: ``phi1(L) = 1``, ``phi2(L) = 0``).
 """
 
 from __future__ import annotations
@@ -347,10 +351,10 @@ class FlexibleArm:
         import control
 
         return control.ss(self.A, self.B, self.C, self.D, inputs=["tau"],
-                          outputs=list(OUTPUT_NAMES), states=list(STATE_NAMES))
+                          outputs=list(OUTPUT_NAMES), states=list(self.state_names))
 
     def output_matrix(self, output: str = "tip") -> np.ndarray:
-        """Row ``C`` of one output (``"tip"``, ``"theta"``, ``"eta1"``), shape (6,)."""
+        """Row ``C`` of one output (``"tip"``, ``"theta"``, ``"eta1"``: the tip deflection), shape (n_x,)."""
         try:
             return self.C[OUTPUT_NAMES.index(output)].copy()
         except ValueError:

@@ -56,23 +56,23 @@ def read_robust(table: TableReader | None) -> RobustSet | None:
     return RobustSet.from_factors(ei, rho, mr)
 
 
-def _read_plant(table: TableReader | None, arm_params):
-    """The design plant: the arm model itself unless [plant] gives num/den (tip output only)."""
+def _read_plant(table: TableReader | None, arm: FlexibleArm):
+    """The design plant: the [arm] model itself unless [plant] gives num/den (tip output only)."""
     plant = read_plant_table(table)
-    return plant if plant is not None else FlexibleArm(arm_params)
+    return plant if plant is not None else arm
 
 
 #: sampling of the deflection check [Hz]: the 37 Hz second mode's peak is missed by < 1e-4 (relative)
 DEFLECTION_RATE_HZ = 10_000.0
 
 
-def max_deflection(res, arm_params) -> tuple[float, str]:
+def max_deflection(res, arm: FlexibleArm) -> tuple[float, str]:
     """Largest ``|eta1|`` [m] of the design's torque from rest on ``[0, tf + 1 s]``, and where it was simulated."""
     if "eta1" in res.model.outputs:
         model, where = res.model, "design model"
     else:
-        model = ModalModel.from_arm(FlexibleArm(arm_params))
-        where = f"arm:{arm_params.name} (linear; the [plant] transfer function has no eta1 output)"
+        model = ModalModel.from_arm(arm)
+        where = f"arm:{arm.params.name} (linear; the [plant] transfer function has no eta1 output)"
     end = res.tf + 1.0
     t = np.linspace(0.0, end, int(math.ceil(end * DEFLECTION_RATE_HZ)) + 1)
     eta1 = simulate_pc(model, res.edges, res.values, t, ("eta1",))["eta1"]
@@ -82,7 +82,7 @@ def max_deflection(res, arm_params) -> tuple[float, str]:
 def run(doc: dict, source: Path) -> SolveOutput:
     root, arm_model = read_header(doc, _TABLES)
     arm_params = arm_model.params
-    plant = _read_plant(root.table("plant", None), arm_params)
+    plant = _read_plant(root.table("plant", None), arm_model)
     limits = read_limits(root.table("limits", None))
     kind = read_objective(root.table("objective", None))
     robust = read_robust(root.table("robust", None))
@@ -109,9 +109,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
     cases = dict(MISMATCH_CASES)
     if robust is not None:
         cases.update(robust.case_names())
-    resid = mismatch_residuals(res, res.tf, yf, base=arm_params, cases=cases, window=window, detail=True)
+    resid = mismatch_residuals(res, res.tf, yf, base=arm_model, cases=cases, window=window, detail=True)
     nominal_design = residual(res, res.tf, res.model, yf, window)
-    deflection_m, deflection_model = max_deflection(res, arm_params)
+    deflection_m, deflection_model = max_deflection(res, arm_model)
     deflection, deflection_warnings = deflection_fields(deflection_m, arm_params.link_length)
     summary = {
         **base,

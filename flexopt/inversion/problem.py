@@ -198,7 +198,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
     diverges = plan.cancellation == "printed"
     if not diverges:
         t_stop = result.sample_times(1000.0)[-1]
-        res = mismatch_residuals(result, t_stop, plan.yf, base=arm_params, detail=True)
+        res = mismatch_residuals(result, t_stop, plan.yf, base=arm_model, detail=True)
         summary["residual_vibration"] = {k: r.vibration for k, r in res.items()}
         summary["residual_offset"] = {k: r.offset for k, r in res.items()}
         summary["residual_model"] = "linear arm model, [arm] parameters scaled per case; window 2 s after the torque"
