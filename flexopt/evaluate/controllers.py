@@ -187,3 +187,75 @@ class StateFeedback(OpenLoop):
                                          f"{None if m.x is None else m.x.size}")
         x = m.x if self._x_ref is None else m.x - self._x_ref(m.t)
         return float(self.K @ x)
+
+
+class PathFollowingSampled:
+    """The internal-model law of path following as a sampled controller:
+    ``u_k = K x_k + L(gamma_dot_k) omega(gamma_k)`` on the design model's state (true or observed),
+    held until the next sample; the path variable ``[gamma, gamma_dot]`` is the controller's own
+    clock, advanced by the timing law ``gamma_ddot = accel(gamma_dot)`` over each period
+    (classical RK4 in ``substeps`` steps: the timing laws are smooth).
+
+    Parameters
+    ----------
+    controller : flexopt.pathfollow.PathController
+        The designed law (``K``, ``L`` or its schedule, the exosystem and the timing law).
+    arm : FlexibleArm
+        The design arm (tip reference: the steered output ``tip_angle`` and ``theta`` are scaled
+        by ``r + L`` to the tip position).
+    substeps : int
+        RK4 steps of the path clock per control period.
+    """
+
+    needs_state = True
+
+    def __init__(self, controller, arm, substeps: int = 4):
+        spec = controller.spec
+        self._law = controller.law()
+        self._exo = spec.exosystem
+        self._accel = spec.timing.accel
+        self._z0 = np.array(self._law.z0, float)
+        self.substeps = validate.integer("substeps", substeps, minimum=1)
+        p = arm.params
+        self._scale = 1.0 if spec.output == "tip" else p.hub_radius + p.link_length
+        y_final = float(self._exo.y_d(np.array([self._z0[0] + 1e3]))[0, 0])
+        self.yf = self._scale * y_final
+        self._gamma: list[float] = []
+
+    def reset(self, dt: float) -> None:
+        self._dt = dt
+        self._z = self._z0.copy()
+        self._gamma = []
+
+    def feedforward(self, t: float) -> float:
+        return 0.0
+
+    def _advance(self) -> None:
+        h = self._dt / self.substeps
+        g, v = self._z
+        f = self._accel
+        for _ in range(self.substeps):
+            a1 = f(v)
+            a2 = f(v + 0.5 * h * a1)
+            a3 = f(v + 0.5 * h * a2)
+            a4 = f(v + h * a3)
+            g = g + h * v + h * h / 6.0 * (a1 + a2 + a3)
+            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        self._z = np.array([g, v])
+
+    def command(self, m: Measurement) -> float:
+        self._gamma.append(float(self._z[0]))
+        u = self._law.torque(m.t, m.x, self._z)
+        self._advance()
+        return u
+
+    @property
+    def gamma(self) -> np.ndarray:
+        """The path variable at each control sample of the last run."""
+        return np.array(self._gamma)
+
+    def reference(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        if len(self._gamma) != t.size:
+            raise InvalidInputError("t", "the path reference exists at the last run's samples only")
+        return self._scale * self._exo.y_d(np.array(self._gamma))[0]

@@ -7,7 +7,7 @@ import numpy as np
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
-from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking
+from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking, PathFollowingSampled
 from flexopt.evaluate.runner import Evaluation, evaluate
 from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M, EvaluationPlant
 from flexopt.simulate import joint_reference
@@ -30,11 +30,15 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
     without limits, polynomial or spline) becomes reference tracking: its torque as the
     feedforward and the joint PD (22) on the encoder around the planned joint trajectory
     (:class:`~flexopt.evaluate.controllers.JointPDTracking`), the joint trajectory computed on
-    ``planning_arm`` (default the evaluation arm's design model).
+    ``planning_arm`` (default the evaluation arm's design model). A path-following controller
+    (:class:`~flexopt.pathfollow.PathController`) becomes its sampled internal-model law
+    (:class:`~flexopt.evaluate.controllers.PathFollowingSampled`) on the design model's state, the
+    true one or the Kalman filter's (``plant.sensing.observer``); its duration defaults to the
+    spec's.
 
     Parameters
     ----------
-    design : InversionResult
+    design : InversionResult or PathController
         The design result.
     plant : EvaluationPlant
     duration : float, optional
@@ -48,15 +52,20 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
     Raises
     ------
     InvalidInputError
-        For a design this call cannot run yet (direct torque programs, path following and MPC:
-        their sampled controllers are still to come).
+        For a design this call cannot run yet (direct torque programs and MPC: their sampled
+        controllers are still to come).
     """
     validate.instance("evaluate", plant, EvaluationPlant)
-    if not all(hasattr(design, a) for a in ("torque_function", "output", "tf", "yf")):  # an InversionResult
-        raise InvalidInputError("design", f"running a {type(design).__name__} on an evaluation plant is not "
-                                          "supported yet; supported: stable-inversion plans (InversionResult)")
     planning = plant.arm.design_model() if planning_arm is None else planning_arm
     rate = plant.sensing.rate_hz
+    if hasattr(design, "law") and hasattr(design, "K") and hasattr(design, "spec"):  # a PathController
+        T = design.spec.duration if duration is None else duration
+        return evaluate(PathFollowingSampled(design, planning), plant, T, design_arm=planning, x0=x0,
+                        window_s=window_s, settle_band_m=settle_band_m)
+    if not all(hasattr(design, a) for a in ("torque_function", "output", "tf", "yf")):  # an InversionResult
+        raise InvalidInputError("design", f"running a {type(design).__name__} on an evaluation plant is not "
+                                          "supported yet; supported: stable-inversion plans (InversionResult) "
+                                          "and path-following controllers (PathController)")
     T = default_duration(design.tf, rate) if duration is None else duration
     t_ref = np.linspace(0.0, T, int(round(T * 1000.0)) + 1)
     ref, _ = joint_reference(design, planning, t_ref)

@@ -93,7 +93,7 @@ def read_mpc_problem(doc: dict):
     (path_spec, mpc_spec, arm, model, options)
     """
     path_doc = {k: v for k, v in doc.items() if k != "mpc"}
-    path_spec, arm, model, _ = read_path_problem(path_doc)
+    path_spec, arm, model, _ = read_path_problem(path_doc, allow_evaluate=False)
     raw = doc.get("mpc", {})
     t = TableReader(raw, "mpc")
     try:

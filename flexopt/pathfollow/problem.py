@@ -23,7 +23,8 @@ Keys (every one checked; unknown keys refused, errors name the dotted key)::
 
     [path.exosystem]          # optional, instead of yf/omega_d: any S (q x q), Q (1 x q), omega0 (q), gamma0
     [path.schedule]           # optional: speed_range = [0, 5], tol = 1e-10, singular_tol = 1e-3
-    [arm]                     # optional, see flexopt.io.problem.read_arm
+    [arm]                     # optional, see flexopt.io.problem.read_arm_model
+    [evaluate]                # optional: the sampled law on an evaluation plant (flexopt.evaluate.problem)
 
 Status (``summary.json``): ``optimal`` when the primary run converged, i.e. passed the path end and
 ended with ``|error| <= 1e-3 |yf|`` (see :mod:`flexopt.pathfollow.simulation`), and kept
@@ -46,6 +47,8 @@ import numpy as np
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.evaluate.design import run_design
+from flexopt.evaluate.problem import evaluation_summary, read_evaluate
 from flexopt.io.problem import TableReader, read_arm_model
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
@@ -120,17 +123,20 @@ def _read_lqr(t: TableReader, arm: FlexibleArm) -> LQRWeights:
         raise _prefixed(exc) from None
 
 
-def read_path_problem(doc: dict):
+def read_path_problem(doc: dict, *, allow_evaluate: bool = True):
     """Parse and validate a ``[path]`` problem document.
 
     Returns
     -------
     (spec, arm, model, options) : PathSpec, FlexibleArm, str, dict
-        ``options`` holds ``compare``, ``speed_range``, ``k`` (for the comparison's smooth law).
+        ``options`` holds ``compare``, ``speed_range``, ``k`` (for the comparison's smooth law) and
+        ``evaluate`` (the ``[evaluate]`` request or None; the table is refused as unknown unless
+        ``allow_evaluate``).
     """
     top = TableReader(doc, "")
     t = top.table("path")
     arm = read_arm_model(top.table("arm", None))
+    evaluate_req = read_evaluate(top.table("evaluate", None), arm) if allow_evaluate else None
     top.string("title", None)
     top.string("description", None)
     top.finish()
@@ -168,7 +174,8 @@ def read_path_problem(doc: dict):
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
     yf = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
-    return spec, arm, model, {"compare": compare, "speed_range": speed_range, "k": k, "yf": yf}
+    return spec, arm, model, {"compare": compare, "speed_range": speed_range, "k": k, "yf": yf,
+                              "evaluate": evaluate_req}
 
 
 def _pairs(z) -> list[list[float]]:
@@ -276,4 +283,17 @@ def run(doc: dict, source: Path) -> SolveOutput:
     def figures(d: Path) -> None:
         write_figures(d, primary, runs, report, ctrl.schedule)
 
-    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures)
+    extra = {}
+    req = opts["evaluate"]
+    if req is not None:
+        try:
+            ev = run_design(ctrl, req.plant, req.duration, planning_arm=arm, window_s=req.window_s,
+                            settle_band_m=req.settle_band_m)
+        except SimulationDivergedError as exc:
+            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
+            add_warning(summary, f"the evaluation run diverged: {exc}")
+        else:
+            summary["evaluation"] = evaluation_summary(ev, req.plant)
+            add_warning(summary, *ev.warnings)
+            extra["evaluation"] = ev.columns()
+    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures, extra_tables=extra)
