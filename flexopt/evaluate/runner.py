@@ -5,8 +5,8 @@ the actuator (saturation, first-order lag, hub friction) and the feedforward tor
 continuously; the feedback law and the observer run at the control rate and their command is
 held between samples. The continuous part is integrated by the classical fourth-order
 Runge-Kutta method with a fixed step of at most ``0.1 / omega_max`` (the fastest mode of the
-arm's own model, or of the actuator lag), compiled once per run with CasADi over a whole control
-interval: over one step its relative error in a mode of frequency ``omega`` is about
+arm's own model, of the actuator lag, or of the hub friction), compiled once per run with CasADi
+over a whole control interval: over one step its relative error in a mode of frequency ``omega`` is about
 ``(omega h)^5 / 120 <= 1e-7``. Appended residual modes (linear, driven by the hub torque alone)
 take the exact step with the torque linear between the Runge-Kutta steps' ends. The tests check
 both against a tight adaptive integration. A measurement at sample ``k`` is taken before the new command acts (the torque of
@@ -119,7 +119,8 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
     read before a new command acts), and ``sub``.
 
     The arm's own coordinates (and the actuator lag's state) take ``sub`` classical Runge-Kutta
-    steps with ``omega_max h <= STEP_ACCURACY`` (``omega_max`` of the arm's own model and the lag),
+    steps with ``omega_max h <= STEP_ACCURACY`` (``omega_max`` of the arm's own model, the lag and
+    the hub friction),
     the feedback command held and the feedforward given at every stage time. Appended residual
     modes are linear and driven by the hub torque alone: they take the exact step of each
     Runge-Kutta step with the torque linear between its ends (:func:`_foh`)."""
@@ -128,7 +129,11 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
     own = arm.design_model()
     lag = act.bandwidth_hz is not None
     w_lag = 2.0 * math.pi * act.bandwidth_hz if lag else 0.0
-    sub = w_max_of(own, w_lag)
+    # the hub friction's own rate: linearised, -c theta_dot on the hub is the eigenvalue -c (M^-1)_00
+    # (the smoothed Coulomb friction's slope at rest is coulomb / COULOMB_SMOOTHING_RAD_S)
+    c_hub = act.viscous + act.coulomb / COULOMB_SMOOTHING_RAD_S
+    w_fric = c_hub * float(np.linalg.inv(own.M)[0, 0])
+    sub = w_max_of(own, max(w_lag, w_fric))
     h = w_max_of.dt / sub
     nx, nq, na = arm.n_x, arm.n_q, 1 + arm.n_e
     arm_idx = np.r_[np.arange(na), nq + np.arange(na)]
