@@ -130,11 +130,11 @@ def test_exact_plan_open_loop_on_the_design_model_follows_the_plan():
 
 
 def test_joint_pd_with_exact_encoder_is_the_continuous_pd_delayed(short_plan):
-    """JointPDTracking (exact encoder, raw backward-difference velocity) against the continuous PD
-    of reference_tracking, from a perturbed hub angle (so the PD acts). Held over a sample, the
-    command acts on average dt/2 late: kp e(t - dt/2) + kv (theta_dot_d(t - dt/2) - theta_dot(t - dt))
-    (the backward difference is the velocity half a sample back, then held). To first order that is
-    the continuous loop driven by du = -(dt/2) kp e' + kv dt (theta'' - theta_d''/2); its response
+    """JointPDTracking (exact encoder, raw backward difference of the tracking error) against the
+    continuous PD of reference_tracking, from a perturbed hub angle (so the PD acts). Held over a
+    sample, the command acts on average dt/2 late: kp e(t - dt/2) + kv e'(t - dt) (the backward
+    difference is the error rate half a sample back, then held). To first order that is the
+    continuous loop driven by du = -(dt/2) kp e' + kv dt (theta'' - theta_d''); its response
     dy (exact, scipy lsim of the linear closed loop) must be the sampled-minus-continuous difference.
     The neglected terms are second order, ~(w dt)^2 / 8 with w <= w2 = 233 rad/s: <= 0.7 % of dy;
     checked within 5 %."""
@@ -156,7 +156,7 @@ def test_joint_pd_with_exact_encoder_is_the_continuous_pd_delayed(short_plan):
     e_dot = np.array([ref(v)[1] for v in t]) - x[0]
     th_dd = DESIGN.A[0] @ x + DESIGN.B[0, 0] * tau
     th_dd_d = DESIGN.A[0] @ planned.x + DESIGN.B[0, 0] * np.array([f.scalar(v) for v in t])
-    du = -(dt / 2) * kp * e_dot + kv * dt * (th_dd - th_dd_d / 2)
+    du = -(dt / 2) * kp * e_dot + kv * dt * (th_dd - th_dd_d)
     F = np.zeros((1, DESIGN.n_x))
     F[0, 0], F[0, DESIGN.n_q] = kv, kp
     _, dy, _ = lsim((DESIGN.A - DESIGN.B @ F, DESIGN.B, DESIGN.C[[0]], np.zeros((1, 1))), du, t)

@@ -76,3 +76,50 @@ def test_bad_evaluate_keys_exit_2_naming_the_dotted_key(tmp_path, capsys, text, 
     code, _ = _solve(tmp_path, text)
     assert code == 2
     assert key in capsys.readouterr().err
+
+
+PATH = """
+[path]
+speed = 2.0
+yf = 0.39269908169872414
+omega_d = 20.0
+duration = 2.0
+model = "linear"
+compare = false
+[path.timing]
+law = "smooth"
+k = 10.0
+[path.lqr]
+preset = "eq30"
+"""
+
+
+def test_path_following_on_its_design_model_is_the_continuous_law_sampled(tmp_path):
+    """The sampled internal-model law (1 kHz, true state) on the linear design model against the
+    continuous run of the same file: the zero-order hold delays the law by dt/2 on average, which
+    moves the tip by ~dt/2 |y'| (peak tip speed ~0.5 m/s: ~2.5e-4 m at most) and changes nothing
+    once the path has settled; the settled loop ends within the convergence bound."""
+    f = tmp_path / "p.toml"
+    f.write_text(PATH + "[evaluate]\nmodel = \"linear\"\n")
+    out = tmp_path / "out"
+    assert main(["solve", str(f), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    ev = s["evaluation"]
+    assert ev["observer"] == "full_state" and ev["duration_s"] == 2.0
+    rows = list(csv.DictReader((out / "evaluation.csv").open()))
+    cont = list(csv.DictReader((out / "trajectory.csv").open()))
+    t_c = [float(r["t"]) for r in cont]
+    import numpy as np
+
+    tip_c = np.interp([float(r["t"]) for r in rows], t_c, [float(r["tip"]) for r in cont])
+    diff = np.abs(np.array([float(r["y"]) for r in rows]) - tip_c)
+    assert 1e-6 < diff.max() < 2.5e-4
+    yf_tip = (0.075 + 0.5) * 0.39269908169872414  # the tip angle pi/8 as a tip position
+    assert abs(ev["final_offset_m"]) < 1e-3 * yf_tip  # the path-following convergence bound
+
+
+def test_mpc_problems_refuse_evaluate_for_now(tmp_path, capsys):
+    f = tmp_path / "m.toml"
+    f.write_text(PATH + "[evaluate]\n[mpc]\n")
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "evaluate" in capsys.readouterr().err

@@ -23,7 +23,7 @@ def default_duration(tf: float, rate_hz: float, extra_s: float = 2.0) -> float:
 
 def run_design(design, plant: EvaluationPlant, duration: float | None = None, *, planning_arm: FlexibleArm | None = None,
                kp: float = 4.0, kv: float = 0.33, velocity_filter_hz: float = DEFAULT_VELOCITY_FILTER_HZ, x0=None,
-               window_s: float = 1.0, settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
+               window_s: float | None = None, settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
     """Run a design on an evaluation plant the way it runs on a real arm.
 
     A stable-inversion plan (an :class:`~flexopt.inversion.result.InversionResult`, with or

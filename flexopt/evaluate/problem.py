@@ -29,7 +29,7 @@ class EvaluateRequest:
 
     plant: EvaluationPlant
     duration: float | None
-    window_s: float
+    window_s: float | None
     settle_band_m: float
     velocity_filter_hz: float
 
@@ -66,7 +66,7 @@ def read_evaluate(table: TableReader | None, design_arm: FlexibleArm) -> Evaluat
         s.finish()
     duration = table.number("duration", None, positive=True)
     model = table.string("model", "nonlinear", choices=MODELS)
-    window = table.number("window_s", 1.0, positive=True)
+    window = table.number("window_s", None, positive=True)
     band = table.number("settle_band_m", DEFAULT_SETTLE_BAND_M, positive=True)
     table.finish()
     return EvaluateRequest(plant=EvaluationPlant(arm=arm, actuator=actuator, sensing=sensing, model=model),

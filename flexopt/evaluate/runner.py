@@ -31,11 +31,6 @@ from flexopt.evaluate.observer import kalman_observer
 from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, DEFAULT_SETTLE_BAND_M, EvaluationPlant
 from flexopt.simulate import DOMAIN_MARGIN
 
-
-def ca_dm(v):
-    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
-
-    return ca.DM(v)
 from flexopt.status import Status
 from flexopt.validity import deflection_fields
 
@@ -215,6 +210,12 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
     return step, first, sub
 
 
+def _dm(v):
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    return ca.DM(v)
+
+
 def _sat(u, lim):
     import casadi as ca  # deferred: CasADi costs ~0.5 s to import
 
@@ -233,7 +234,8 @@ class _Substeps:
 
 
 def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *, design_arm: FlexibleArm | None = None,
-             x0=None, window_s: float = 1.0, settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
+             x0=None, window_s: float | None = None,
+             settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
     """Run ``controller`` on ``plant`` for ``duration`` seconds from rest (or ``x0``).
 
     Parameters
@@ -247,8 +249,9 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         The model the observer runs on (default ``plant.arm.design_model()``).
     x0 : array_like, optional
         Initial state of the evaluation arm (the observer is not told).
-    window_s : float
-        The last window the final offset and the residual vibration are measured over [s].
+    window_s : float, optional
+        The last window the final offset and the residual vibration are measured over [s]
+        (default 1 s, or the whole run when shorter).
     settle_band_m : float
         ``settle_time_s`` is the first sample after the last one with ``|y - yf| > band``.
 
@@ -258,8 +261,8 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         ``metrics``: ``final_offset_m`` (mean of ``y - yf`` over the last window),
         ``residual_vibration_m`` (max ``|y - mean|`` there: the oscillation without the offset),
         ``settle_time_s`` (None when the run ends outside the band), ``peak_torque`` (applied),
-        ``peak_command`` (before saturation), ``saturated_time_s`` (time with ``|command| >``
-        the limit), ``max_deflection_m``, ``deflection_ratio`` (over the link length; a warning
+        ``peak_command`` (before saturation), ``saturated_time_s`` (time the held command spends
+        above the limit), ``max_deflection_m``, ``deflection_ratio`` (over the link length; a warning
         above 5 %), ``max_tracking_error_m`` (max ``|y - y_ref|``) and the run's settings.
 
     Raises
@@ -274,7 +277,8 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     if not isinstance(controller, Controller):
         raise InvalidInputError("controller", f"must implement flexopt.evaluate.Controller, got {type(controller).__name__}")
     duration = validate.number("evaluate.duration", duration, positive=True)
-    window_s = validate.number("evaluate.window_s", window_s, positive=True, maximum=duration)
+    window_s = min(1.0, duration) if window_s is None else \
+        validate.number("evaluate.window_s", window_s, positive=True, maximum=duration)
     settle_band_m = validate.number("evaluate.settle_band_m", settle_band_m, positive=True)
     arm, act, sen = plant.arm, plant.actuator, plant.sensing
     design = arm.design_model() if design_arm is None else validate.instance("design_arm", design_arm, FlexibleArm)
@@ -325,7 +329,7 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     s = np.concatenate([x, [0.0]]) if lag else x
     start = time.perf_counter()
     info = np.asarray(first_fn(s, u_fb, ff_grid[0])).ravel()
-    s = ca_dm(s)
+    s = _dm(s)
     for k in range(n_samples + 1):
         t = ts[k]
         if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
@@ -384,7 +388,9 @@ def _metrics(t, out, y_ref, yf, window_s, band, act, arm):
     else:
         settle = float(t[outside[-1] + 1])
     limit = act.torque_limit
-    saturated = 0.0 if limit is None else float(np.count_nonzero(np.abs(out["tau_cmd"]) > limit) * (t[1] - t[0]))
+    # time the command spends above the limit: each sample's command acts for one period (the last never)
+    over = np.abs(out["tau_cmd"][:-1]) > limit if limit is not None else None
+    saturated = 0.0 if limit is None else float(np.count_nonzero(over) * (t[1] - t[0]))
     fields, warnings = deflection_fields(float(np.max(np.abs(out["tip_deflection"]))), arm.params.link_length)
     return {
         "final_offset_m": mean - yf,
