@@ -63,6 +63,20 @@ class PiecewiseConstantTorque:
         inside = (k >= 0) & (k < self.values.size)
         return np.where(inside, self.values[np.clip(k, 0, self.values.size - 1)], 0.0)
 
+    def integral(self, t) -> np.ndarray:
+        """``int_0^t tau`` [N m s] (exact, vectorised)."""
+        t = np.asarray(t, float)
+        e, v = self.edges, self.values
+        cum = np.concatenate([[0.0], np.cumsum(v * np.diff(e))])
+        tc = np.clip(t, e[0], e[-1])
+        k = np.clip(np.searchsorted(e, tc, side="right") - 1, 0, v.size - 1)
+        return cum[k] + v[k] * (tc - e[k])
+
+    def mean(self, a, b) -> np.ndarray:
+        """Mean torque over ``[a, b]`` (exact, vectorised; ``b > a``)."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        return (self.integral(b) - self.integral(a)) / (b - a)
+
     @property
     def peak(self) -> float:
         """max |tau| [N m] (exact for a zero-order hold)."""

@@ -71,6 +71,7 @@ torque_limit = 0.005
     ("[evaluate.sensing]\nobserver = 'luenberger'\n", "evaluate.sensing.observer"),
     ("[evaluate.sensing]\nencoder_counts = 1.5\n", "evaluate.sensing.encoder_counts"),
     ("[evaluate.sensing]\nrate = 500.0\n", "evaluate.sensing.rate"),
+    ("[evaluate.sensing]\nobserver = 'kalman'\n", "evaluate.sensing.observer"),  # the PD reads no state
 ])
 def test_bad_evaluate_keys_exit_2_naming_the_dotted_key(tmp_path, capsys, text, key):
     code, _ = _solve(tmp_path, text)
@@ -123,3 +124,37 @@ def test_mpc_problems_refuse_evaluate_for_now(tmp_path, capsys):
     f.write_text(PATH + "[evaluate]\n[mpc]\n")
     assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
     assert "evaluate" in capsys.readouterr().err
+
+
+def test_direct_program_on_its_own_linear_model_arrives_and_excites_appended_modes(tmp_path):
+    """A direct (zero-order-hold) program open loop on its linear design model: each integration
+    step gets the program's exact mean torque, so the tip follows the design's exact modal response
+    up to where a jump falls inside a step (O(h^2) per jump): well below 1e-8 m. On the undamped
+    evaluation arm the same program leaves micrometres of vibration in the appended modes."""
+    base = "[direct]\nyf = -0.35\nsamples = 200\ntf = 2.0\n[evaluate]\nduration = 4.0\n"
+    f = tmp_path / "d.toml"
+    f.write_text(base + 'model = "linear"\n')
+    assert main(["solve", str(f), "--out", str(tmp_path / "a")]) == 0
+    ev = json.loads((tmp_path / "a" / "summary.json").read_text())["evaluation"]
+    assert ev["max_tracking_error_m"] < 1e-8 and ev["residual_vibration_m"] < 1e-8
+    f.write_text(base + 'model = "linear"\n[evaluate.arm]\nresidual_modes = 4\n')
+    assert main(["solve", str(f), "--out", str(tmp_path / "b")]) == 0
+    ev = json.loads((tmp_path / "b" / "summary.json").read_text())["evaluation"]
+    assert ev["residual_vibration_m"] > 1e-6
+
+
+def test_evaluate_arm_changes_the_design_arm(tmp_path):
+    """[evaluate.arm] keys apply on top of [arm]: its parameters stay unless a preset is named."""
+    f = tmp_path / "p.toml"
+    f.write_text(BASE + "[arm]\nei_factor = 1.1\n[evaluate]\nduration = 3.0\n[evaluate.arm]\nresidual_modes = 1\n")
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 0
+    arm = json.loads((tmp_path / "o" / "summary.json").read_text())["evaluation"]["arm"]
+    assert arm["parameters"]["ei"] == pytest.approx(1.1 * 0.2005, rel=1e-12) and arm["residual_modes"] == 1
+
+
+def test_printed_form_skips_the_evaluation_and_says_so(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text(BASE.replace('cancellation = "finite"', 'cancellation = "printed"') + "[evaluate]\n")
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) in (0, 4)
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["evaluation"]["status"] == "skipped" and any("[evaluate]" in w for w in s["warnings"])

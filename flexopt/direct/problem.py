@@ -9,6 +9,7 @@ Keys (see README, "Direct torque design")::
     [limits]    torque, torque_rate, tip_deflection, joint_speed (each optional)
     [objective] kind = "energy" | "peak" | "time"
     [robust]    ei = [0.95, 1.05], rho_a = [...] (factors, one at a time), max_residual (m, optional)
+    [evaluate]  (optional) the program open loop on an evaluation plant (flexopt.evaluate.problem)
 
 ``summary.json`` reports ``max_deflection_m``, the largest tip deflection ``|eta1|`` of the designed
 torque applied from rest (exact simulation on ``[0, tf + 1 s]``, sampled at 10 kHz), and
@@ -27,7 +28,9 @@ import numpy as np
 from flexopt.arm import FlexibleArm
 from flexopt.direct.solve import METHODS, direct_design
 from flexopt.direct.spec import DirectSpec, RobustSet
-from flexopt.errors import InvalidInputError, NoSolutionError
+from flexopt.errors import InvalidInputError, NoSolutionError, SimulationDivergedError
+from flexopt.evaluate.design import run_design
+from flexopt.evaluate.problem import evaluation_summary, read_evaluate
 from flexopt.io.plant import read_plant_table
 from flexopt.io.problem import TableReader, read_header
 from flexopt.io.results import SolveOutput
@@ -40,7 +43,7 @@ from flexopt.validity import add_warning, deflection_fields
 
 __all__ = ["run", "read_robust"]
 
-_TABLES = ("plant", "direct", "limits", "objective", "robust")
+_TABLES = ("plant", "direct", "limits", "objective", "robust", "evaluate")
 
 
 def read_robust(table: TableReader | None) -> RobustSet | None:
@@ -82,6 +85,7 @@ def max_deflection(res, arm: FlexibleArm) -> tuple[float, str]:
 def run(doc: dict, source: Path) -> SolveOutput:
     root, arm_model = read_header(doc, _TABLES)
     arm_params = arm_model.params
+    evaluate_req = read_evaluate(root.table("evaluate", None), arm_model, "direct")
     plant = _read_plant(root.table("plant", None), arm_model)
     limits = read_limits(root.table("limits", None))
     kind = read_objective(root.table("objective", None))
@@ -158,4 +162,17 @@ def run(doc: dict, source: Path) -> SolveOutput:
         ax[0].set_title(f"direct design, {kind}, tf = {res.tf:.4f} s")
         save(fig, directory / "direct.png")
 
-    return SolveOutput(summary=summary, columns=columns, figures=figures)
+    extra = {}
+    if evaluate_req is not None:
+        try:
+            ev = run_design(res, evaluate_req.plant, evaluate_req.duration, window_s=evaluate_req.window_s,
+                            settle_band_m=evaluate_req.settle_band_m)
+        except SimulationDivergedError as exc:
+            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
+            add_warning(summary, f"the evaluation run diverged: {exc}")
+        else:
+            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant, {
+                "kind": "open loop (the zero-order-hold program, exact mean torque per integration step)"})
+            add_warning(summary, *ev.warnings)
+            extra["evaluation"] = ev.columns()
+    return SolveOutput(summary=summary, columns=columns, figures=figures, extra_tables=extra)

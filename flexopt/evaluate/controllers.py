@@ -77,18 +77,29 @@ class OpenLoop:
         ``t (array) -> y_ref``; default the final value ``yf`` at all times.
     torque_array : callable, optional
         The same torque vectorised, ``t (array) -> tau (array)`` (faster).
+    torque_mean : callable, optional
+        ``(a, b) -> mean torque over [a, b]`` (arrays) for a torque with jumps (a zero-order-hold
+        program): the runner then gives each integration step its exact mean (the exact impulse
+        wherever a jump falls), see :meth:`piecewise_constant`.
     """
 
     needs_state = False
 
     def __init__(self, torque: Callable[[float], float], yf: float, reference: Callable | None = None, *,
-                 torque_array: Callable | None = None):
+                 torque_array: Callable | None = None, torque_mean: Callable | None = None):
         if not callable(torque):
             raise InvalidInputError("torque", "must be callable t -> tau")
         self._torque = torque
         self._torque_array = torque_array
         self.yf = validate.number("yf", yf)
         self._reference = reference
+        if torque_mean is not None:
+            self.feedforward_mean = torque_mean
+
+    @classmethod
+    def piecewise_constant(cls, torque, yf: float, reference: Callable | None = None) -> "OpenLoop":
+        """An open-loop zero-order-hold program (a :class:`~flexopt.signals.PiecewiseConstantTorque`)."""
+        return cls(lambda t: float(torque(t)), yf, reference, torque_array=torque, torque_mean=torque.mean)
 
     def feedforward_array(self, t: np.ndarray) -> np.ndarray:
         """:meth:`feedforward` at many times."""

@@ -7,9 +7,10 @@ import numpy as np
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError
-from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking, PathFollowingSampled
+from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking, OpenLoop, PathFollowingSampled
 from flexopt.evaluate.runner import Evaluation, evaluate
 from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M, EvaluationPlant
+from flexopt.modal import simulate_pc
 from flexopt.simulate import joint_reference
 
 __all__ = ["run_design", "default_duration"]
@@ -34,11 +35,13 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
     (:class:`~flexopt.pathfollow.PathController`) becomes its sampled internal-model law
     (:class:`~flexopt.evaluate.controllers.PathFollowingSampled`) on the design model's state, the
     true one or the Kalman filter's (``plant.sensing.observer``); its duration defaults to the
-    spec's.
+    spec's. A direct torque program (:class:`~flexopt.direct.solve.DirectResult`) runs open loop,
+    as designed (each integration step gets the program's exact mean torque), its reference the
+    design model's planned tip.
 
     Parameters
     ----------
-    design : InversionResult or PathController
+    design : InversionResult, PathController or DirectResult
         The design result.
     plant : EvaluationPlant
     duration : float, optional
@@ -52,8 +55,7 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
     Raises
     ------
     InvalidInputError
-        For a design this call cannot run yet (direct torque programs and MPC: their sampled
-        controllers are still to come).
+        For a design this call cannot run yet (MPC: its sampled controller is still to come).
     """
     validate.instance("evaluate", plant, EvaluationPlant)
     planning = plant.arm.design_model() if planning_arm is None else planning_arm
@@ -62,10 +64,21 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
         T = design.spec.duration if duration is None else duration
         return evaluate(PathFollowingSampled(design, planning), plant, T, design_arm=planning, x0=x0,
                         window_s=window_s, settle_band_m=settle_band_m)
+    if hasattr(design, "torque_signal") and hasattr(design, "edges"):  # a DirectResult: its program, open loop
+        sig = design.torque_signal()
+        yf = float(design.spec.yf)
+        T = default_duration(design.tf, rate) if duration is None else duration
+
+        def planned(t):
+            return simulate_pc(design.model, design.edges, design.values, np.asarray(t, float), ("tip",))["tip"]
+
+        return evaluate(OpenLoop.piecewise_constant(sig, yf, planned), plant, T, x0=x0, window_s=window_s,
+                        settle_band_m=settle_band_m)
     if not all(hasattr(design, a) for a in ("torque_function", "output", "tf", "yf")):  # an InversionResult
         raise InvalidInputError("design", f"running a {type(design).__name__} on an evaluation plant is not "
                                           "supported yet; supported: stable-inversion plans (InversionResult) "
-                                          "and path-following controllers (PathController)")
+                                          "path-following controllers (PathController) and direct torque "
+                                          "programs (DirectResult)")
     T = default_duration(design.tf, rate) if duration is None else duration
     t_ref = np.linspace(0.0, T, int(round(T * 1000.0)) + 1)
     ref, _ = joint_reference(design, planning, t_ref)

@@ -9,6 +9,7 @@ from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ
 from flexopt.evaluate.runner import Evaluation
 from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, MODELS, OBSERVERS, Actuator,
                                    EvaluationPlant, Sensing)
+from flexopt.errors import InvalidInputError
 from flexopt.io.problem import TableReader, read_arm_model
 
 __all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "EVALUATE_KEYS"]
@@ -34,17 +35,29 @@ class EvaluateRequest:
     velocity_filter_hz: float
 
 
-def read_evaluate(table: TableReader | None, design_arm: FlexibleArm) -> EvaluateRequest | None:
-    """Read ``[evaluate]`` (None when absent). ``[evaluate.arm]`` takes the keys of ``[arm]``
-    (default: the design arm itself); ``[evaluate.actuator]``: ``torque_limit``, ``bandwidth_hz``,
+#: sensing keys that have no effect on a problem kind's controller, and why
+_NOT_APPLICABLE = {
+    "plan": {"observer": "reference tracking's joint PD reads the encoder, not a state",
+             "process_noise": "reference tracking has no observer"},
+    "direct": {"observer": "a direct program runs open loop", "process_noise": "a direct program runs open loop",
+               "velocity_filter_hz": "a direct program runs open loop"},
+    "path": {"velocity_filter_hz": "the path-following law reads the state (observer), not an encoder rate"},
+}
+
+
+def read_evaluate(table: TableReader | None, design_arm: FlexibleArm, kind: str = "plan") -> EvaluateRequest | None:
+    """Read ``[evaluate]`` (None when absent). ``[evaluate.arm]`` takes the keys of ``[arm]`` and
+    changes the design arm (its parameters and discretisation are the defaults; ``preset`` starts
+    from a preset instead); ``[evaluate.actuator]``: ``torque_limit``, ``bandwidth_hz``,
     ``viscous``, ``coulomb``; ``[evaluate.sensing]``: ``rate_hz`` (1000), ``encoder_counts``,
     ``tip_noise_m`` (0), ``seed`` (0), ``observer`` (``"full_state"``), ``process_noise``,
     ``velocity_filter_hz``; and ``duration``, ``model`` (``"nonlinear"``), ``window_s`` (1),
-    ``settle_band_m`` (1e-4)."""
+    ``settle_band_m`` (1e-4). ``kind`` (``"plan"``, ``"direct"``, ``"path"``): sensing keys the
+    kind's controller would ignore are refused, naming the key and why."""
     if table is None:
         return None
     arm_t = table.table("arm", None)
-    arm = design_arm if arm_t is None else read_arm_model(arm_t)
+    arm = read_arm_model(arm_t, base=design_arm)
     a = table.table("actuator", None)
     actuator = Actuator()
     if a is not None:
@@ -56,6 +69,9 @@ def read_evaluate(table: TableReader | None, design_arm: FlexibleArm) -> Evaluat
     s = table.table("sensing", None)
     sensing, vf = Sensing(), DEFAULT_VELOCITY_FILTER_HZ
     if s is not None:
+        for key, why in _NOT_APPLICABLE.get(kind, {}).items():
+            if s.has(key):
+                raise InvalidInputError(s.key(key), f"does not apply here: {why}")
         sensing = Sensing(rate_hz=s.number("rate_hz", 1000.0, positive=True),
                           encoder_counts=s.integer("encoder_counts", None, minimum=2),
                           tip_noise_m=s.number("tip_noise_m", 0.0, nonnegative=True),
@@ -73,13 +89,15 @@ def read_evaluate(table: TableReader | None, design_arm: FlexibleArm) -> Evaluat
                            duration=duration, window_s=window, settle_band_m=band, velocity_filter_hz=vf)
 
 
-def evaluation_summary(ev: Evaluation, plant: EvaluationPlant) -> dict:
-    """The ``evaluation`` object of ``summary.json``: the metrics, the plant it ran on and the
-    run's warnings."""
+def evaluation_summary(ev: Evaluation, plant: EvaluationPlant, controller: dict | None = None) -> dict:
+    """The ``evaluation`` object of ``summary.json``: the metrics, the plant it ran on, the
+    controller's settings and the run's warnings."""
     arm = plant.arm
-    return {**ev.metrics, "arm": {"parameters": arm.params.as_dict(), **arm.discretisation},
+    return {**ev.metrics, "controller": controller or {},
+            "arm": {"parameters": arm.params.as_dict(), **arm.discretisation},
             "actuator": {"torque_limit": plant.actuator.torque_limit, "bandwidth_hz": plant.actuator.bandwidth_hz,
                          "viscous": plant.actuator.viscous, "coulomb": plant.actuator.coulomb},
             "sensing": {"rate_hz": plant.sensing.rate_hz, "encoder_counts": plant.sensing.encoder_counts,
-                        "tip_noise_m": plant.sensing.tip_noise_m, "seed": plant.sensing.seed},
+                        "tip_noise_m": plant.sensing.tip_noise_m, "seed": plant.sensing.seed,
+                        "observer": plant.sensing.observer, "process_noise": plant.sensing.process_noise},
             "wall_time_s": ev.wall_time_s, "warnings": list(ev.warnings)}

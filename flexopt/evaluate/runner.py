@@ -136,7 +136,7 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
     rhs = own.casadi_rhs(model)
     s = ca.SX.sym("s", nx + (1 if lag else 0))
     u_fb = ca.SX.sym("u_fb")
-    ffv = ca.SX.sym("ff", 2 * sub + 1)
+    ffv = ca.SX.sym("ff", 3 * sub)  # per RK4 step: the feedforward at its start, middle and end
     lim = act.torque_limit
 
     def torque(state, ff):
@@ -169,7 +169,7 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
         Phi, G0, G1 = (ca.DM(m) for m in _foh(Ab, np.r_[np.zeros(k), b], h))
         zb = ca.vertcat(*[s[nq + na + j] for j in range(k)], *[s[na + j] for j in range(k)])
     for j in range(sub):
-        f0, fm, f1 = ffv[2 * j], ffv[2 * j + 1], ffv[2 * j + 2]
+        f0, fm, f1 = ffv[3 * j], ffv[3 * j + 1], ffv[3 * j + 2]
         t0 = torque(za, f0)[0]
         k1 = deriv(za, f0)
         k2 = deriv(za + 0.5 * h * k1, fm)
@@ -206,8 +206,37 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
         return ca.vertcat(y, ta, margin, state)
 
     first = ca.Function("first", [s, u_fb, ffv[0]], [info(s, ffv[0])])
-    step = ca.Function("interval", [s, u_fb, ffv], [s_next, info(s_next, ffv[2 * sub])])
+    step = ca.Function("interval", [s, u_fb, ffv], [s_next, info(s_next, ffv[3 * sub - 1])])
     return step, first, sub
+
+
+def _feedforward_tables(controller, ts: np.ndarray, sub: int):
+    """The feedforward as the runner needs it: ``FF`` (per control period, per RK4 step: start,
+    middle, end), the mean over each period, and the value at each sample.
+
+    A smooth feedforward is sampled at the stage times (fourth order; the period's mean by
+    Simpson's rule). A piecewise-constant one (a controller with ``feedforward_mean(a, b)``) gives
+    each RK4 step its exact mean, so a jump inside a step still delivers the exact impulse.
+    """
+    n = ts.size - 1
+    dt = ts[1] - ts[0] if n else 0.0
+    mean_fn = getattr(controller, "feedforward_mean", None)
+    ff_samples = np.array([float(controller.feedforward(float(v))) for v in ts])
+    if mean_fn is not None:
+        edges = (dt / sub) * np.arange(sub * n + 1)
+        m = np.asarray(mean_fn(edges[:-1], edges[1:]), float).reshape(n, sub)
+        return np.repeat(m, 3, axis=1), m.mean(axis=1), ff_samples
+    grid = (dt / (2 * sub)) * np.arange(2 * sub * n + 1)
+    many = getattr(controller, "feedforward_array", None)
+    g = many(grid) if many is not None else np.array([float(controller.feedforward(float(v))) for v in grid])
+    idx = 2 * sub * np.arange(n)[:, None] + np.array([[2 * j + o for j in range(sub) for o in range(3)]])
+    FF = g[idx]
+    w = np.zeros(2 * sub + 1)  # composite Simpson over the period's stage grid
+    w[0::2], w[1::2] = 2.0, 4.0
+    w[0] = w[-1] = 1.0
+    w /= w.sum()
+    ff_mean = np.array([g[2 * sub * k:2 * sub * (k + 1) + 1] @ w for k in range(n)])
+    return FF, ff_mean, ff_samples
 
 
 def _dm(v):
@@ -313,12 +342,9 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     noise = sen.tip_noise_m * np.random.default_rng(sen.seed).standard_normal(n_samples + 1) if sen.tip_noise_m \
         else np.zeros(n_samples + 1)
     lim = act.torque_limit
-    ff = controller.feedforward
     # the feedforward at every Runge-Kutta stage time (it depends on t only): 2 sub + 1 per interval
     ts = dt * np.arange(n_samples + 1)
-    tf_grid = (dt / (2 * sub)) * np.arange(2 * sub * n_samples + 1)
-    many = getattr(controller, "feedforward_array", None)
-    ff_grid = many(tf_grid) if many is not None else np.array([ff(float(v)) for v in tf_grid])
+    FF, ff_mean, ff_samples = _feedforward_tables(controller, ts, sub)
 
     INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
     tau_cmd = np.empty(n_samples + 1)
@@ -328,7 +354,7 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     u_fb = 0.0
     s = np.concatenate([x, [0.0]]) if lag else x
     start = time.perf_counter()
-    info = np.asarray(first_fn(s, u_fb, ff_grid[0])).ravel()
+    info = np.asarray(first_fn(s, u_fb, ff_samples[0])).ravel()
     s = _dm(s)
     for k in range(n_samples + 1):
         t = ts[k]
@@ -350,14 +376,13 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         elif state_idx is not None:
             xm = info[5:5 + nx][state_idx]
         u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
-        i0 = 2 * sub * k
-        tau_cmd[k], theta_meas[k] = ff_grid[i0] + u_fb, theta_m
+        tau_cmd[k], theta_meas[k] = ff_samples[k] + u_fb, theta_m
         if k == n_samples:
             break
-        if observer is not None:  # the torque the controller knows it applies: mid-interval command, clipped
-            u_mid = ff_grid[i0 + sub] + u_fb
-            xp = observer.predict(xm, u_mid if lim is None else min(max(u_mid, -lim), lim))
-        s, info = step_fn(s, u_fb, ff_grid[i0:i0 + 2 * sub + 1])
+        if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
+            u_mean = ff_mean[k] + u_fb
+            xp = observer.predict(xm, u_mean if lim is None else min(max(u_mean, -lim), lim))
+        s, info = step_fn(s, u_fb, FF[k])
         info = info.full().ravel()
     wall = time.perf_counter() - start
     # the applied torque at each sample once the new command acts (ideal actuator: the clipped command)

@@ -131,7 +131,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         if closed["duration"] is not None and objective != "time" and closed["duration"] < plan.tf:
             raise InvalidInputError(cl.key("duration"), f"must be >= inversion.tf = {plan.tf}, got {closed['duration']}")
 
-    evaluate_req = read_evaluate(root.table("evaluate", None), arm_model)
+    evaluate_req = read_evaluate(root.table("evaluate", None), arm_model, "plan")
     design = None
     if constrained:
         design = design_with_limits(plant, plan, limits, objective, method, arm=arm_model)
@@ -253,6 +253,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
         add_warning(summary, *warns)
 
     extra = {}
+    if evaluate_req is not None and diverges:
+        summary["evaluation"] = {"status": "skipped", "reason": "the printed form's torque diverges: nothing to run"}
+        add_warning(summary, "[evaluate] was not run: the printed form's torque diverges")
     if evaluate_req is not None and not diverges:
         kp, kv = (closed["kp"], closed["kv"]) if closed is not None else (4.0, 0.33)
         try:
@@ -263,7 +266,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
             summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
             add_warning(summary, f"the evaluation run diverged: {exc}")
         else:
-            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant)
+            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant, {
+                "kind": "reference tracking (planned torque + sampled joint PD on the encoder)", "kp": kp, "kv": kv,
+                "velocity_filter_hz": evaluate_req.velocity_filter_hz})
             add_warning(summary, *ev.warnings)
             extra["evaluation"] = ev.columns()
 

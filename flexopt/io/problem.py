@@ -10,6 +10,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.arm.params import preset
@@ -183,7 +185,7 @@ ARM_KEYS = ("preset", "hub_inertia", "hub_radius", "link_length", "rho_a", "ei",
             "residual_modes", "residual_elements")
 
 
-def read_arm_model(table: "TableReader | None"):
+def read_arm_model(table: "TableReader | None", base: FlexibleArm | None = None):
     """The arm model of an ``[arm]`` table: a :class:`~flexopt.arm.FlexibleArm`.
 
     Keys (:data:`ARM_KEYS`): ``preset`` (default ``"ist"``), overrides ``hub_inertia``,
@@ -194,10 +196,19 @@ def read_arm_model(table: "TableReader | None"):
     ones included: a number, or an array with one per mode; default 0), ``residual_modes`` (the
     next modes of a ``residual_elements``-element beam appended, statically corrected, as an
     evaluation plant; default 0) and ``residual_elements`` (default 16).
+
+    With ``base`` (the design arm, for ``[evaluate.arm]``), the table changes that arm: its
+    parameters and discretisation are the defaults, unless ``preset`` starts from a preset.
     """
     if table is None:
-        return FlexibleArm(preset("ist"))
-    base = preset(table.string("preset", "ist"))
+        return FlexibleArm(preset("ist")) if base is None else base
+    if base is None or table.has("preset"):
+        params0 = preset(table.string("preset", "ist"))
+        disc = {"elements": 1, "modes": None, "damping_ratio": 0.0, "residual_modes": 0, "residual_elements": 16}
+    else:
+        params0 = base.params
+        disc = {**base.discretisation, "modes": None if base.modes == 2 * base.elements else base.modes}
+    base = params0
     changes = {}
     for name in ("hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass"):
         v = table.number(name, None)
@@ -208,12 +219,19 @@ def read_arm_model(table: "TableReader | None"):
         f = table.number(f"{name}_factor", None, positive=True)
         if f is not None:
             factors[name] = f
-    elements = table.integer("elements", 1, minimum=1)
-    modes = table.integer("modes", None, minimum=1)
+    elements = table.integer("elements", disc["elements"], minimum=1)
+    # a changed element count resets the kept modes to all of them
+    modes = table.integer("modes", disc["modes"] if elements == disc["elements"] else None, minimum=1)
+    given = table.has("damping_ratio")
     damping = table.numbers("damping_ratio", None) if isinstance(table.get_raw("damping_ratio"), list) \
-        else table.number("damping_ratio", 0.0)
-    residual = {"residual_modes": table.integer("residual_modes", 0, minimum=0),
-                "residual_elements": table.integer("residual_elements", 16, minimum=1)}
+        else table.number("damping_ratio", disc["damping_ratio"])
+    residual = {"residual_modes": table.integer("residual_modes", disc["residual_modes"], minimum=0),
+                "residual_elements": table.integer("residual_elements", disc["residual_elements"], minimum=1)}
+    if not given and np.ndim(damping) == 1:  # the design arm's per-mode ratios: only where the modes match
+        n_modes = (2 * elements if modes is None else modes) + residual["residual_modes"]
+        if len(damping) != n_modes:
+            raise InvalidInputError(table.key("damping_ratio"), f"the design arm's damping has {len(damping)} "
+                                    f"per-mode ratios and this arm {n_modes} modes: give damping_ratio here")
     table.finish()
     try:
         params = base.replace(**changes) if changes else base

@@ -136,7 +136,7 @@ def read_path_problem(doc: dict, *, allow_evaluate: bool = True):
     top = TableReader(doc, "")
     t = top.table("path")
     arm = read_arm_model(top.table("arm", None))
-    evaluate_req = read_evaluate(top.table("evaluate", None), arm) if allow_evaluate else None
+    evaluate_req = read_evaluate(top.table("evaluate", None), arm, "path") if allow_evaluate else None
     top.string("title", None)
     top.string("description", None)
     top.finish()
@@ -293,7 +293,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
             summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
             add_warning(summary, f"the evaluation run diverged: {exc}")
         else:
-            summary["evaluation"] = evaluation_summary(ev, req.plant)
+            summary["evaluation"] = evaluation_summary(ev, req.plant, {
+                "kind": "path following (the internal-model law sampled, on the design model's state)",
+                "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise})
             add_warning(summary, *ev.warnings)
             extra["evaluation"] = ev.columns()
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures, extra_tables=extra)

@@ -39,9 +39,21 @@ PERTURBED_X0 = np.array([0.0, 0.0, 0.0, 0.0, 1e-3, 0.0])
 
 
 def tip_deflected(arm: FlexibleArm, deflection: float = 1e-3) -> np.ndarray:
-    """The arm at rest with its tip deflected: ``eta1 = deflection`` [m], every other state 0."""
+    """The arm at rest with its tip deflected by ``deflection`` [m].
+
+    One element (the studies' arm): ``eta1 = deflection``, ``eta2 = 0`` (the paper's two-mode
+    coordinates). Any other arm: the static shape of a tip load, ``e = K_ee^-1 c`` scaled to the
+    tip deflection (setting one node's deflection alone would be a kink, with far more elastic
+    energy than a deflected beam), appended residual modes at rest.
+    """
     x0 = np.zeros(arm.n_x)
-    x0[arm.state_names.index("eta1")] = deflection
+    if arm.elements == 1 and arm.modes == 2:
+        x0[arm.state_names.index("eta1")] = deflection
+        return x0
+    na = 1 + arm.n_e
+    c = arm.output_matrix("eta1")[arm.n_q + 1:arm.n_q + na]
+    e = np.linalg.solve(arm.K[1:na, 1:na], c)
+    x0[arm.n_q + 1:arm.n_q + na] = deflection * e / (c @ e)
     return x0
 
 
