@@ -28,9 +28,8 @@ import numpy as np
 from flexopt.arm import FlexibleArm
 from flexopt.direct.solve import METHODS, direct_design
 from flexopt.direct.spec import DirectSpec, RobustSet
-from flexopt.errors import InvalidInputError, NoSolutionError, SimulationDivergedError
-from flexopt.evaluate.design import run_design
-from flexopt.evaluate.problem import evaluation_summary, read_evaluate
+from flexopt.errors import InvalidInputError, NoSolutionError
+from flexopt.evaluate.problem import read_evaluate, run_evaluation
 from flexopt.io.plant import read_plant_table
 from flexopt.io.problem import TableReader, read_header
 from flexopt.io.results import SolveOutput
@@ -162,17 +161,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
         ax[0].set_title(f"direct design, {kind}, tf = {res.tf:.4f} s")
         save(fig, directory / "direct.png")
 
-    extra = {}
-    if evaluate_req is not None:
-        try:
-            ev = run_design(res, evaluate_req.plant, evaluate_req.duration, window_s=evaluate_req.window_s,
-                            settle_band_m=evaluate_req.settle_band_m)
-        except SimulationDivergedError as exc:
-            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
-            add_warning(summary, f"the evaluation run diverged: {exc}")
-        else:
-            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant, {
-                "kind": "open loop (the zero-order-hold program, exact mean torque per integration step)"})
-            add_warning(summary, *ev.warnings)
-            extra["evaluation"] = ev.columns()
+    extra = run_evaluation(evaluate_req, res, summary, {
+        "kind": "open loop (the zero-order-hold program, exact mean torque per integration step)"})
     return SolveOutput(summary=summary, columns=columns, figures=figures, extra_tables=extra)

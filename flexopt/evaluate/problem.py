@@ -6,13 +6,15 @@ from dataclasses import dataclass
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ
+from flexopt.evaluate.design import run_design
 from flexopt.evaluate.runner import Evaluation
 from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, MODELS, OBSERVERS, Actuator,
                                    EvaluationPlant, Sensing)
-from flexopt.errors import InvalidInputError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm_model
+from flexopt.validity import add_warning
 
-__all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "EVALUATE_KEYS"]
+__all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "run_evaluation", "EVALUATE_KEYS"]
 
 #: keys of ``[evaluate]`` and of its sub-tables
 EVALUATE_KEYS = {
@@ -101,3 +103,25 @@ def evaluation_summary(ev: Evaluation, plant: EvaluationPlant, controller: dict 
                         "tip_noise_m": plant.sensing.tip_noise_m, "seed": plant.sensing.seed,
                         "observer": plant.sensing.observer, "process_noise": plant.sensing.process_noise},
             "wall_time_s": ev.wall_time_s, "warnings": list(ev.warnings)}
+
+
+def run_evaluation(req: EvaluateRequest | None, design, summary: dict, controller: dict, **kwargs) -> dict:
+    """Run a problem's design on its ``[evaluate]`` plant (nothing without a request).
+
+    Adds ``summary["evaluation"]`` (:func:`evaluation_summary`, or the divergence: ``status``,
+    ``message``, ``diverged_at_s``) and the run's warnings; returns the extra tables
+    (``{"evaluation": columns}``, empty when there is none). ``kwargs`` go to
+    :func:`~flexopt.evaluate.design.run_design` (``planning_arm``, gains).
+    """
+    if req is None:
+        return {}
+    try:
+        ev = run_design(design, req.plant, req.duration, window_s=req.window_s, settle_band_m=req.settle_band_m,
+                        **kwargs)
+    except SimulationDivergedError as exc:
+        summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
+        add_warning(summary, f"the evaluation run diverged: {exc}")
+        return {}
+    summary["evaluation"] = evaluation_summary(ev, req.plant, controller)
+    add_warning(summary, *ev.warnings)
+    return {"evaluation": ev.columns()}

@@ -26,8 +26,7 @@ import numpy as np
 
 from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.evaluate.design import run_design
-from flexopt.evaluate.problem import evaluation_summary, read_evaluate
+from flexopt.evaluate.problem import read_evaluate, run_evaluation
 from flexopt.inversion.backends import BACKENDS
 from flexopt.inversion.plots import plot_inversion, plot_torque_only
 from flexopt.inversion.solve import stable_inversion
@@ -258,19 +257,10 @@ def run(doc: dict, source: Path) -> SolveOutput:
         add_warning(summary, "[evaluate] was not run: the printed form's torque diverges")
     if evaluate_req is not None and not diverges:
         kp, kv = (closed["kp"], closed["kv"]) if closed is not None else (4.0, 0.33)
-        try:
-            ev = run_design(result, evaluate_req.plant, evaluate_req.duration, planning_arm=arm_model, kp=kp, kv=kv,
-                            velocity_filter_hz=evaluate_req.velocity_filter_hz, window_s=evaluate_req.window_s,
-                            settle_band_m=evaluate_req.settle_band_m)
-        except SimulationDivergedError as exc:
-            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
-            add_warning(summary, f"the evaluation run diverged: {exc}")
-        else:
-            summary["evaluation"] = evaluation_summary(ev, evaluate_req.plant, {
-                "kind": "reference tracking (planned torque + sampled joint PD on the encoder)", "kp": kp, "kv": kv,
-                "velocity_filter_hz": evaluate_req.velocity_filter_hz})
-            add_warning(summary, *ev.warnings)
-            extra["evaluation"] = ev.columns()
+        extra = run_evaluation(evaluate_req, result, summary, {
+            "kind": "reference tracking (planned torque + sampled joint PD on the encoder)", "kp": kp, "kv": kv,
+            "velocity_filter_hz": evaluate_req.velocity_filter_hz}, planning_arm=arm_model, kp=kp, kv=kv,
+            velocity_filter_hz=evaluate_req.velocity_filter_hz)
 
     def figures(d: Path):
         if tracking:

@@ -47,8 +47,7 @@ import numpy as np
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.evaluate.design import run_design
-from flexopt.evaluate.problem import evaluation_summary, read_evaluate
+from flexopt.evaluate.problem import read_evaluate, run_evaluation
 from flexopt.io.problem import TableReader, read_arm_model
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.pathfollow.exosystem import Exosystem, decaying_step_path
@@ -283,19 +282,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
     def figures(d: Path) -> None:
         write_figures(d, primary, runs, report, ctrl.schedule)
 
-    extra = {}
     req = opts["evaluate"]
-    if req is not None:
-        try:
-            ev = run_design(ctrl, req.plant, req.duration, planning_arm=arm, window_s=req.window_s,
-                            settle_band_m=req.settle_band_m)
-        except SimulationDivergedError as exc:
-            summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
-            add_warning(summary, f"the evaluation run diverged: {exc}")
-        else:
-            summary["evaluation"] = evaluation_summary(ev, req.plant, {
-                "kind": "path following (the internal-model law sampled, on the design model's state)",
-                "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise})
-            add_warning(summary, *ev.warnings)
-            extra["evaluation"] = ev.columns()
+    extra = run_evaluation(req, ctrl, summary, {} if req is None else {
+        "kind": "path following (the internal-model law sampled, on the design model's state)",
+        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm)
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures, extra_tables=extra)
