@@ -47,6 +47,8 @@ def run_design(design, plant: EvaluationPlant, duration: float | None = None, *,
     duration : float, optional
         Default ``tf + 2 s`` in whole control periods.
     planning_arm : FlexibleArm, optional
+        The arm the design was made on: the joint reference and the observer use it (default
+        ``plant.arm.design_model()``, which keeps the evaluation arm's damping).
     kp, kv, velocity_filter_hz : float
         Joint PD gains and the cutoff of its velocity estimate.
     x0, window_s, settle_band_m

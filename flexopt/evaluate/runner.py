@@ -275,7 +275,9 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     duration : float
         Simulated time [s].
     design_arm : FlexibleArm, optional
-        The model the observer runs on (default ``plant.arm.design_model()``).
+        The model the observer runs on. Default ``plant.arm.design_model()``: the evaluation arm
+        without its appended modes but with its damping, which a designer rarely knows; pass the
+        arm the design was made on (``run_design`` and the problem files do).
     x0 : array_like, optional
         Initial state of the evaluation arm (the observer is not told).
     window_s : float, optional
