@@ -344,7 +344,7 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     noise = sen.tip_noise_m * np.random.default_rng(sen.seed).standard_normal(n_samples + 1) if sen.tip_noise_m \
         else np.zeros(n_samples + 1)
     lim = act.torque_limit
-    # the feedforward at every Runge-Kutta stage time (it depends on t only): 2 sub + 1 per interval
+    # the feedforward at every Runge-Kutta stage (it depends on t only): _feedforward_tables
     ts = dt * np.arange(n_samples + 1)
     FF, ff_mean, ff_samples = _feedforward_tables(controller, ts, sub)
 
