@@ -108,8 +108,8 @@ def _foh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     return F[:n, :n], F[:n, n], F[:n, n + 1]
 
 
-def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
-    """CasADi functions over one control interval ``(s, u_fb, ff[2 sub + 1]) -> (s, info)`` and at
+def _interval_step(arm: FlexibleArm, model: str, act, dt: float):
+    """CasADi functions over one control interval ``(s, u_fb, ff[3 sub]) -> (s, info)`` and at
     a sample ``(s, u_fb, ff) -> info`` (``info`` = outputs, applied torque, domain margin, state, as
     read before a new command acts), and ``sub``.
 
@@ -128,8 +128,9 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
     # (the smoothed Coulomb friction's slope at rest is coulomb / COULOMB_SMOOTHING_RAD_S)
     c_hub = act.viscous + act.coulomb / COULOMB_SMOOTHING_RAD_S
     w_fric = c_hub * float(np.linalg.inv(own.M)[0, 0])
-    sub = w_max_of(own, max(w_lag, w_fric))
-    h = w_max_of.dt / sub
+    w_max = max(float(np.max(own.natural_frequencies(), initial=0.0)), w_lag, w_fric)
+    sub = max(1, int(math.ceil(dt * w_max / STEP_ACCURACY)))
+    h = dt / sub
     nx, nq, na = arm.n_x, arm.n_q, 1 + arm.n_e
     arm_idx = np.r_[np.arange(na), nq + np.arange(na)]
     bank = arm.residual_modes > 0
@@ -141,9 +142,7 @@ def _interval_step(arm: FlexibleArm, model: str, act, w_max_of):
 
     def torque(state, ff):
         """(hub torque on the arm, the lag's derivative or None)"""
-        u = ff + u_fb
-        if lim is not None:
-            u = ca.fmin(ca.fmax(u, -lim), lim)
+        u = _sat(ff + u_fb, lim)
         thd = state[0]
         fr = -act.viscous * thd
         if act.coulomb:
@@ -251,17 +250,6 @@ def _sat(u, lim):
     return u if lim is None else ca.fmin(ca.fmax(u, -lim), lim)
 
 
-class _Substeps:
-    """Runge-Kutta steps per control interval for a model and a lag."""
-
-    def __init__(self, dt: float):
-        self.dt = dt
-
-    def __call__(self, own: FlexibleArm, w_lag: float) -> int:
-        w = max(float(np.max(own.natural_frequencies(), initial=0.0)), w_lag)
-        return max(1, int(math.ceil(self.dt * w / STEP_ACCURACY)))
-
-
 def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *, design_arm: FlexibleArm | None = None,
              x0=None, window_s: float | None = None,
              settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
@@ -339,11 +327,10 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
             state_idx = np.r_[np.arange(na), nq + np.arange(na)]
 
     lag = act.bandwidth_hz is not None
-    step_fn, first_fn, sub = _interval_step(arm, plant.model, act, _Substeps(dt))
+    step_fn, first_fn, sub = _interval_step(arm, plant.model, act, dt)
     enc = sen.encoder_step
     noise = sen.tip_noise_m * np.random.default_rng(sen.seed).standard_normal(n_samples + 1) if sen.tip_noise_m \
         else np.zeros(n_samples + 1)
-    lim = act.torque_limit
     # the feedforward at every Runge-Kutta stage (it depends on t only): _feedforward_tables
     ts = dt * np.arange(n_samples + 1)
     FF, ff_mean, ff_samples = _feedforward_tables(controller, ts, sub)
@@ -383,12 +370,12 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
             break
         if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
             u_mean = ff_mean[k] + u_fb
-            xp = observer.predict(xm, u_mean if lim is None else min(max(u_mean, -lim), lim))
+            xp = observer.predict(xm, float(act.saturate(u_mean)))
         s, info = step_fn(s, u_fb, FF[k])
         info = info.full().ravel()
     wall = time.perf_counter() - start
     # the applied torque at each sample once the new command acts (ideal actuator: the clipped command)
-    tau = INFO[3].copy() if lag else (tau_cmd if lim is None else np.clip(tau_cmd, -lim, lim))
+    tau = INFO[3].copy() if lag else act.saturate(tau_cmd)
     out = {"y": INFO[0], "theta_meas": theta_meas, "y_meas": INFO[0] + noise, "tau_cmd": tau_cmd, "tau": tau,
            "tip_deflection": INFO[2]}
     X = INFO[5:5 + nx]
