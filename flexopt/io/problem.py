@@ -203,12 +203,9 @@ def read_arm_model(table: "TableReader | None", base: FlexibleArm | None = None)
     if table is None:
         return FlexibleArm(preset("ist")) if base is None else base
     if base is None or table.has("preset"):
-        params0 = preset(table.string("preset", "ist"))
-        disc = {"elements": 1, "modes": None, "damping_ratio": 0.0, "residual_modes": 0, "residual_elements": 16}
-    else:
-        params0 = base.params
-        disc = {**base.discretisation, "modes": None if base.modes == 2 * base.elements else base.modes}
-    base = params0
+        base = FlexibleArm(preset(table.string("preset", "ist")))
+    # the defaults: the base arm's discretisation ("modes" None where it keeps them all)
+    disc = {**base.discretisation, "modes": None if base.modes == 2 * base.elements else base.modes}
     changes = {}
     for name in ("hub_inertia", "hub_radius", "link_length", "rho_a", "ei", "tip_mass"):
         v = table.number(name, None)
@@ -234,7 +231,7 @@ def read_arm_model(table: "TableReader | None", base: FlexibleArm | None = None)
                                     f"per-mode ratios and this arm {n_modes} modes: give damping_ratio here")
     table.finish()
     try:
-        params = base.replace(**changes) if changes else base
+        params = base.params.replace(**changes) if changes else base.params
         params = params.scaled(**factors) if factors else params
         return FlexibleArm(params, elements=elements, modes=modes, damping_ratio=damping, **residual)
     except InvalidInputError as exc:
