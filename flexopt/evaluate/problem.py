@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from flexopt.arm.model import FlexibleArm
@@ -14,16 +15,7 @@ from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.io.problem import TableReader, read_arm_model
 from flexopt.validity import add_warning
 
-__all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "run_evaluation", "EVALUATE_KEYS"]
-
-#: keys of ``[evaluate]`` and of its sub-tables
-EVALUATE_KEYS = {
-    "evaluate": ("arm", "actuator", "sensing", "duration", "model", "window_s", "settle_band_m"),
-    "evaluate.actuator": ("torque_limit", "bandwidth_hz", "viscous", "coulomb"),
-    "evaluate.sensing": ("rate_hz", "encoder_counts", "tip_noise_m", "seed", "observer", "process_noise",
-                         "velocity_filter_hz"),
-}
-
+__all__ = ["EvaluateRequest", "read_evaluate", "evaluation_summary", "run_evaluation"]
 
 @dataclass(frozen=True)
 class EvaluateRequest:
@@ -97,11 +89,7 @@ def evaluation_summary(ev: Evaluation, plant: EvaluationPlant, controller: dict 
     arm = plant.arm
     return {**ev.metrics, "controller": controller or {},
             "arm": {"parameters": arm.params.as_dict(), **arm.discretisation},
-            "actuator": {"torque_limit": plant.actuator.torque_limit, "bandwidth_hz": plant.actuator.bandwidth_hz,
-                         "viscous": plant.actuator.viscous, "coulomb": plant.actuator.coulomb},
-            "sensing": {"rate_hz": plant.sensing.rate_hz, "encoder_counts": plant.sensing.encoder_counts,
-                        "tip_noise_m": plant.sensing.tip_noise_m, "seed": plant.sensing.seed,
-                        "observer": plant.sensing.observer, "process_noise": plant.sensing.process_noise},
+            "actuator": dataclasses.asdict(plant.actuator), "sensing": dataclasses.asdict(plant.sensing),
             "wall_time_s": ev.wall_time_s, "warnings": list(ev.warnings)}
 
 
