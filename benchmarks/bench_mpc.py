@@ -22,9 +22,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from flexopt import FlexibleArm
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, StepResult, design_mpc, run_mpc
+from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, ReplayPlan, design_mpc, run_mpc
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
-from flexopt.status import Status
 
 
 class _Recorder:
@@ -107,22 +106,6 @@ def _threadpool_entry_cost(us: float) -> None:
           f"(held once around run_mpc's loop)")
 
 
-class _Replay(FastMPC):
-    """Applies a fixed plan open loop (for the prediction error)."""
-
-    def __init__(self, design, plan):
-        super().__init__(design)
-        self._fixed, self._k = np.asarray(plan), 0
-
-    def reset(self, plan=None):
-        self._k = 0
-
-    def step(self, x, gamma, gamma_dot, omega=None):
-        a = float(self._fixed[min(self._k, self._fixed.size - 1)])
-        self._k += 1
-        return StepResult(a, self._fixed, Status.OPTIMAL, "replay", False, 0.0, 0.0, 0)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=1.0)
@@ -153,7 +136,7 @@ def main() -> None:
     # torque prediction error against the simulated linear plant, open loop from rest
     for name, plan in (("rest plan", plan0), ("aggressive plan", np.r_[np.full(4, 40.0), np.full(4, 10.0),
                                                                       np.zeros(m_.N - 8)])):
-        run = run_mpc(d, m_.N * m_.Ts, "linear", fast=_Replay(d, plan), y_final=yf)
+        run = run_mpc(d, m_.N * m_.Ts, "linear", fast=ReplayPlan(d, plan), y_final=yf)
         pred = m_.predict(np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0), plan)
         err = np.max(np.abs(np.interp(pred.t, run.t, run.tau) - pred.u))
         print(f"torque prediction error ({name}, max |u| {np.max(np.abs(pred.u)):.3f} N m): {err:.2e} N m "

@@ -22,8 +22,7 @@ from flexopt.inversion.limited import design_with_limits
 from flexopt.inversion.tracking import reference_tracking
 from flexopt.limits import LIMIT_TOLERANCE, Limits
 from flexopt.modal import ModalModel
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc
-from flexopt.mpc.fast import StepResult
+from flexopt.mpc import MPCSpec, ReferenceMPC, ReplayPlan, design_mpc, run_mpc
 from flexopt.mpc.kernels import KERNEL_AVAILABLE
 from flexopt.pathfollow import (EQ30_GAIN, LQRWeights, PathSpec, SmoothTiming, decaying_step_path,
                                 design_path_controller, eq30_gain, simulate_path_following)
@@ -128,22 +127,6 @@ def test_controller_of_another_size_is_refused(arm):
 
 
 # ------------------------------------------------------------------------------------------------- MPC
-class _Replay(FastMPC):
-    """Applies a fixed plan (open loop in gamma_ddot) to test the prediction."""
-
-    def __init__(self, design, plan):
-        super().__init__(design)
-        self._fixed, self._k = np.asarray(plan), 0
-
-    def reset(self, plan=None):
-        self._k = 0
-
-    def step(self, x, gamma, gamma_dot, omega=None):
-        a = float(self._fixed[min(self._k, self._fixed.size - 1)])
-        self._k += 1
-        return StepResult(a, self._fixed, Status.OPTIMAL, "replay", False, 0.0, 0.0, 0)
-
-
 @pytest.fixture(scope="module")
 def mpc(arm):
     d = design_mpc(_path_spec(0.45), MPCSpec(umax=UMAX, vmax=2.2, amax=50.0), arm)
@@ -171,7 +154,7 @@ def test_mpc_prediction_model_sizes_and_prediction(arm, mpc):
             a, b = getattr(k, name), getattr(r, name)
             assert np.max(np.abs(a - b)) <= KERNEL_TOL * np.max(np.abs(b)), name
     # the prediction against the linear closed loop on the same arm, over one horizon
-    run = run_mpc(d, m.N * m.Ts, "linear", fast=_Replay(d, plan0), y_final=YF_ANGLE)
+    run = run_mpc(d, m.N * m.Ts, "linear", fast=ReplayPlan(d, plan0), y_final=YF_ANGLE)
     pred = m.predict(np.zeros(n), 0.0, 0.0, omega0, plan0)
     assert np.max(np.abs(np.interp(pred.t, run.t, run.tau) - pred.u)) <= PREDICTION_TOL * UMAX
     np.testing.assert_allclose(np.interp(pred.t, run.t, run.y), pred.y, atol=1e-6)

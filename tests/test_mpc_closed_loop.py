@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flexopt import FlexibleArm
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc, time_over
+from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, ReplayPlan, design_mpc, run_mpc, time_over
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, simulate_path_following
 from flexopt.status import DAQP_EXITFLAGS, DAQP_STATUS, Status
 
@@ -61,7 +61,7 @@ def test_prediction_matches_plant(setup):
     arm, ps, d, _, plan0 = setup
     m = d.model
     for plan in (plan0, np.concatenate([np.full(4, 40.0), np.full(4, 10.0), np.zeros(m.N - 8)])):
-        run = run_mpc(d, m.N * m.Ts, "linear", fast=_Replay(d, plan), y_final=YF)
+        run = run_mpc(d, m.N * m.Ts, "linear", fast=ReplayPlan(d, plan), y_final=YF)
         pred = m.predict(np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0), plan)
         tau = np.interp(pred.t, run.t, run.tau)
         assert np.max(np.abs(tau - pred.u)) <= PREDICTION_TOL * UMAX
@@ -85,25 +85,6 @@ def test_linearisation_jacobians_match_finite_differences(setup):
         lp, lm = m.linearise(x, g, v, om, ap), m.linearise(x, g, v, om, am)
         np.testing.assert_allclose((lp.u - lm.u) / (2 * h), lin.du_da[:, i], atol=1e-8, rtol=1e-5)
         np.testing.assert_allclose((lp.e - lm.e) / (2 * h), lin.de_da[:, i], atol=1e-10, rtol=1e-5)
-
-
-class _Replay(FastMPC):
-    """Applies a fixed plan (open-loop in gamma_ddot) to test the prediction."""
-
-    def __init__(self, design, plan):
-        super().__init__(design)
-        self._fixed = np.asarray(plan)
-        self._k = 0
-
-    def reset(self, plan=None):
-        self._k = 0
-
-    def step(self, x, gamma, gamma_dot, omega=None):
-        from flexopt.mpc.fast import StepResult
-
-        a = float(self._fixed[min(self._k, self._fixed.size - 1)])
-        self._k += 1
-        return StepResult(a, self._fixed, Status.OPTIMAL, "replay", False, 0.0, 0.0, 0)
 
 
 @pytest.mark.parametrize("qp_solver", ["daqp", "osqp"])

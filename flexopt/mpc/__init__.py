@@ -17,14 +17,14 @@ and ``|gamma_ddot| <= amax`` hold over a receding horizon.
 
 from flexopt.mpc.closedloop import MPCRun, crossing_time, path_end_gamma, run_mpc, time_over
 from flexopt.mpc.design import MPCDesign, design_mpc
-from flexopt.mpc.fast import FastMPC, StepResult
+from flexopt.mpc.fast import FastMPC, ReplayPlan, StepResult
 from flexopt.mpc.model import PredictionModel
 from flexopt.mpc.reference import MPC_IPOPT_STATUS, ReferenceMPC
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
 from flexopt.status import DAQP_STATUS, OSQP_STATUS
 
-__all__ = ["MPCSpec", "MPCWeights", "PredictionModel", "MPCDesign", "design_mpc", "FastMPC", "ReferenceMPC",
-           "StepResult", "DAQP_STATUS", "OSQP_STATUS", "MPC_IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
+__all__ = ["MPCSpec", "MPCWeights", "PredictionModel", "MPCDesign", "design_mpc", "FastMPC", "ReplayPlan",
+           "ReferenceMPC", "StepResult", "DAQP_STATUS", "OSQP_STATUS", "MPC_IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
            "crossing_time", "time_over", "QP_SOLVER_NAMES"]
 
 

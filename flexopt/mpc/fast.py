@@ -36,7 +36,7 @@ from flexopt.mpc.kernels import qp_data_kernel
 from flexopt.mpc.qp import QP_SOLVERS
 from flexopt.status import Status
 
-__all__ = ["FastMPC", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic"]
+__all__ = ["FastMPC", "ReplayPlan", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic"]
 
 #: exact (L1) penalty on the torque slack ``s`` [cost per N m]: well above the torque multipliers met
 #: (~1e1 here), so the slack is zero whenever the hard problem is feasible
@@ -342,3 +342,23 @@ class FastMPC:
                           pred, info)
         self._plan = res.plan
         return res
+
+
+class ReplayPlan(FastMPC):
+    """A fixed plan of path accelerations applied in place of the MPC's solves: entry ``k`` over the
+    ``k``-th MPC sample, the last one held. Run by :func:`~flexopt.mpc.closedloop.run_mpc` like the
+    MPC itself, it gives the closed loop of a timing law decided in advance (e.g. the MPC's own
+    first plan, to measure its prediction error)."""
+
+    def __init__(self, design: MPCDesign, plan):
+        super().__init__(design)
+        self._fixed = np.asarray(plan, float)
+        self._k = 0
+
+    def reset(self, plan=None) -> None:
+        self._k = 0
+
+    def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
+        a = float(self._fixed[min(self._k, self._fixed.size - 1)])
+        self._k += 1
+        return StepResult(a, self._fixed, Status.OPTIMAL, "replay", False, 0.0, 0.0, 0)
