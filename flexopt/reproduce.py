@@ -80,6 +80,11 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
              summary["baseline_path_end_time_s"]),
             ("MPC on gamma_ddot (fast form)", summary["max_torque"], summary.get("time_over_limit_s", 0.0),
              summary["path_end_time_s"])]
+    ev = summary.get("evaluation")
+    if isinstance(ev, dict) and ev.get("peak_command") is not None:  # the same MPC on the problem's evaluation plant
+        rows.append((f"MPC on the evaluation plant ({ev['observer']} observer, inner law at {ev['rate_hz']:g} Hz): "
+                     "the command before the amplifier's saturation", ev["peak_command"], ev["saturated_time_s"],
+                     ev.get("path_end_time_s")))
     lines = [f"Torque limit {summary['torque_limit']:g} N m, v_d = {summary.get('speed', '?')}; "
              f"fast step median {summary['step_time_median_s'] * 1e6:.0f} µs, p99 "
              f"{summary['step_time_p99_s'] * 1e6:.0f} µs; IPOPT reference step median "

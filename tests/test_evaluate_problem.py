@@ -119,11 +119,40 @@ def test_path_following_on_its_design_model_is_the_continuous_law_sampled(tmp_pa
     assert abs(ev["final_offset_m"]) < 1e-3 * yf_tip  # the path-following convergence bound
 
 
-def test_mpc_problems_refuse_evaluate_for_now(tmp_path, capsys):
+MPC = (PATH.replace("duration = 2.0", "duration = 0.6") + """
+[mpc]
+umax = 0.2
+vmax = 2.2
+amax = 50.0
+reference = false
+both_models = false
+""")
+
+
+def test_mpc_runs_on_the_evaluation_plant_with_its_own_sample_time(tmp_path):
+    """[evaluate] in an [mpc] problem: the MPC decides every 10 ms (61 steps in 0.6 s: the last sample's too), the inner law
+    runs at 1 kHz; the summary carries the MPC's own figures and evaluation.csv is written. The
+    sampled loop ends the path within a few control periods of the continuous-law run (the hold
+    delays the law by half a period; test_mpc_sampled.py measures the convergence order)."""
     f = tmp_path / "m.toml"
-    f.write_text(PATH + "[evaluate]\n[mpc]\n")
+    f.write_text(MPC + '[evaluate]\nmodel = "linear"\n')
+    out = tmp_path / "o"
+    assert main(["solve", str(f), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    ev = s["evaluation"]
+    assert ev["status"] == "optimal" and ev["mpc_steps"] == 61 and ev["duration_s"] == 0.6
+    assert ev["controller"]["mpc_sample_time_s"] == 0.01 and ev["mpc_step_statuses"] == {"optimal": 61}
+    assert s["path_end_time_s"] is not None and abs(ev["path_end_time_s"] - s["path_end_time_s"]) < 5e-3
+    rows = list(csv.reader((out / "evaluation.csv").open()))
+    assert tuple(rows[0]) == COLUMNS and len(rows) == 601 + 1
+
+
+def test_mpc_evaluation_rate_must_divide_the_mpc_sample(tmp_path, capsys):
+    f = tmp_path / "m.toml"
+    f.write_text(MPC + "[evaluate]\n[evaluate.sensing]\nrate_hz = 1250.0\n")
     assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
-    assert "evaluate" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "evaluate.sensing.rate_hz" in err and "12.5 periods" in err
 
 
 def test_direct_program_on_its_own_linear_model_arrives_and_excites_appended_modes(tmp_path):

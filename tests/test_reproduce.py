@@ -56,6 +56,8 @@ def test_reproduce_fast_writes_every_listed_file(tmp_path):
     assert "| design |" in index and "rigid-body bound" in index  # the min-time table is shown
     assert "motion time [s]" in index and "torque ends [s]" in index
     assert "draws over the limit" in index  # the Monte Carlo outcomes are repeated in the index
+    mpc_table = (out / "tables" / "mpc_vs_path_following.md").read_text()
+    assert "MPC on the evaluation plant (kalman observer" in mpc_table  # the showcase's [evaluate] row
     entries = json.loads((out / "index.json").read_text())
     assert {e["section"] for e in entries} >= {"The arm model", "Problems", "Comparison tables", "Robustness"}
     # every study has exactly one entry, ran, and every output it declares exists and is shown

@@ -71,7 +71,7 @@ class Evaluation:
         The ``evaluation`` object of ``summary.json`` (:data:`METRICS`), see :func:`evaluate`.
     warnings : tuple of str
     status : Status
-        ``optimal`` when the run completed.
+        ``optimal`` when the run completed (a reporting controller's own status, see :func:`evaluate`).
     wall_time_s : float
     """
 
@@ -282,7 +282,10 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         ``settle_time_s`` (None when the run ends outside the band), ``peak_torque`` (applied),
         ``peak_command`` (before saturation), ``saturated_time_s`` (time the held command spends
         above the limit), ``max_deflection_m``, ``deflection_ratio`` (over the link length; a warning
-        above 5 %), ``max_tracking_error_m`` (max ``|y - y_ref|``) and the run's settings.
+        above 5 %), ``max_tracking_error_m`` (max ``|y - y_ref|``) and the run's settings. A
+        controller with a ``report()`` method (:class:`~flexopt.mpc.sampled.MPCSampled`) adds its
+        figures to the metrics, and its ``"status"`` (e.g. the worst MPC step's) is the run's;
+        otherwise the status is ``optimal`` when the run completed.
 
     Raises
     ------
@@ -383,11 +386,14 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     y_ref = controller.reference(ts)
     yf = controller.yf
     metrics, warnings = _metrics(ts, out, y_ref, yf, window_s, settle_band_m, act, arm)
+    # a controller with its own outcome (an MPC's step statuses, its path end) reports it
+    report = dict(controller.report()) if callable(getattr(controller, "report", None)) else {}
+    status = Status(report.pop("status", Status.OPTIMAL))
     metrics.update(window_s=window_s, duration_s=duration, rate_hz=sen.rate_hz,
                    observer=sen.observer if controller.needs_state else None, model=plant.model,
-                   status=Status.OPTIMAL.value)
+                   status=status.value, **report)
     return Evaluation(t=ts, y_ref=y_ref, x=X, yf=yf, metrics=metrics, warnings=tuple(warnings),
-                      status=Status.OPTIMAL, wall_time_s=wall, **out)
+                      status=status, wall_time_s=wall, **out)
 
 
 def _metrics(t, out, y_ref, yf, window_s, band, act, arm):

@@ -12,6 +12,8 @@ and ``|gamma_ddot| <= amax`` hold over a receding horizon.
 * :mod:`~flexopt.mpc.fast`: :class:`FastMPC`, real-time iteration on one QP per step, solved by
   DAQP (dual active set) or OSQP behind one interface (:mod:`~flexopt.mpc.qp`).
 * :mod:`~flexopt.mpc.closedloop`: :func:`run_mpc`, closed loop through the linear or nonlinear plant.
+* :mod:`~flexopt.mpc.sampled`: :class:`MPCSampled`, the MPC at its sample time and the inner law at the
+  control rate, on an evaluation plant (:func:`flexopt.evaluate.run_design`).
 * :mod:`~flexopt.mpc.problem`: the ``[mpc]`` problem kind of ``flexopt solve``.
 """
 
@@ -20,11 +22,12 @@ from flexopt.mpc.design import MPCDesign, design_mpc
 from flexopt.mpc.fast import FastMPC, ReplayPlan, StepResult
 from flexopt.mpc.model import PredictionModel
 from flexopt.mpc.reference import MPC_IPOPT_STATUS, ReferenceMPC
+from flexopt.mpc.sampled import MPCSampled
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
 from flexopt.status import DAQP_STATUS, OSQP_STATUS
 
 __all__ = ["MPCSpec", "MPCWeights", "PredictionModel", "MPCDesign", "design_mpc", "FastMPC", "ReplayPlan",
-           "ReferenceMPC", "StepResult", "DAQP_STATUS", "OSQP_STATUS", "MPC_IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
+           "ReferenceMPC", "MPCSampled", "StepResult", "DAQP_STATUS", "OSQP_STATUS", "MPC_IPOPT_STATUS", "MPCRun", "run_mpc", "path_end_gamma",
            "crossing_time", "time_over", "QP_SOLVER_NAMES"]
 
 

@@ -23,6 +23,10 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
     [mpc.ipopt]             # IPOPT options passed through (tol, max_iter, ...)
 
+    [evaluate]              # optional: the MPC on an evaluation plant (flexopt.evaluate.problem):
+                            # gamma_ddot decided every sample_time, the inner law and the observer
+                            # at [evaluate.sensing].rate_hz (which must divide sample_time)
+
 ``summary.json`` reports ``max_deflection_m`` and ``deflection_ratio`` (over the link length) of
 the primary run, with a ``warnings`` entry above 5 % (:mod:`flexopt.validity`); every entry of
 ``runs`` carries them too. When the primary MPC run's simulation diverges or leaves the model's
@@ -39,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput, diverged_output
 from flexopt.mpc.closedloop import crossing_time, run_mpc, time_over
@@ -46,6 +51,7 @@ from flexopt.mpc.design import design_mpc
 from flexopt.mpc.fast import FastMPC
 from flexopt.mpc.plots import write_figures
 from flexopt.mpc.reference import ReferenceMPC
+from flexopt.mpc.sampled import MPCSampled
 from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
 from flexopt.pathfollow.problem import read_path_problem
 from flexopt.pathfollow.simulation import simulate_path_following
@@ -93,7 +99,7 @@ def read_mpc_problem(doc: dict):
     (path_spec, mpc_spec, arm, model, options)
     """
     path_doc = {k: v for k, v in doc.items() if k != "mpc"}
-    path_spec, arm, model, _ = read_path_problem(path_doc, allow_evaluate=False)
+    path_spec, arm, model, path_opts = read_path_problem(path_doc)
     raw = doc.get("mpc", {})
     t = TableReader(raw, "mpc")
     try:
@@ -126,6 +132,13 @@ def read_mpc_problem(doc: dict):
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
     opts["yf"] = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
+    req = opts["evaluate"] = path_opts["evaluate"]
+    if req is not None:  # the MPC decides at its own sample: whole control periods of the evaluation loop
+        periods = spec.sample_time * req.plant.sensing.rate_hz
+        if abs(periods - round(periods)) > 1e-9 * periods or round(periods) < 1:
+            raise InvalidInputError("evaluate.sensing.rate_hz", f"must make mpc.sample_time = {spec.sample_time:g} s a "
+                                    f"whole number of control periods, got {req.plant.sensing.rate_hz:g} Hz "
+                                    f"({periods:.6g} periods)")
     return path_spec, spec, arm, model, opts
 
 
@@ -270,4 +283,13 @@ def run(doc: dict, source: Path) -> SolveOutput:
 
     if base is None:
         add_warning(summary, "no figures: they compare the MPC with the baseline, whose simulation diverged")
-    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None)
+    req = opts["evaluate"]
+    sampled = None if req is None else MPCSampled(design, fast, initial_plan, y_final=y_final,
+                                                  path_end_tol=opts["path_end_tol"])
+    extra = run_evaluation(req, sampled, summary, {} if req is None else {
+        "kind": "MPC on gamma_ddot at its sample time, the internal-model law sampled at the control rate "
+                "on the design model's state",
+        "mpc_sample_time_s": spec.sample_time, "qp_solver": fast.backend,
+        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm)
+    return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None,
+                       extra_tables=extra)

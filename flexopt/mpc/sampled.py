@@ -1,0 +1,157 @@
+"""The MPC as a sampled controller on an evaluation plant (:class:`MPCSampled`).
+
+Two rates, as on a real loop: the MPC decides ``gamma_ddot`` at its own sample time (``spec.sample_time``,
+10 ms in the showcase) from the state it is given (the Kalman filter's estimate or the true design
+state, :mod:`flexopt.evaluate`), and holds it; the inner law ``u = K x + L(gamma_dot) omega(gamma)``
+runs at the control rate (``rate_hz`` of the plant's sensing, e.g. 1 kHz) on the state of each
+control sample, its command held until the next one. The path clock ``[gamma, gamma_dot]`` is the
+controller's own, advanced exactly under the held ``gamma_ddot``.
+
+What differs from :func:`~flexopt.mpc.closedloop.run_mpc`: there the inner law acts continuously
+on the true state, which is the MPC's prediction assumption; here it is sampled and held and reads
+an estimate, so its torque differs from the predicted one by the hold (half a control period of
+delay) and the estimation error — the torque limit the MPC keeps in its prediction is not a limit
+on the command here, and the run's ``peak_command`` says how far it holds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexopt.errors import InvalidInputError
+from flexopt.evaluate.design import register_sampled_form
+from flexopt.mpc.closedloop import crossing_time, path_end_gamma
+from flexopt.mpc.design import MPCDesign
+from flexopt.mpc.fast import FastMPC
+from flexopt.status import Status
+
+__all__ = ["MPCSampled"]
+
+#: the worst-first order of step statuses (the run's status is the worst met)
+_ORDER = (Status.OPTIMAL, Status.INACCURATE, Status.ITERATION_LIMIT, Status.INFEASIBLE, Status.SOLVER_ERROR)
+
+
+class MPCSampled:
+    """The MPC on the path speed around the internal-model law, as a sampled controller.
+
+    Parameters
+    ----------
+    design : MPCDesign
+    fast : FastMPC, optional
+        The controller (built from ``design`` if omitted; reset at each run, never rebuilt).
+    initial_plan : array_like, shape (N,), optional
+        The plan the first step linearises around (see :meth:`FastMPC.reset`; the problem files
+        use the IPOPT form's solution at rest, as :func:`~flexopt.mpc.closedloop.run_mpc` does).
+    y_final : float, optional
+        The path's final value, in the path's output (default ``y_d`` at a large ``gamma``); the
+        controller's ``yf`` and reference are tip positions [m] (a ``tip_angle`` path scaled by
+        ``r + L``, as :class:`~flexopt.evaluate.controllers.PathFollowingSampled`).
+    path_end_tol : float
+        Path end: ``gamma`` reaches the point after which ``|y_d - y_final| <= path_end_tol |y_final|``.
+
+    Notes
+    -----
+    ``reset(dt)`` refuses a control period that does not divide the MPC sample time (field
+    ``mpc.sample_time``). :meth:`report` gives the run's MPC figures (``path_end_time_s``, step
+    counts and statuses) and its status: the worst step status (``optimal`` when every step solved).
+    The design model's state is the MPC's: ``needs_state`` is True.
+    """
+
+    needs_state = True
+
+    def __init__(self, design: MPCDesign, fast: FastMPC | None = None, initial_plan=None, *,
+                 y_final: float | None = None, path_end_tol: float = 1e-3):
+        if not isinstance(design, MPCDesign):
+            raise InvalidInputError("design", f"must be an MPCDesign (flexopt.mpc.design_mpc), got {type(design).__name__}")
+        self.design = design
+        self.fast = FastMPC(design) if fast is None else fast
+        self._initial_plan = None if initial_plan is None else np.asarray(initial_plan, float).copy()
+        exo = design.path_spec.exosystem
+        self._exo = exo
+        y_final = float(exo.y_d([exo.gamma0 + 1e3])[0, 0]) if y_final is None else float(y_final)
+        self.gamma_end = path_end_gamma(exo, y_final, path_end_tol)
+        # the runner compares tip positions [m]: a path on the tip angle (or on theta) is scaled by r + L
+        p = design.arm.params
+        self._scale = 1.0 if design.path_spec.output == "tip" else p.hub_radius + p.link_length
+        self.yf = self._scale * y_final
+        self._K = np.asarray(design.K[0], float)
+        self._gamma: list[float] = []
+        self._steps: list = []
+
+    # ------------------------------------------------------------------ Controller protocol
+    def reset(self, dt: float) -> None:
+        Ts = self.design.spec.sample_time
+        ratio = Ts / dt
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-9 * ratio:
+            raise InvalidInputError("mpc.sample_time", f"must be a whole number of control periods: {Ts:g} s at "
+                                                       f"{1.0 / dt:g} Hz is {ratio:.6g} periods; choose a sample time "
+                                                       "or a rate_hz that divide")
+        self._dt, self._every = dt, n
+        self._k = 0
+        self._z = np.array([self._exo.gamma0, 0.0])
+        self._accel = 0.0
+        self._gamma, self._steps = [], []
+        self.fast.reset(self._initial_plan)
+
+    def feedforward(self, t: float) -> float:
+        return 0.0
+
+    def command(self, m) -> float:
+        g, v = float(self._z[0]), float(self._z[1])
+        omega = self._exo.omega(g)
+        if self._k % self._every == 0:
+            res = self.fast.step(m.x, g, v, omega)
+            self._steps.append(res)
+            self._accel = float(res.accel)
+        self._gamma.append(g)
+        u = float(self._K @ m.x + self.design.gain(v)[0] @ omega)
+        h, a = self._dt, self._accel
+        self._z = np.array([g + h * v + 0.5 * h * h * a, v + h * a])  # exact under the held gamma_ddot
+        self._k += 1
+        return u
+
+    def reference(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        if len(self._gamma) != t.size:
+            raise InvalidInputError("t", "the path reference exists at the last run's samples only")
+        return self._scale * self._exo.y_d(np.array(self._gamma))[0]
+
+    # ------------------------------------------------------------------ the run's MPC figures
+    @property
+    def gamma(self) -> np.ndarray:
+        """The path variable at each control sample of the last run."""
+        return np.array(self._gamma)
+
+    @property
+    def steps(self) -> list:
+        """The MPC steps of the last run (:class:`~flexopt.mpc.fast.StepResult`, one per MPC sample)."""
+        return list(self._steps)
+
+    def report(self) -> dict:
+        """``status`` (the worst step status) and the MPC's figures of the last run: ``path_end_time_s``
+        (None when the path did not end), ``mpc_steps`` (one per MPC sample, the run's last sample
+        included: the runner commands there too, and that move is never applied), ``mpc_n_fallback``, ``mpc_n_softened``,
+        ``mpc_step_statuses`` (count per status), ``mpc_accel_max_abs``."""
+        steps = self._steps
+        t = self._dt * np.arange(len(self._gamma))
+        status = max((s.status for s in steps), key=_ORDER.index, default=Status.OPTIMAL)
+        return {
+            "status": status,
+            "path_end_time_s": crossing_time(t, self.gamma, self.gamma_end) if t.size else None,
+            "mpc_steps": len(steps),
+            "mpc_n_fallback": int(sum(s.fallback for s in steps)),
+            "mpc_n_softened": int(sum(bool(s.info.get("softened", False)) for s in steps)),
+            "mpc_step_statuses": {str(k): int(sum(s.status == k for s in steps)) for k in Status
+                                  if any(s.status == k for s in steps)},
+            "mpc_accel_max_abs": float(max((abs(s.accel) for s in steps), default=0.0)),
+            "mpc_sample_time_s": self.design.spec.sample_time,
+            "torque_limit_in_mpc": self.design.spec.umax,
+        }
+
+    def duration(self) -> float:
+        """The path spec's duration [s] (the default run length)."""
+        return float(self.design.path_spec.duration)
+
+
+register_sampled_form(MPCDesign, MPCSampled)  # run_design(mpc_design, plant) runs it as MPCSampled(mpc_design)
