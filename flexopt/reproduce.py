@@ -35,13 +35,15 @@ from flexopt.report import evaluation_arm_table, model_report
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"]
 
 #: the comparison studies, in run order
-STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "beam_fit")
+STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "montecarlo_evaluation", "beam_fit")
 #: files each study must write into ``tables/`` (or into its directory of :data:`STUDY_DIRS`)
 STUDY_OUTPUTS = {
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
     "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
     "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
+    "montecarlo_evaluation": ("montecarlo_evaluation.csv", "montecarlo_evaluation_summary.md",
+                              "montecarlo_evaluation.png"),
     "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
 }
 #: studies that write somewhere other than ``tables/`` (name -> directory under the output directory)
@@ -227,6 +229,20 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               + written["result"].outcomes_text(),
                       "figures": [_rel(tables / "montecarlo.png", out)],
                       "tables": [_rel(tables / "montecarlo_summary.md", out)]})
+    elif name == "montecarlo_evaluation":
+        # deferred: numba (MPC kernels) off the CLI start-up; an unimportable study fails alone (module docstring)
+        from flexopt.studies.montecarlo import run_study
+
+        written = run_study(n_samples=2 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
+                            out_dir=tables, fast=fast, plant="evaluation", stem="montecarlo_evaluation",
+                            tracking_plan="exact")
+        entry.update({"section": "Robustness", "title": "Monte Carlo over model mismatch on the evaluation plant",
+                      "text": "The same draws, each arm as an evaluation plant (4 appended modes, damping 0.005, "
+                              "200 Hz amplifier, friction, 2^20 encoder, 10 µm tip sensor, Kalman observer at "
+                              "1 kHz), every controller sampled as on a real loop; reference tracking with the exact "
+                              "plan. " + written["result"].outcomes_text(),
+                      "figures": [_rel(tables / "montecarlo_evaluation.png", out)],
+                      "tables": [_rel(tables / "montecarlo_evaluation_summary.md", out)]})
     elif name == "beam_fit":
         # deferred: scipy.optimize and the fit stay off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.beam_fit import run_study as run_beam_fit

@@ -147,8 +147,10 @@ def _synthetic(peaks_mpc, statuses_mpc):
     rows = []
     for i, (pk, st) in enumerate(zip([0.19] + list(peaks_mpc), ["optimal"] + list(statuses_mpc))):
         for c in mc.CONTROLLERS:
-            rows.append((i, i == 0, c, 1.0, 1.0, 1.0, 1e-6, 1e-6, pk if c == "mpc" else 6e-3,
-                         st if c == "mpc" else "optimal", 0))
+            peak = pk if c == "mpc" else 6e-3
+            # final_offset_m, residual_vibration_m, settle_time_s, peak_command, saturated_time_s, max_deflection_m
+            rows.append((i, i == 0, c, 1.0, 1.0, 1.0, 1e-6, 1e-6, peak, st if c == "mpc" else "optimal", 0,
+                         1e-6, 1e-6, 2.0, peak, 0.0, 1e-3))
     table = np.array(rows, dtype=mc._DTYPE)
     return mc.MonteCarloResult(table=table, seed=0, distribution=mc.UniformMismatch(), config=mc.FULL,
                                n_samples=len(peaks_mpc))
@@ -171,3 +173,31 @@ def test_summary_states_limit_breaches_and_non_optimal_draws_per_controller():
     assert "| reference tracking (inversion + PD) | none | – | – | 0 of 5 | – |" in md
     text = res.outcomes_text()
     assert "3 of 5 draws above |tau| <= 0.2 N m (worst 0.262 N m)" in text and "2 infeasible" in text
+
+
+def test_shared_outcome_columns_on_the_design_plant(serial):
+    """Every row carries the shared outcome metrics; on the design plant the command is the applied
+    torque, and only the MPC has a limit to be above."""
+    t = serial.table
+    assert set(mc.OUTCOME_COLUMNS) <= set(t.dtype.names)
+    np.testing.assert_array_equal(t["peak_command"], t["peak_torque"])
+    assert np.all(t["saturated_time_s"][t["controller"] != "mpc"] == 0.0)
+    assert np.all(np.isfinite(t["residual_vibration_m"])) and np.all(t["residual_vibration_m"] >= 0)
+
+
+def test_evaluation_plant_rows_are_what_run_design_gives():
+    """plant = "evaluation": the nominal tracking row is run_design of the same plan on the lab
+    set-up's plant of the nominal arm, metric for metric (the study adds nothing of its own)."""
+    from flexopt import FlexibleArm
+    from flexopt.evaluate import LabSetup, run_design
+
+    cfg = dataclasses.replace(mc.FAST, plant="evaluation", tracking_plan="exact", controllers=("tracking",))
+    res = mc.run_montecarlo(0, 0, config=cfg, n_jobs=1, progress=False)
+    row = res.rows()[0]
+    d = mc.design_controllers(cfg)
+    ev = run_design(d.plan, LabSetup().plant(FlexibleArm()), cfg.tracking_duration, planning_arm=FlexibleArm(),
+                    window_s=cfg.window)
+    for k in ("final_offset_m", "residual_vibration_m", "peak_command", "max_deflection_m", "saturated_time_s"):
+        assert row[k] == ev.metrics[k], k
+    assert row["status"] == "optimal" and row["peak_torque"] == ev.metrics["peak_torque"]
+    assert "evaluation plant: 4 appended modes" in res.summary_markdown()

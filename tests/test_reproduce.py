@@ -36,6 +36,8 @@ EXPECTED = [
     "tables/montecarlo.csv",
     "tables/montecarlo_summary.md",
     "tables/montecarlo.png",
+    "tables/montecarlo_evaluation_summary.md",
+    "tables/montecarlo_evaluation.png",
 ]
 
 

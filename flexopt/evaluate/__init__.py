@@ -5,11 +5,12 @@ from flexopt.evaluate.controllers import (DEFAULT_VELOCITY_FILTER_HZ, Controller
                                           OpenLoop, PathFollowingSampled, StateFeedback)
 from flexopt.evaluate.observer import KalmanObserver, kalman_observer, sampled_loop_spectral_radius, zoh
 from flexopt.evaluate.design import default_duration, register_sampled_form, run_design
+from flexopt.evaluate.metrics import OUTCOME_METRICS, outcome_metrics
 from flexopt.evaluate.runner import COLUMNS, METRICS, Evaluation, evaluate
-from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, Actuator, EvaluationPlant, Sensing,
-                                   evaluation_arm)
+from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, Actuator, EvaluationPlant, LabSetup,
+                                   Sensing, evaluation_arm)
 
 __all__ = ["Actuator", "Sensing", "EvaluationPlant", "evaluation_arm", "Controller", "Measurement", "OpenLoop",
            "JointPDTracking", "StateFeedback", "PathFollowingSampled", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius",
            "zoh", "Evaluation", "evaluate", "run_design", "default_duration", "register_sampled_form", "COLUMNS", "METRICS", "DEFAULT_PROCESS_NOISE", "DEFAULT_SETTLE_BAND_M",
-           "DEFAULT_VELOCITY_FILTER_HZ"]
+           "DEFAULT_VELOCITY_FILTER_HZ", "LabSetup", "OUTCOME_METRICS", "outcome_metrics"]

@@ -27,12 +27,11 @@ from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.evaluate.controllers import Controller, Measurement
+from flexopt.evaluate.metrics import OUTCOME_METRICS, outcome_metrics
 from flexopt.evaluate.observer import kalman_observer
 from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, DEFAULT_SETTLE_BAND_M, EvaluationPlant
 from flexopt.simulate import DOMAIN_MARGIN
-
 from flexopt.status import Status
-from flexopt.validity import deflection_fields
 
 __all__ = ["Evaluation", "evaluate", "COLUMNS", "METRICS", "STEP_ACCURACY"]
 
@@ -41,9 +40,7 @@ STEP_ACCURACY = 0.1
 #: ``evaluation.csv`` columns.
 COLUMNS = ("t", "y", "y_ref", "tau_cmd", "tau", "tip_deflection", "theta_meas", "y_meas")
 #: keys of the ``evaluation`` object of ``summary.json``.
-METRICS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "settle_band_m", "peak_torque",
-           "peak_command", "saturated_time_s", "max_deflection_m", "deflection_ratio", "max_tracking_error_m",
-           "window_s", "duration_s", "rate_hz", "observer", "model", "status")
+METRICS = OUTCOME_METRICS + ("window_s", "duration_s", "rate_hz", "observer", "model", "status")
 
 
 @dataclass(frozen=True)
@@ -385,7 +382,10 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
 
     y_ref = controller.reference(ts)
     yf = controller.yf
-    metrics, warnings = _metrics(ts, out, y_ref, yf, window_s, settle_band_m, act, arm)
+    metrics, warnings = outcome_metrics(ts, out["y"], yf, tau=out["tau"], tau_cmd=out["tau_cmd"],
+                                        tip_deflection=out["tip_deflection"], link_length=arm.params.link_length,
+                                        window_s=window_s, settle_band_m=settle_band_m,
+                                        torque_limit=act.torque_limit, y_ref=y_ref)
     # a controller with its own outcome (an MPC's step statuses, its path end) reports it
     report = dict(controller.report()) if callable(getattr(controller, "report", None)) else {}
     status = Status(report.pop("status", Status.OPTIMAL))
@@ -394,32 +394,3 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
                    status=status.value, **report)
     return Evaluation(t=ts, y_ref=y_ref, x=X, yf=yf, metrics=metrics, warnings=tuple(warnings),
                       status=status, wall_time_s=wall, **out)
-
-
-def _metrics(t, out, y_ref, yf, window_s, band, act, arm):
-    y = out["y"]
-    last = t >= t[-1] - window_s - 1e-12
-    mean = float(np.mean(y[last]))
-    outside = np.nonzero(np.abs(y - yf) > band)[0]
-    if outside.size == 0:
-        settle = 0.0
-    elif outside[-1] == t.size - 1:
-        settle = None
-    else:
-        settle = float(t[outside[-1] + 1])
-    limit = act.torque_limit
-    # time the command spends above the limit: each sample's command acts for one period (the last never)
-    over = np.abs(out["tau_cmd"][:-1]) > limit if limit is not None else None
-    saturated = 0.0 if limit is None else float(np.count_nonzero(over) * (t[1] - t[0]))
-    fields, warnings = deflection_fields(float(np.max(np.abs(out["tip_deflection"]))), arm.params.link_length)
-    return {
-        "final_offset_m": mean - yf,
-        "residual_vibration_m": float(np.max(np.abs(y[last] - mean))),
-        "settle_time_s": settle,
-        "settle_band_m": band,
-        "peak_torque": float(np.max(np.abs(out["tau"]))),
-        "peak_command": float(np.max(np.abs(out["tau_cmd"]))),
-        "saturated_time_s": saturated,
-        **fields,
-        "max_tracking_error_m": float(np.max(np.abs(y - y_ref))),
-    }, warnings

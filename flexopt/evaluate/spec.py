@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,7 +11,7 @@ from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 
 __all__ = ["Actuator", "Sensing", "EvaluationPlant", "OBSERVERS", "MODELS", "DEFAULT_PROCESS_NOISE",
-           "DEFAULT_SETTLE_BAND_M", "COULOMB_SMOOTHING_RAD_S"]
+           "DEFAULT_SETTLE_BAND_M", "COULOMB_SMOOTHING_RAD_S", "LabSetup", "evaluation_arm"]
 
 OBSERVERS = ("full_state", "kalman")
 MODELS = ("linear", "nonlinear")
@@ -155,3 +156,55 @@ def evaluation_arm(design: FlexibleArm | None = None, *, residual_modes: int = E
     design.require_design_model("design")
     return FlexibleArm(design.params, elements=design.elements, modes=design.modes, damping_ratio=damping_ratio,
                        residual_modes=residual_modes)
+
+
+@dataclass(frozen=True)
+class LabSetup:
+    """A plausible laboratory set-up, the studies' default evaluation plant around a design arm:
+    the arm with ``residual_modes`` appended modes of a ``residual_elements``-element beam and
+    damping ``damping_ratio`` on every mode; an amplifier of ``bandwidth_hz`` with viscous and
+    Coulomb hub friction; sensing at ``rate_hz`` with an ``encoder_counts`` encoder, a tip sensor
+    of noise ``tip_noise_m`` (seeded) and the ``observer`` for state-feedback laws.
+
+    :meth:`plant` builds the :class:`EvaluationPlant` for a design arm and a torque limit (the
+    task's: the same saturation for every controller compared); :meth:`replace` varies one setting
+    (a sensitivity row).
+    """
+
+    residual_modes: int = 4
+    residual_elements: int = 16
+    damping_ratio: float = 0.005
+    bandwidth_hz: float | None = 200.0
+    viscous: float = 2e-5
+    coulomb: float = 5e-5
+    rate_hz: float = 1000.0
+    encoder_counts: int | None = 2 ** 20
+    tip_noise_m: float = 1e-5
+    seed: int = 0
+    observer: str = "kalman"
+    process_noise: float = DEFAULT_PROCESS_NOISE
+
+    def __post_init__(self):
+        validate.integer("residual_modes", self.residual_modes, minimum=0)
+        validate.integer("residual_elements", self.residual_elements, minimum=2)
+        validate.number("damping_ratio", self.damping_ratio, nonnegative=True, below=1)
+
+    def plant(self, design: FlexibleArm | None = None, torque_limit: float | None = None,
+              model: str = "nonlinear") -> EvaluationPlant:
+        """The evaluation plant of ``design`` (default the IST arm) with saturation ``torque_limit``."""
+        design = FlexibleArm() if design is None else validate.instance("design", design, FlexibleArm)
+        design.require_design_model("design")
+        arm = FlexibleArm(design.params, elements=design.elements, modes=design.modes,
+                          damping_ratio=self.damping_ratio, residual_modes=self.residual_modes,
+                          residual_elements=self.residual_elements)
+        return EvaluationPlant(
+            arm=arm,
+            actuator=Actuator(torque_limit=torque_limit, bandwidth_hz=self.bandwidth_hz, viscous=self.viscous,
+                              coulomb=self.coulomb),
+            sensing=Sensing(rate_hz=self.rate_hz, encoder_counts=self.encoder_counts, tip_noise_m=self.tip_noise_m,
+                            seed=self.seed, observer=self.observer, process_noise=self.process_noise),
+            model=model)
+
+    def replace(self, **changes) -> "LabSetup":
+        """A copy with ``changes`` (e.g. ``coulomb=0``)."""
+        return dataclasses.replace(self, **changes)

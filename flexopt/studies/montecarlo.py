@@ -4,7 +4,8 @@ Each sample draws factors for the flexural rigidity ``EI``, the mass per length 
 hub inertia ``I_H`` (default: independent, uniform on ``1 +- 10%``; see :class:`UniformMismatch`
 and :class:`NormalMismatch`) and simulates, on the **nonlinear** model of that arm:
 
-* ``"tracking"``: reference tracking, the exact stable-inversion plan (tf = 2.7 s, p = 12) on the
+* ``"tracking"``: reference tracking, the stable-inversion plan (tf = 2.7 s, p = 12; the paper's
+  form by default, the exact one with ``tracking_plan = "exact"``, see :class:`StudyConfig`) on the
   nominal arm's own transfer function plus the joint PD (22) (Kp = 4, Kv = 0.33) around the
   joint trajectory planned on the nominal linear model
   (:func:`flexopt.inversion.tracking.reference_tracking`); task: the tip from rest to
@@ -24,7 +25,17 @@ Metrics per (sample, controller), all in SI units (tip position in metres, also 
   the tip position and ``y_ref`` the controller's own reference (the plan; the path
   ``y_d(gamma(t))``);
 * ``final_error = |y(T) - y_final|`` (``y_final`` the task's final tip position);
-* ``peak_torque = max |tau|`` over the run (the total applied torque).
+* ``peak_torque = max |tau|`` over the run (the total applied torque);
+* the shared outcome metrics of :mod:`flexopt.evaluate.metrics` (:data:`OUTCOME_COLUMNS`, the names
+  of ``summary.json``'s ``evaluation``): ``final_offset_m``, ``residual_vibration_m`` (offset
+  removed: unlike ``residual_vibration``, which keeps the offset and refers to the controller's own
+  reference), ``settle_time_s`` (band 1e-4 m; inf when the run ends outside it), ``peak_command``,
+  ``saturated_time_s`` (above :data:`TORQUE_LIMITS`), ``max_deflection_m``.
+
+With ``StudyConfig(plant="evaluation")`` every run goes through :func:`flexopt.evaluate.run_design`
+on the draw's evaluation plant (``lab``: appended modes, damping, amplifier, friction, encoder,
+tip sensor, Kalman observer), the MPC as :class:`~flexopt.mpc.MPCSampled`; a run that diverges is
+a row with status ``diverged`` and infinite metrics.
 
 Determinism: all factors are drawn up front in the calling process from
 ``numpy.random.default_rng(seed)`` (one ``(n, 3)`` draw, so the first rows of a larger study are
@@ -46,6 +57,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -55,10 +67,11 @@ import numpy as np
 
 from flexopt.arm import IST_ARM, FlexibleArm
 from flexopt import validate
-from flexopt.errors import InvalidInputError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.evaluate import DEFAULT_SETTLE_BAND_M, LabSetup, outcome_metrics, run_design
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion.tracking import reference_tracking
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc
+from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc, run_mpc
 from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
                                 simulate_path_following)
 from flexopt.plant import TransferFunctionPlant
@@ -90,6 +103,19 @@ LABELS = {"tracking": "reference tracking (inversion + PD)", "path": "path follo
           "mpc": "MPC on gamma_ddot (showcase path)"}
 #: per-row metrics [m, m, N m]
 METRICS = ("residual_vibration", "final_error", "peak_torque")
+#: the shared outcome metrics of every row (flexopt.evaluate.metrics; ``settle_time_s`` is inf when the
+#: run ends outside the band)
+OUTCOME_COLUMNS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "peak_command", "saturated_time_s",
+                   "max_deflection_m")
+#: the plants a study runs on (:class:`StudyConfig`)
+PLANTS = ("design", "evaluation")
+#: reference tracking's plan forms (:class:`StudyConfig`): (cancellation, initial_conditions)
+TRACKING_PLANS = {"paper": ("laplace", "torque"), "exact": ("finite", "rest")}
+#: table labels of the shared metrics (the study's own metrics are labelled by their names)
+METRIC_LABELS = {"residual_vibration_m": "residual vibration, offset removed", "settle_time_s": "settle time (1e-4 m)",
+                 "peak_command": "peak command", "saturated_time_s": "time over the limit"}
+#: the metrics :meth:`MonteCarloResult.summary` gives percentiles of
+SUMMARY_METRICS = METRICS + ("residual_vibration_m", "settle_time_s", "peak_command", "saturated_time_s")
 #: mismatched parameters, in the column order of the drawn factors
 PARAMETERS = ("ei", "rho_a", "hub_inertia")
 PERCENTILES = (5.0, 25.0, 50.0, 75.0, 95.0)
@@ -186,6 +212,18 @@ class StudyConfig:
         Simulated plant model.
     controllers : tuple of str
         Subset of :data:`CONTROLLERS`.
+    plant : {"design", "evaluation"}
+        ``"design"``: each draw's arm as the design model, the laws continuous on the true state
+        (the study as it always was). ``"evaluation"``: each draw's arm as an evaluation plant
+        (``lab``: appended modes, damping, amplifier, friction, encoder, tip sensor, observer), every
+        controller run sampled by :func:`flexopt.evaluate.run_design`; saturation at
+        :data:`TORQUE_LIMITS` (the MPC's limit; none for the two others).
+    lab : LabSetup
+        The evaluation plant's set-up (``plant = "evaluation"``).
+    tracking_plan : {"paper", "exact"}
+        Reference tracking's plan: the paper's form (``cancellation = "laplace"``, torque initial
+        conditions: it leaves ~1 µm of its own residual on the design model) or the exact one
+        (``"finite"``, ``"rest"``: the arm at rest at tf on its design model).
     """
 
     yf: float = -0.35
@@ -195,6 +233,9 @@ class StudyConfig:
     window: float = 1.0
     model: str = "nonlinear"
     controllers: tuple = CONTROLLERS
+    plant: str = "design"
+    lab: LabSetup = LabSetup()
+    tracking_plan: str = "paper"
 
     def __post_init__(self):
         for name in ("tracking_duration", "path_duration", "mpc_duration", "window"):
@@ -205,6 +246,9 @@ class StudyConfig:
         if self.window > min(self.tracking_duration, self.path_duration, self.mpc_duration):
             raise InvalidInputError("window", f"must not exceed the shortest duration, got {self.window!r}")
         validate.string("model", self.model, MODELS)
+        validate.string("plant", self.plant, PLANTS)
+        validate.instance("lab", self.lab, LabSetup)
+        validate.string("tracking_plan", self.tracking_plan, TRACKING_PLANS)
         ctrl = tuple(self.controllers)
         bad = [c for c in ctrl if c not in CONTROLLERS]
         if bad or not ctrl or len(set(ctrl)) != len(ctrl):
@@ -253,7 +297,10 @@ def design_controllers(config: StudyConfig = FULL) -> Designs:
     nominal = FlexibleArm()
     out = {}
     if "tracking" in config.controllers:
-        out["plan"] = stable_inversion(TransferFunctionPlant.from_arm(nominal), OutputPlan(tf=2.7, yf=config.yf))
+        cancellation, ics = TRACKING_PLANS[config.tracking_plan]
+        out["plan"] = stable_inversion(TransferFunctionPlant.from_arm(nominal),
+                                       OutputPlan(tf=2.7, yf=config.yf, cancellation=cancellation,
+                                                  initial_conditions=ics))
     if "path" in config.controllers:
         spec = PathSpec(exosystem=decaying_step_path(config.yf, 20.0), timing=SmoothTiming(speed=0.2, k=10.0),
                         lqr="eq30", duration=config.path_duration, output="tip")
@@ -293,28 +340,48 @@ def draw_samples(n_samples: int, seed, distribution=None, include_nominal: bool 
     return draws
 
 
+def _describe_lab(lab: LabSetup) -> str:
+    enc = "exact encoder" if lab.encoder_counts is None else f"encoder {lab.encoder_counts} counts/rev"
+    amp = "ideal amplifier" if lab.bandwidth_hz is None else f"{lab.bandwidth_hz:g} Hz amplifier"
+    return (f"{lab.residual_modes} appended modes ({lab.residual_elements}-element beam), damping ratio "
+            f"{lab.damping_ratio:g} on every mode; {amp}, viscous friction {lab.viscous:g} N m s/rad, Coulomb "
+            f"{lab.coulomb:g} N m; {lab.rate_hz:g} Hz sampling, {enc}, tip sensor noise {lab.tip_noise_m:g} m; "
+            f"{lab.observer} observer for the state-feedback laws; saturation at the MPC's limit (none for the others)")
+
+
 # ----------------------------------------------------------------------------------------- workers
 def _arm(factors) -> FlexibleArm:
     return FlexibleArm(IST_ARM.scaled(**{p: float(f) for p, f in zip(PARAMETERS, factors)}))
 
 
-def _metrics(t, y, ref, tau, y_final, window) -> dict:
-    last = t >= t[-1] - window
-    return {"residual_vibration": float(np.max(np.abs(y[last] - ref[last]))),
-            "final_error": float(abs(y[-1] - y_final)), "peak_torque": float(np.max(np.abs(tau)))}
+def _metrics(t, y, ref, tau, y_final, window, deflection, link_length, torque_limit=None, tau_cmd=None,
+             held=False) -> dict:
+    """The study's own metrics (``residual_vibration`` against the reference, ``final_error``,
+    ``peak_torque``) and the shared outcome metrics (:data:`OUTCOME_COLUMNS`)."""
+    last = t >= t[-1] - window - 1e-12
+    out, _ = outcome_metrics(t, y, y_final, tau=tau, tau_cmd=tau_cmd, tip_deflection=deflection,
+                             link_length=link_length, window_s=window, settle_band_m=DEFAULT_SETTLE_BAND_M,
+                             torque_limit=torque_limit, held=held)
+    row = {"residual_vibration": float(np.max(np.abs(y[last] - ref[last]))),
+           "final_error": float(abs(y[-1] - y_final)), "peak_torque": float(np.max(np.abs(tau)))}
+    row.update({k: out[k] for k in OUTCOME_COLUMNS})
+    if row["settle_time_s"] is None:  # the run ends outside the band
+        row["settle_time_s"] = math.inf
+    return row
 
 
 def _run_tracking(d: Designs, arm: FlexibleArm) -> dict:
     c = d.config
     rt = reference_tracking(d.plan, arm, model=c.model, duration=c.tracking_duration, planning_arm=FlexibleArm())
-    return {**_metrics(rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, c.yf, c.window), "status": str(rt.sim.status),
-            "fallbacks": 0}
+    return {**_metrics(rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, c.yf, c.window, rt.sim.eta1, arm.params.link_length),
+            "status": str(rt.sim.status), "fallbacks": 0}
 
 
 def _run_path(d: Designs, arm: FlexibleArm) -> dict:
     c = d.config
     pf = simulate_path_following(d.path_spec, arm, c.model, controller=d.path_controller)
-    return {**_metrics(pf.t, pf.tip, pf.y_d, pf.tau, c.yf, c.window), "status": str(pf.status), "fallbacks": 0}
+    return {**_metrics(pf.t, pf.tip, pf.y_d, pf.tau, c.yf, c.window, pf.eta1, arm.params.link_length),
+            "status": str(pf.status), "fallbacks": 0}
 
 
 def _run_mpc(d: Designs, arm: FlexibleArm) -> dict:
@@ -326,8 +393,32 @@ def _run_mpc(d: Designs, arm: FlexibleArm) -> dict:
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
     tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
     ref = scale * run.y_d
-    return {**_metrics(run.t, tip, ref, run.tau, scale * MPC_SHOWCASE["yf"], c.window), "status": str(run.status),
-            "fallbacks": int(sum(bool(s.fallback) for s in run.steps))}
+    return {**_metrics(run.t, tip, ref, run.tau, scale * MPC_SHOWCASE["yf"], c.window, run.eta1, p.link_length,
+                       torque_limit=TORQUE_LIMITS["mpc"]),
+            "status": str(run.status), "fallbacks": int(sum(bool(s.fallback) for s in run.steps))}
+
+
+def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
+    """One controller sampled on the evaluation plant of ``arm`` (:attr:`StudyConfig.lab`)."""
+    c = d.config
+    nominal = FlexibleArm()
+    plant = c.lab.plant(arm, torque_limit=TORQUE_LIMITS[controller], model=c.model)
+    if controller == "tracking":
+        design, duration, y_final = d.plan, c.tracking_duration, c.yf
+    elif controller == "path":
+        design, duration, y_final = d.path_controller, c.path_duration, c.yf
+    else:  # a fresh solver per task, as on the design plant
+        p = nominal.params
+        design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design), d.mpc_initial_plan, y_final=MPC_SHOWCASE["yf"])
+        duration, y_final = c.mpc_duration, (p.hub_radius + p.link_length) * MPC_SHOWCASE["yf"]
+    try:
+        ev = run_design(design, plant, duration, planning_arm=nominal, window_s=c.window)
+    except SimulationDivergedError as exc:
+        return {**dict.fromkeys(("residual_vibration", "final_error", "peak_torque", *OUTCOME_COLUMNS), math.inf),
+                "status": str(exc.status), "fallbacks": 0}
+    row = _metrics(ev.t, ev.y, ev.y_ref, ev.tau, y_final, c.window, ev.tip_deflection, arm.params.link_length,
+                   torque_limit=TORQUE_LIMITS[controller], tau_cmd=ev.tau_cmd, held=True)
+    return {**row, "status": str(ev.status), "fallbacks": int(ev.metrics.get("mpc_n_fallback", 0))}
 
 
 _RUNNERS = {"tracking": _run_tracking, "path": _run_path, "mpc": _run_mpc}
@@ -336,7 +427,10 @@ _RUNNERS = {"tracking": _run_tracking, "path": _run_path, "mpc": _run_mpc}
 def _task(designs: Designs, index: int, controller: str, factors) -> dict:
     """One (sample, controller) simulation, in a worker. Returns the row and its wall time."""
     t0, c0 = time.perf_counter(), time.process_time()
-    row = _RUNNERS[controller](designs, _arm(factors))
+    if designs.config.plant == "evaluation":
+        row = _run_evaluation(designs, controller, _arm(factors))
+    else:
+        row = _RUNNERS[controller](designs, _arm(factors))
     return {"sample": int(index), "controller": controller, **dict(zip(PARAMETERS, map(float, factors))), **row,
             "wall_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0}
 
@@ -375,7 +469,7 @@ def _parallel_map(tasks: list, n_jobs: int, scheduler, progress: bool, desc: str
 # ----------------------------------------------------------------------------------------- results
 _DTYPE = [("sample", "i4"), ("nominal", "?"), ("controller", "U8"), ("ei", "f8"), ("rho_a", "f8"),
           ("hub_inertia", "f8"), ("residual_vibration", "f8"), ("final_error", "f8"), ("peak_torque", "f8"),
-          ("status", "U16"), ("fallbacks", "i4")]
+          ("status", "U16"), ("fallbacks", "i4"), *((k, "f8") for k in OUTCOME_COLUMNS)]
 
 
 @dataclass(frozen=True)
@@ -426,17 +520,19 @@ class MonteCarloResult:
 
     def summary(self) -> dict:
         """``{controller: {metric: {n, mean, min, max, p5, p25, median, p75, p95}}}`` over the random draws
-        (the nominal row is reported apart, under ``"nominal"``)."""
+        (the nominal row is reported apart, under ``"nominal"``), for :data:`SUMMARY_METRICS`."""
         out = {}
         for c in self.config.controllers:
             rows = self.select(c)
             nom = self.table[(self.table["controller"] == c) & self.table["nominal"]]
             out[c] = {}
-            for m in METRICS:
+            for m in SUMMARY_METRICS:
                 v = rows[m]
                 d = {"n": int(v.size)}
                 if v.size:
-                    q = np.percentile(v, PERCENTILES)
+                    # an infinite value (a run that never settles, a diverged run) has no interpolated
+                    # percentiles: then each percentile is a sample's own value
+                    q = np.percentile(v, PERCENTILES, method="linear" if np.all(np.isfinite(v)) else "inverted_cdf")
                     d.update(mean=float(np.mean(v)), min=float(np.min(v)), max=float(np.max(v)),
                              **{("median" if p == 50 else f"p{p:g}"): float(x) for p, x in zip(PERCENTILES, q)})
                 d["nominal"] = float(nom[m][0]) if nom.size else None
@@ -452,8 +548,10 @@ class MonteCarloResult:
             ``{controller: {"n": draws, "torque_limit": N m or None, "n_over_limit": int,
             "worst_torque": N m, "n_not_optimal": int, "statuses": {status: count},
             "nominal_over_limit": bool or None, "nominal_status": str or None}}``; a draw breaks the
-            limit when ``peak_torque > torque_limit`` (:data:`TORQUE_LIMITS`), ``n_over_limit`` is 0
-            without a limit.
+            limit when its command exceeds it, ``peak_command > torque_limit`` (:data:`TORQUE_LIMITS`;
+            on the design plant the command is the applied torque, on an evaluation plant the
+            amplifier clips it), ``n_over_limit`` is 0 without a limit; ``worst_torque`` is the
+            largest ``peak_command``.
         """
         out = {}
         for c in self.config.controllers:
@@ -464,11 +562,11 @@ class MonteCarloResult:
             for st in rows["status"]:
                 statuses[str(st)] = statuses.get(str(st), 0) + 1
             out[c] = {"n": int(rows.size), "torque_limit": lim,
-                      "n_over_limit": int(np.sum(rows["peak_torque"] > lim)) if lim is not None else 0,
-                      "worst_torque": float(np.max(rows["peak_torque"])) if rows.size else None,
+                      "n_over_limit": int(np.sum(rows["peak_command"] > lim)) if lim is not None else 0,
+                      "worst_torque": float(np.max(rows["peak_command"])) if rows.size else None,
                       "n_not_optimal": int(np.sum(rows["status"] != "optimal")),
                       "statuses": dict(sorted(statuses.items())),
-                      "nominal_over_limit": (bool(nom["peak_torque"][0] > lim) if lim is not None else False)
+                      "nominal_over_limit": (bool(nom["peak_command"][0] > lim) if lim is not None else False)
                       if nom.size else None,
                       "nominal_status": str(nom["status"][0]) if nom.size else None}
         return out
@@ -497,7 +595,11 @@ class MonteCarloResult:
             f"- samples: {self.n_samples} random draws (seed {self.seed}) plus the nominal arm"
             if self.table["nominal"].any() else f"- samples: {self.n_samples} random draws (seed {self.seed})",
             f"- mismatch: {getattr(self.distribution, 'describe', lambda: repr(self.distribution))()}",
-            f"- plant: {c.model} model; controllers designed on the nominal IST arm",
+            f"- plant: {c.model} model; controllers designed on the nominal IST arm" + (
+                "; each draw's arm as the design model, the laws continuous on the true state" if c.plant == "design"
+                else f"; each draw's arm as an evaluation plant: {_describe_lab(c.lab)}"),
+            f"- reference tracking's plan: {c.tracking_plan} (cancellation, initial conditions = "
+            f"{', '.join(TRACKING_PLANS[c.tracking_plan])})",
             f"- durations: tracking {c.tracking_duration:g} s, path following {c.path_duration:g} s, "
             f"MPC {c.mpc_duration:g} s; residual window: last {c.window:g} s",
             "- tracking and path following: tip to yf = "
@@ -506,15 +608,17 @@ class MonteCarloResult:
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
             "",
         ]
-        units = {"residual_vibration": (1e6, "µm"), "final_error": (1e6, "µm"), "peak_torque": (1e3, "mN m")}
+        units = {"residual_vibration": (1e6, "µm"), "final_error": (1e6, "µm"), "peak_torque": (1e3, "mN m"),
+                 "residual_vibration_m": (1e6, "µm"), "peak_command": (1e3, "mN m"), "settle_time_s": (1.0, "s"),
+                 "saturated_time_s": (1e3, "ms")}
         stats = ("nominal", "median", "p5", "p25", "p75", "p95", "max")
         s = self.summary()
         body = []
         for ctrl in c.controllers:
-            for m in METRICS:
+            for m in SUMMARY_METRICS:
                 k, u = units[m]
                 d = s[ctrl][m]
-                body.append([LABELS[ctrl], f"{m.replace('_', ' ')} [{u}]",
+                body.append([LABELS[ctrl], f"{METRIC_LABELS.get(m, m.replace('_', ' '))} [{u}]",
                              *("–" if d.get(key) is None else f"{d[key] * k:.3g}" for key in stats)])
         lines.append(markdown_table(["controller", "metric", *stats], body))
         out_rows = []
@@ -528,7 +632,9 @@ class MonteCarloResult:
                              ", ".join(f"{v} {k}" for k, v in other.items()) or "–",
                              "–" if o["nominal_status"] is None else
                              o["nominal_status"] + (", over the limit" if o["nominal_over_limit"] else "")])
-        lines += ["", "Outcomes of the random draws (a draw breaks the limit when its peak torque exceeds it):", "",
+        lines += ["", "Outcomes of the random draws (a draw breaks the limit when its peak command exceeds it: the "
+                  "applied torque on the design plant, the command before the amplifier's saturation on an "
+                  "evaluation plant):", "",
                   markdown_table(["controller", "torque limit", "draws over the limit", "worst abs(tau) [N m]",
                                   "draws not optimal", "their statuses", "nominal arm"], out_rows)]
         fb = self.table["fallbacks"][self.table["controller"] == "mpc"]
@@ -598,7 +704,7 @@ def run_montecarlo(n_samples: int = 16, seed=0, *, distribution=None, config: St
     out.sort(key=lambda r: (r["sample"], order[r["controller"]]))
     table = np.array([(r["sample"], include_nominal and r["sample"] == 0, r["controller"], r["ei"], r["rho_a"],
                        r["hub_inertia"], r["residual_vibration"], r["final_error"], r["peak_torque"], r["status"],
-                       r["fallbacks"]) for r in out], dtype=_DTYPE)
+                       r["fallbacks"], *(r[k] for k in OUTCOME_COLUMNS)) for r in out], dtype=_DTYPE)
     return MonteCarloResult(table=table, seed=seed, distribution=distribution, config=config, n_samples=int(n_samples),
                             design_time_s=designs.design_time_s, run_time_s=run_time,
                             task_times_s=np.array([r["wall_time_s"] for r in out]),
@@ -637,23 +743,27 @@ def plot_montecarlo(result: MonteCarloResult, path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
     if result.table["nominal"].any():
         axes[0].legend(loc="best")
-    fig.suptitle(f"Monte Carlo: {result.n_samples} draws, {result.config.model} model (MPC on its own showcase "
-                 f"path); values below 1e-12 m are drawn at 1e-12 m", fontsize=10)
+    where = "design plant" if result.config.plant == "design" else "evaluation plant"
+    fig.suptitle(f"Monte Carlo: {result.n_samples} draws, {result.config.model} model, {where} (MPC on its own "
+                 f"showcase path); values below 1e-12 m are drawn at 1e-12 m", fontsize=10)
     return save(fig, path)
 
 
 def run_study(n_samples: int | None = None, seed: int = 0, n_jobs: int = -1, scheduler=None,
-              out_dir="results/montecarlo", fast: bool = False, progress: bool = True) -> dict:
-    """Run the study and write ``montecarlo.csv``, ``montecarlo_summary.md``, ``montecarlo.png`` into ``out_dir``.
+              out_dir="results/montecarlo", fast: bool = False, progress: bool = True, plant: str = "design",
+              stem: str = "montecarlo", tracking_plan: str = "paper") -> dict:
+    """Run the study and write ``<stem>.csv``, ``<stem>_summary.md``, ``<stem>.png`` into ``out_dir``.
 
-    ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations).
-    Returns ``{"result": MonteCarloResult, "csv": Path, "summary": Path, "figure": Path}``.
+    ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations); ``plant`` and
+    ``tracking_plan`` as :class:`StudyConfig`. Returns ``{"result": MonteCarloResult, "csv": Path,
+    "summary": Path, "figure": Path}``.
     """
     out_dir = Path(out_dir)
     n = (3 if fast else 48) if n_samples is None else n_samples
-    res = run_montecarlo(n, seed, config=FAST if fast else FULL, n_jobs=n_jobs, scheduler=scheduler, progress=progress)
+    config = dataclasses.replace(FAST if fast else FULL, plant=plant, tracking_plan=tracking_plan)
+    res = run_montecarlo(n, seed, config=config, n_jobs=n_jobs, scheduler=scheduler, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {"csv": res.write_csv(out_dir / "montecarlo.csv"), "summary": out_dir / "montecarlo_summary.md",
-             "figure": res.plot(out_dir / "montecarlo.png")}
+    paths = {"csv": res.write_csv(out_dir / f"{stem}.csv"), "summary": out_dir / f"{stem}_summary.md",
+             "figure": res.plot(out_dir / f"{stem}.png")}
     paths["summary"].write_text(res.summary_markdown())
     return {"result": res, **paths}

@@ -1,0 +1,88 @@
+"""One vocabulary of outcome metrics for every run, sampled or continuous (:func:`outcome_metrics`).
+
+The names are those of ``summary.json``'s ``evaluation`` object (:data:`OUTCOME_METRICS`):
+
+* ``final_offset_m``: mean of ``y - yf`` over the last window;
+* ``residual_vibration_m``: ``max |y - mean|`` over the last window (the oscillation, offset removed);
+* ``settle_time_s``: the first sample after the last one with ``|y - yf| > settle_band_m`` (0 when
+  never outside, None when the run ends outside the band);
+* ``peak_torque`` (applied), ``peak_command`` (before saturation);
+* ``saturated_time_s``: the time the command spends above the torque limit (0 without one);
+* ``max_deflection_m``, ``deflection_ratio`` (over the link length);
+* ``max_tracking_error_m``: ``max |y - y_ref|`` (None without a reference).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexopt.validity import deflection_fields
+
+__all__ = ["OUTCOME_METRICS", "outcome_metrics", "time_above"]
+
+#: the outcome metrics, in order (the run's settings follow them in an evaluation's ``metrics``)
+OUTCOME_METRICS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "settle_band_m", "peak_torque",
+                   "peak_command", "saturated_time_s", "max_deflection_m", "deflection_ratio", "max_tracking_error_m")
+
+
+def time_above(t: np.ndarray, u: np.ndarray, level: float, *, held: bool) -> float:
+    """Time with ``|u| > level`` [s].
+
+    ``held``: ``u[k]`` acts over ``[t[k], t[k+1])`` (a sampled command; the last sample never
+    acts). Otherwise ``u`` is a continuous signal, linearly interpolated and measured on a 10 µs grid.
+    """
+    t, u = np.asarray(t, float), np.asarray(u, float)
+    if held:
+        return float(np.sum(np.diff(t)[np.abs(u[:-1]) > level]))
+    tt = np.arange(t[0], t[-1], 1e-5)
+    return float(np.count_nonzero(np.abs(np.interp(tt, t, u)) > level) * 1e-5)
+
+
+def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float, window_s: float,
+                    settle_band_m: float, tau_cmd=None, torque_limit: float | None = None, y_ref=None,
+                    held: bool = True) -> tuple[dict, list[str]]:
+    """The outcome metrics of one run (module docstring) and its small-deflection warnings.
+
+    Parameters
+    ----------
+    t, y : ndarray
+        Times [s] and the true tip position [m].
+    yf : float
+        The target the offset and the settle band refer to [m].
+    tau, tau_cmd : ndarray
+        Applied torque and the command before saturation (default: the applied torque).
+    tip_deflection : ndarray
+        True tip deflection [m].
+    link_length : float
+    window_s, settle_band_m : float
+    torque_limit : float, optional
+    y_ref : ndarray, optional
+        The design's tip reference (for ``max_tracking_error_m``).
+    held : bool
+        ``tau_cmd`` is a sampled, held command (True) or a continuous signal (see :func:`time_above`).
+    """
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    tau = np.asarray(tau, float)
+    tau_cmd = tau if tau_cmd is None else np.asarray(tau_cmd, float)
+    last = t >= t[-1] - window_s - 1e-12
+    mean = float(np.mean(y[last]))
+    outside = np.nonzero(np.abs(y - yf) > settle_band_m)[0]
+    if outside.size == 0:
+        settle = 0.0
+    elif outside[-1] == t.size - 1:
+        settle = None
+    else:
+        settle = float(t[outside[-1] + 1])
+    saturated = 0.0 if torque_limit is None else time_above(t, tau_cmd, torque_limit, held=held)
+    fields, warnings = deflection_fields(float(np.max(np.abs(tip_deflection))), link_length)
+    return {
+        "final_offset_m": mean - yf,
+        "residual_vibration_m": float(np.max(np.abs(y[last] - mean))),
+        "settle_time_s": settle,
+        "settle_band_m": settle_band_m,
+        "peak_torque": float(np.max(np.abs(tau))),
+        "peak_command": float(np.max(np.abs(tau_cmd))),
+        "saturated_time_s": saturated,
+        **fields,
+        "max_tracking_error_m": None if y_ref is None else float(np.max(np.abs(y - np.asarray(y_ref, float)))),
+    }, warnings
