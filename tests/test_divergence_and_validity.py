@@ -25,7 +25,8 @@ from flexopt.cli import main
 from flexopt.validity import DEFLECTION_WARNING_RATIO
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER = (ROOT / "problems" / "paper_path_following.toml").read_text()
+#: the former figures 5-7 settings (v_d = 2, the LQR gain), kept as the "fast" variant
+PAPER = (ROOT / "problems" / "paper_path_following_fast.toml").read_text()
 YF = math.pi / 8
 
 USER_ARM = """
@@ -154,11 +155,11 @@ def test_paper_path_at_low_speed_is_optimal_without_warning(slow_paper_run):
 
 
 def test_paper_path_at_vd_2_carries_the_deflection_warning():
-    """Figures 5-7 case: the tip deflects 91 mm on the 0.5 m link (18 %), the status stays optimal
-    (the run converged) but not without the warning."""
+    """The fast variant (the former figures 5-7 case): the tip deflects 91 mm on the 0.5 m link
+    (18 %), the status stays optimal (the run converged) but not without the warning."""
     s = _run_path(_paper(2.0, 1.0)).summary
     assert s["status"] == "optimal"
-    assert 0.085 <= s["max_deflection_m"] <= 0.095  # results/paper_path_following: 0.0911 m
+    assert 0.085 <= s["max_deflection_m"] <= 0.095  # results/paper_path_following_fast: 0.0911 m
     assert s["deflection_ratio"] == pytest.approx(s["max_deflection_m"] / 0.5, rel=1e-15)
     assert any("small-deflection" in w for w in s["warnings"])
 

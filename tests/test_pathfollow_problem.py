@@ -62,7 +62,8 @@ def test_paper_problem_summary(paper_run):
     np.testing.assert_allclose(s["singular_speeds"], [49.772 / 20, 225.31 / 20], rtol=1e-4)
     yf = math.pi / 8
     assert s["final_tracking_error"] <= 1e-3 * yf and s["final_deformation"] <= 1e-6
-    assert 0.25 <= s["peak_torque"] <= 0.35  # smooth law, v_d = 2, k = 10 (0.30 N m, docs/design-notes.md §1)
+    # smooth law, k = 10, v_d = 0.6: below the 0.12 N m of v_d = 1 (docs/design-notes.md §1; the peak grows with v_d)
+    assert 0.0 < s["peak_torque"] < 0.12 and s["gain_source"] == "eq30"
     assert s["schedule"]["accuracy"] <= 1e-9 and s["regulator"]["residual"] <= 1e-9
     runs = {(c["timing_law"], c["model"]) for c in s["comparison"]}
     assert runs == {(a, b) for a in ("smooth", "speed_assigned") for b in ("linear", "nonlinear")}

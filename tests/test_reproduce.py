@@ -25,6 +25,9 @@ EXPECTED = [
     "paper_path_following/fig5_desired_path.png",
     "paper_path_following/fig6_tracking_error.png",
     "paper_path_following/fig7_deformation.png",
+    "paper_path_following_fast/fig5_desired_path.png",
+    "paper_path_following_fast/fig6_tracking_error.png",
+    "paper_path_following_fast/fig7_deformation.png",
     "mpc_path_following/mpc_torque.png",
     "direct_min_time/direct.png",
     "tables/analytic_vs_optimized.md",
@@ -248,8 +251,9 @@ def test_direct_min_time_matches_the_committed_results(tmp_path):
 def test_path_following_final_error_matches_the_committed_results(tmp_path):
     """The final tracking error is a converged value: it is set by the integrator's error control
     (DOP853, rtol 1e-9, atol 1e-12 on the state), not by the plan, and the closed loop (slowest pole
-    -41 /s) forgets older errors, so both runs lie within the error band
-    ``100 (rtol |yf| + atol)`` (the band of the last ~100 steps) and so does their difference."""
+    -35.3 /s with the printed gain (30), -41.0 /s with the LQR gain) forgets older errors, so both
+    runs lie within the error band ``100 (rtol |yf| + atol)`` (the band of the last ~100 steps) and so
+    does their difference."""
     ref = _committed("paper_path_following")
     _, new, code = solve_file(ROOT / "problems" / "paper_path_following.toml", tmp_path / "path")
     assert code == 0

@@ -34,7 +34,8 @@ ended with ``|error| <= 1e-3 |yf|`` (see :mod:`flexopt.pathfollow.simulation`), 
 or leaves the model's domain writes a summary with status ``diverged`` (``message`` with the time
 and the state, ``diverged_at_s``, ``diverged_state``) and exits with code 4. ``max_deflection_m``
 and ``deflection_ratio`` (over the link length) are reported, with a ``warnings`` entry above 5 %
-(the small-deflection model's validity; :mod:`flexopt.validity`).
+(the small-deflection model's validity; :mod:`flexopt.validity`), one per comparison run too.
+``gain_comparison`` sets the printed gain (30) against the LQR gain (:func:`gain_comparison`).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ from flexopt.simulate import MODELS
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_path_problem"]
+__all__ = ["run", "read_path_problem", "gain_comparison"]
 
 
 def _prefixed(exc: InvalidInputError, prefix: str = "path") -> InvalidInputError:
@@ -181,6 +182,42 @@ def _pairs(z) -> list[list[float]]:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.atleast_1d(z)]
 
 
+def _sorted_poles(arm: FlexibleArm, K) -> list[list[float]]:
+    """Eigenvalues of ``A + B K`` as ``[re, im]`` pairs, sorted by real part, then imaginary part."""
+    z = np.linalg.eigvals(arm.A + arm.B @ np.reshape(K, (1, -1)))
+    return _pairs(z[np.lexsort((z.imag, z.real))])
+
+
+def gain_comparison(arm: FlexibleArm, lqr_k) -> dict | None:
+    """The printed gain (30) against the LQR gain solved on ``arm``, entry by entry and by closed loop.
+
+    Parameters
+    ----------
+    arm : FlexibleArm
+        The design arm; (30) exists only for the one-element (6-state) arm.
+    lqr_k : array_like, shape (n_x,)
+        The LQR gain (velocities first, ``u = K x``).
+
+    Returns
+    -------
+    dict or None
+        None for an arm other than the 6-state one; else ``state_order``, ``eq30_gain``,
+        ``lqr_gain``, ``rel_diff`` (``(lqr - eq30) / |eq30|`` per entry), ``max_abs_rel_diff``, and
+        ``eq30_closed_loop_poles``, ``lqr_closed_loop_poles`` (eigenvalues of ``A + B K`` as
+        ``[re, im]`` pairs, sorted by real part, then imaginary part). Entries within about 1 %
+        do not make the closed loops agree: on the IST arm the fastest pole is -415.7 with (30) and
+        -273.5 with the LQR gain (docs/design-notes.md section 1).
+    """
+    lqr_k = np.asarray(lqr_k, dtype=float).ravel()
+    if lqr_k.size != EQ30_GAIN.shape[1] or arm.n_x != EQ30_GAIN.shape[1]:
+        return None
+    eq = EQ30_GAIN[0]
+    rel = (lqr_k - eq) / np.abs(eq)
+    return {"state_order": list(arm.state_names), "eq30_gain": eq, "lqr_gain": lqr_k, "rel_diff": rel,
+            "max_abs_rel_diff": float(np.max(np.abs(rel))),
+            "eq30_closed_loop_poles": _sorted_poles(arm, eq), "lqr_closed_loop_poles": _sorted_poles(arm, lqr_k)}
+
+
 def run(doc: dict, source: Path) -> SolveOutput:
     """``flexopt solve`` entry point for a ``[path]`` problem (see the module docstring for keys)."""
     spec, arm, model, opts = read_path_problem(doc)
@@ -250,6 +287,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         else None,
         "lqr_weights": {"name": ctrl.lqr.weights.name, "Q": ctrl.lqr.weights.Q, "R": ctrl.lqr.weights.R,
                         "N": ctrl.lqr.weights.N},
+        "gain_comparison": gain_comparison(arm, lqr_k),
         "gain_source": spec.gain,
         "applied_gain": ctrl.K[0],
         "closed_loop_poles": _pairs(ctrl.closed_loop_poles),
@@ -276,6 +314,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "warnings": [],
     }
     add_warning(summary, *deflection_warnings)
+    for r in runs[1:]:  # the comparison runs leave the small-deflection model too (the speed-assigned step)
+        add_warning(summary, *(f"comparison run ({r.spec.timing.kind} law, {r.model} model): {w}"
+                               for w in r.deflection()[1]))
     add_warning(summary, *(f"comparison run ({d['timing_law']} law, {d['model']} model) diverged: {d['reason']}"
                            for d in skipped if d.get("status") == Status.DIVERGED))
 
