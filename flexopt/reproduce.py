@@ -55,9 +55,13 @@ FIGURE_NOTES = {
     "fig3_tip_deflection.png": "Fig. 3: elastic tip displacement during the move (nearly antisymmetric, no residual).",
     "fig4_torque.png": "Fig. 4: the planned torque and the torque applied with the PD loop.",
     "plan.png": "The planned tip output y_d(t).",
-    "fig5_desired_path.png": "Fig. 5: the desired output (29) against the path variable gamma.",
-    "fig6_tracking_error.png": "Fig. 6: path-following tracking error (converges to zero).",
-    "fig7_deformation.png": "Fig. 7: end-effector deformation under path following (converges to zero).",
+    "fig5_desired_path.png": "Fig. 5: the desired output (29) against the path variable gamma and, below, the output "
+                             "and y_d(gamma(t)) against time over the transient (path end marked).",
+    "fig6_tracking_error.png": "Fig. 6: path-following tracking error, nonlinear and linear model: the whole run, "
+                               "the transient zoomed (each run's peak and the path end marked) and on a log scale "
+                               "(decay at the closed loop's slowest rate to round-off).",
+    "fig7_deformation.png": "Fig. 7: end-effector deformation eta1: the whole run, the transient zoomed in mm against "
+                            "the small-deflection limit (+-5 % of the link, drawn when in range), and on a log scale.",
     "timing_laws.png": "Speed-assigned vs smooth timing law: torque and gamma_dot.",
     "gain_schedule.png": "The gain schedule L(v) over 0..5 and its singular speeds.",
     "direct.png": "Direct torque design: piecewise-constant torque and the simulated tip.",

@@ -4,7 +4,8 @@
 * :mod:`~flexopt.pathfollow.plant`: the square linear plant ``(A, B, C, D)`` and its zeros.
 * :mod:`~flexopt.pathfollow.regulator`: regulator equations (27) at one speed, singular speeds, conditioning.
 * :mod:`~flexopt.pathfollow.schedule`: gain schedules ``Pi(v), Gamma(v), L(v)`` over a speed interval.
-* :mod:`~flexopt.pathfollow.lqr`: the LQR (28), ``u = K x``; the preset reproducing eq. (30).
+* :mod:`~flexopt.pathfollow.lqr`: the LQR (28), ``u = K x``; the preset within 1 % of each entry of eq. (30)
+  (not of its closed-loop poles).
 * :mod:`~flexopt.pathfollow.timing`: speed-assigned and smooth timing laws.
 * :mod:`~flexopt.pathfollow.simulation`: :class:`PathSpec`, controller design, the feedback law and
   :func:`simulate_path_following`.

@@ -24,8 +24,10 @@ EQ30_GAIN = np.array([[-10.25, -16.85, -2.32, -181.83, -126.24, 8.12]])
 EQ30_GAIN.setflags(write=False)
 
 #: Weights of the ``"eq30"`` preset: ``Q = q_tip C_tip' C_tip + q_theta_dot e1 e1'``, ``R = 1`` with
-#: the tip *position* output ``C_tip = [0, 0, 0, r + L, 1, 0]`` [m]; they reproduce every entry of
-#: (30) within about 1% (checked in tests/test_pathfollow_lqr.py). ``q_diag`` is given for the
+#: the tip *position* output ``C_tip = [0, 0, 0, r + L, 1, 0]`` [m]; on the IST arm their gain is within
+#: 1% of every entry of (30) (largest 0.98%, checked in tests/test_pathfollow_lqr.py), but its closed
+#: loop is not (30)'s: fastest pole -273.5 against -415.7, slowest -41.0 against -35.3 (docs/design-notes.md
+#: section 1; the problem summary's ``gain_comparison``). ``q_diag`` is given for the
 #: one-element arm; on an arm with more elastic coordinates the same two terms (tip position and
 #: hub speed ``theta_dot``, the first state) are used, every other diagonal entry 0.
 EQ30_PRESET = {"q_tip": 1e5, "q_diag": (0.085, 0.0, 0.0, 0.0, 0.0, 0.0), "R": 1.0}
@@ -135,7 +137,9 @@ class LQRWeights:
 
     @classmethod
     def eq30(cls, arm) -> "LQRWeights":
-        """The preset whose gain reproduces the paper's (30) (within 1 % per entry on the IST arm).
+        """The preset whose gain is within 1 % of each entry of the paper's (30) on the IST arm.
+
+        Its closed-loop poles are not (30)'s (fastest -273.5 against -415.7; :data:`EQ30_PRESET`).
 
         On any arm: weight ``q_tip`` on the tip position and ``0.085`` on the hub speed (the first
         state), nothing else (:data:`EQ30_PRESET`); for the one-element arm exactly its weights.

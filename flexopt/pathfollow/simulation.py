@@ -123,8 +123,9 @@ class PathSpec:
     timing : TimingLaw
         :class:`~flexopt.pathfollow.timing.SpeedAssigned` or ``SmoothTiming``; carries ``v_d``.
     lqr : LQRWeights or "eq30"
-        Weights of (28); ``"eq30"`` is the preset reproducing the paper's gain (30) (on an arm of
-        any size: :meth:`~flexopt.pathfollow.lqr.LQRWeights.eq30`).
+        Weights of (28); ``"eq30"`` is the preset whose gain is within 1 % of each entry of the
+        paper's (30), not of its closed-loop poles (on an arm of any size:
+        :meth:`~flexopt.pathfollow.lqr.LQRWeights.eq30`).
     gain : {"lqr", "eq30"}
         Apply the LQR gain of ``lqr`` (default) or the printed gain (30) verbatim; (30) exists only
         for the one-element arm (6 states), other arms are refused at design.
