@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from flexopt.arm.model import FlexibleArm
 from flexopt.evaluate.controllers import DEFAULT_VELOCITY_FILTER_HZ
 from flexopt.evaluate.design import run_design
+from flexopt.evaluate.observer import sampled_loop_spectral_radius
 from flexopt.evaluate.runner import Evaluation
 from flexopt.evaluate.spec import (DEFAULT_PROCESS_NOISE, DEFAULT_SETTLE_BAND_M, MODELS, OBSERVERS, Actuator,
                                    EvaluationPlant, Sensing)
@@ -93,23 +94,39 @@ def evaluation_summary(ev: Evaluation, plant: EvaluationPlant, controller: dict 
             "wall_time_s": ev.wall_time_s, "warnings": list(ev.warnings)}
 
 
-def run_evaluation(req: EvaluateRequest | None, design, summary: dict, controller: dict, **kwargs) -> dict:
+def run_evaluation(req: EvaluateRequest | None, design, summary: dict, controller: dict, *, loop_gain=None,
+                   **kwargs) -> dict:
     """Run a problem's design on its ``[evaluate]`` plant (nothing without a request).
 
     Adds ``summary["evaluation"]`` (:func:`evaluation_summary`, or the divergence: ``status``,
     ``message``, ``diverged_at_s``) and the run's warnings; returns the extra tables
-    (``{"evaluation": columns}``, empty when there is none). ``kwargs`` go to
-    :func:`~flexopt.evaluate.design.run_design` (``planning_arm``, gains).
+    (``{"evaluation": columns}``, empty when there is none). ``loop_gain``: the state-feedback gain
+    of a law on the Kalman filter's estimate; then ``evaluation.loop_spectral_radius`` is the linear
+    sampled loop's (:func:`~flexopt.evaluate.observer.sampled_loop_spectral_radius`, the actuator's
+    lag included), with a warning when it is >= 1: a run can look settled over its duration and
+    still be unstable. ``kwargs`` go to :func:`~flexopt.evaluate.design.run_design`
+    (``planning_arm``, gains).
     """
     if req is None:
         return {}
+    rho = None
+    plant = req.plant
+    if loop_gain is not None and plant.sensing.observer == "kalman":
+        design_arm = kwargs.get("planning_arm") or plant.arm.design_model()
+        rho = sampled_loop_spectral_radius(plant.arm, design_arm, loop_gain, plant.sensing, plant.actuator)
+        if rho >= 1.0:
+            add_warning(summary, f"the sampled loop with its Kalman filter is unstable on the evaluation plant "
+                                 f"(spectral radius {rho:.6g} >= 1, linearised, without saturation): spillover "
+                                 "through the modes the design model leaves out")
     try:
-        ev = run_design(design, req.plant, req.duration, window_s=req.window_s, settle_band_m=req.settle_band_m,
+        ev = run_design(design, plant, req.duration, window_s=req.window_s, settle_band_m=req.settle_band_m,
                         **kwargs)
     except SimulationDivergedError as exc:
-        summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t}
+        summary["evaluation"] = {"status": exc.status, "message": str(exc), "diverged_at_s": exc.t,
+                                 "loop_spectral_radius": rho}
         add_warning(summary, f"the evaluation run diverged: {exc}")
         return {}
-    summary["evaluation"] = evaluation_summary(ev, req.plant, controller)
+    summary["evaluation"] = evaluation_summary(ev, plant, controller)
+    summary["evaluation"]["loop_spectral_radius"] = rho
     add_warning(summary, *ev.warnings)
     return {"evaluation": ev.columns()}

@@ -290,6 +290,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "kind": "MPC on gamma_ddot at its sample time, the internal-model law sampled at the control rate "
                 "on the design model's state",
         "mpc_sample_time_s": spec.sample_time, "qp_solver": fast.backend,
-        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm)
+        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm,
+        loop_gain=design.K)
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None,
                        extra_tables=extra)

@@ -326,5 +326,6 @@ def run(doc: dict, source: Path) -> SolveOutput:
     req = opts["evaluate"]
     extra = run_evaluation(req, ctrl, summary, {} if req is None else {
         "kind": "path following (the internal-model law sampled, on the design model's state)",
-        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm)
+        "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm,
+        loop_gain=ctrl.K)
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures, extra_tables=extra)
