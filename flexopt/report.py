@@ -6,7 +6,8 @@ import numpy as np
 
 from flexopt.arm.model import FlexibleArm
 
-__all__ = ["model_report", "format_model_report", "evaluation_arm_table"]
+__all__ = ["model_report", "format_model_report", "evaluation_arm_table", "PAPER", "PAPER_COLUMNS", "paper_vs_flexopt",
+           "paper_vs_flexopt_markdown"]
 
 
 def _pairs(z) -> list[list[float]]:
@@ -103,4 +104,110 @@ def evaluation_arm_table(design: FlexibleArm, ev: FlexibleArm) -> str:
     lines += ["", "The appended modes are statically corrected: each adds b c (1/(s^2 + 2 zeta w s + w^2) - "
               "1/w^2), so the design model's low-frequency behaviour is kept; appended uncorrected, the first "
               "NMP zero moves onto the first pole. Modal damping moves the zeros too."]
+    return "\n".join(lines) + "\n"
+
+
+#: The paper's printed numbers: eq. (17) (monic denominator ``s^2 (s^4 + d2 s^2 + d0)``), the zeros
+#: (18), the task of section 5.1 and the path of section 5.2 (gain (30) is
+#: :data:`flexopt.pathfollow.lqr.EQ30_GAIN`).
+PAPER = {"eq17_num": (92.5, -4.924e6, 1.163e10), "eq17_den": (56780.0, 1.307e8), "eq17_sig": (3, 4, 4, 4, 4),
+         "eq18_zeros": (49.77, 225.29),
+         "tf": 2.7, "yf": -0.35, "p": 12, "kp": 4.0, "kv": 0.33, "path_yf": float(np.pi / 8), "omega_d": 20.0,
+         "path_duration": 5.0, "speed_range": (0.0, 5.0)}
+
+PAPER_COLUMNS = ("quantity", "paper", "flexopt", "rel_diff", "note")
+
+
+def _row(quantity, paper, flexopt, note="") -> dict:
+    rel = None
+    if isinstance(paper, (int, float)) and isinstance(flexopt, (int, float)) and paper != 0:
+        rel = (float(flexopt) - float(paper)) / abs(float(paper))
+    return {"quantity": quantity, "paper": paper, "flexopt": flexopt, "rel_diff": rel, "note": note}
+
+
+def paper_vs_flexopt(arm: FlexibleArm | None = None, inversion: dict | None = None, path: dict | None = None,
+                     path_fast: dict | None = None) -> list[dict]:
+    """The paper's printed numbers against flexopt's, one row each (:data:`PAPER_COLUMNS`).
+
+    Parameters
+    ----------
+    arm : FlexibleArm, optional
+        The design model (default the IST arm): eq. (17)'s coefficients, poles, zeros (18).
+    inversion, path, path_fast : dict, optional
+        ``summary.json`` of the paper's stable-inversion run, of its path-following figures and of
+        the fast variant (``flexopt reproduce`` passes them): the task and the gain rows.
+    """
+    arm = FlexibleArm() if arm is None else arm
+    num, den = arm.tf_coefficients("tip")
+    num, den = np.asarray(num, float) / den[0], np.asarray(den, float) / den[0]
+    def printed_note(paper, value, sig):
+        shown = float(f"{value:.{sig - 1}e}")
+        if shown == paper:
+            return f"rounds to the printed value ({sig} digits)"
+        return (f"prints as {shown:g} at {sig} digits, not the paper's {paper:g}: within one unit of the last "
+                "digit, as the paper's digits are not mutually consistent at the last place")
+    rows = [_row(f"eq. (17) numerator, s^{k} coefficient", p, float(num[i]), printed_note(p, num[i], sig))
+            for p, i, k, sig in zip(PAPER["eq17_num"], (0, 2, 4), (4, 2, 0), PAPER["eq17_sig"][:3])]
+    rows += [_row(f"eq. (17) denominator, s^{k} coefficient of s^4 + d2 s^2 + d0", p, float(den[i]),
+                  printed_note(p, den[i], sig))
+             for p, i, k, sig in zip(PAPER["eq17_den"], (2, 4), (2, 0), PAPER["eq17_sig"][3:])]
+    printed_poles = np.sort(np.sqrt(-np.roots([1.0, *PAPER["eq17_den"]]).real))
+    for w_p, w in zip(printed_poles, np.sort(arm.natural_frequencies())):
+        rows.append(_row("flexible pole [rad/s] (from the printed denominator)", float(w_p), float(w), ""))
+    z = np.sort([v.real for v in arm.zeros("tip") if v.real > 0])
+    printed = np.sort(np.sqrt(np.roots(PAPER["eq17_num"]).real))  # the printed numerator in s^2: real roots
+    for z_p, z_m, z_17 in zip(PAPER["eq18_zeros"], z, printed):
+        rows.append(_row("right-half-plane zero (18) [rad/s]", z_p, float(z_m),
+                         f"the arm's tip zero; the printed (17)'s own root is {z_17:.6g}"))
+    if inversion:
+        cl = inversion.get("closed_loop") or {}
+        rows += [_row("section 5.1: tf [s]", PAPER["tf"], inversion.get("tf")),
+                 _row("section 5.1: yf [m]", PAPER["yf"], inversion.get("yf")),
+                 _row("section 5.1: polynomial degree p", PAPER["p"], inversion.get("p")),
+                 _row("joint PD (22): Kp", PAPER["kp"], cl.get("kp")),
+                 _row("joint PD (22): Kv", PAPER["kv"], cl.get("kv")),
+                 _row("section 5.1: cancellation conditions", "eq. (11)/(21) as printed", inversion.get("cancellation"),
+                      "eq. (11) as printed is wrong; flexopt's 'laplace' is the paper's intent, 'finite' the exact "
+                      "form (docs/design-notes.md)")]
+    if path:
+        exo = path.get("exosystem") or {}
+        rows += [_row("section 5.2: path yf [rad]", PAPER["path_yf"], float(exo["Q"][0][0]) if exo.get("Q") else None,
+                      "the steered output is the tip angle"),
+                 _row("section 5.2: omega_d", PAPER["omega_d"], -float(exo["S"][1][1]) if exo.get("S") else None),
+                 _row("section 5.2: exosystem S + S' = 0 (section 4)", "assumed", "no" if not exo.get("skew_symmetric",
+                      True) else "yes", "path (29) is generated by an S with eigenvalues -omega_d (double) and 0, not "
+                      "skew-symmetric; the regulator equations (27) need only that S and the zeros share no "
+                      "eigenvalue"),
+                 _row("section 5.2: simulated time [s]", PAPER["path_duration"], path.get("duration")),
+                 _row("section 5.2: path speed v_d", "not given", path.get("speed"),
+                      "the largest speed (step 0.1) whose peak tip deflection stays within 5 % of the link with the "
+                      "printed gain (30)" + (f"; the fast variant uses {path_fast.get('speed')}" if path_fast else ""))]
+        gc = path.get("gain_comparison")
+        if gc:
+            names = gc["state_order"]
+            for name, k30, klqr in zip(names, gc["eq30_gain"], gc["lqr_gain"]):
+                rows.append(_row(f"gain (30), {name} entry", float(k30), float(klqr),
+                                 "flexopt's LQR (Q = 1e5 C_tip' C_tip + 0.085 e1 e1', R = 1) against the printed entry"))
+
+            def poles(p):
+                return ", ".join(f"{re:.1f}" + (f"±{abs(im):.0f}j" if im else "") for re, im in p if im >= 0)
+            rows.append(_row("closed-loop poles of A + B K", poles(gc["eq30_closed_loop_poles"]),
+                             poles(gc["lqr_closed_loop_poles"]),
+                             "paper column: the printed (30); flexopt column: the LQR gain. Entries within 1 % "
+                             "do not make the closed loops agree"))
+    return rows
+
+
+def paper_vs_flexopt_markdown(rows: list[dict]) -> str:
+    """The rows as a markdown table (numbers to 6 significant digits, relative differences to 2)."""
+    def fmt(v):
+        if v is None:
+            return "–"
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return str(v)
+    lines = ["| quantity | paper | flexopt | relative difference | note |", "|---|---|---|---|---|"]
+    for r in rows:
+        rel = "–" if r["rel_diff"] is None else f"{r['rel_diff']:+.2g}"
+        lines.append(f"| {r['quantity']} | {fmt(r['paper'])} | {fmt(r['flexopt'])} | {rel} | {r['note']} |")
     return "\n".join(lines) + "\n"

@@ -30,14 +30,16 @@ from flexopt.io import SolveOutput, write_results
 from flexopt.io.results import to_jsonable
 from flexopt.plotting import plot_model
 from flexopt.registry import solve_file
-from flexopt.report import evaluation_arm_table, model_report
+from flexopt.report import PAPER_COLUMNS, evaluation_arm_table, model_report, paper_vs_flexopt, paper_vs_flexopt_markdown
+from flexopt.studies.tables import write_rows
 
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"]
 
 #: the comparison studies, in run order
-STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "montecarlo_evaluation", "beam_fit")
+STUDIES = ("paper_vs_flexopt", "analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "montecarlo_evaluation", "beam_fit")
 #: files each study must write into ``tables/`` (or into its directory of :data:`STUDY_DIRS`)
 STUDY_OUTPUTS = {
+    "paper_vs_flexopt": ("paper_vs_flexopt.csv", "paper_vs_flexopt.md"),
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
     "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
@@ -46,6 +48,8 @@ STUDY_OUTPUTS = {
                               "montecarlo_evaluation.png"),
     "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
 }
+#: the index's first section: the paper's numbers and claims against flexopt's
+PAPER_SECTION = "The paper against flexopt"
 #: studies that write somewhere other than ``tables/`` (name -> directory under the output directory)
 STUDY_DIRS = {"beam_fit": "model"}
 
@@ -179,7 +183,17 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
     """Run one study of :data:`STUDIES`; return its index entry (``status`` ``"ok"``)."""
     outputs = [_rel(out / STUDY_DIRS.get(name, "tables") / f, out) for f in STUDY_OUTPUTS[name]]
     entry = {"study": name, "status": "ok", "outputs": outputs}
-    if name == "analytic_vs_optimized":
+    if name == "paper_vs_flexopt":
+        rows = paper_vs_flexopt(FlexibleArm(), summaries.get("paper_stable_inversion"),
+                                summaries.get("paper_path_following"), summaries.get("paper_path_following_fast"))
+        write_rows(rows, tables / "paper_vs_flexopt.csv", PAPER_COLUMNS)
+        (tables / "paper_vs_flexopt.md").write_text(paper_vs_flexopt_markdown(rows))
+        entry.update({"section": PAPER_SECTION, "title": "Paper vs flexopt",
+                      "text": "The paper's printed numbers against what flexopt computes and runs: eq. (17) and its "
+                              "poles, the zeros (18), the tasks of sections 5.1 and 5.2, the gain (30) against "
+                              "flexopt's LQR gain, entry by entry and by closed-loop poles.",
+                      "figures": [], "tables": [_rel(tables / "paper_vs_flexopt.md", out)]})
+    elif name == "analytic_vs_optimized":
         # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized, write_analytic_vs_optimized
 
@@ -275,6 +289,8 @@ def _write_index(out: Path, entries: list[dict]) -> None:
              "Written by `flexopt reproduce` (see the repository README). Each entry: what it is, its figures "
              "(with one line on what each shows) and its tables.", ""]
     section = None
+    # the paper's numbers and claims first: what a reader of the paper looks for
+    entries = sorted(entries, key=lambda e: e["section"] != PAPER_SECTION)
     for e in entries:
         if e["section"] != section:
             section = e["section"]

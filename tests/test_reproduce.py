@@ -30,6 +30,7 @@ EXPECTED = [
     "paper_path_following_fast/fig7_deformation.png",
     "mpc_path_following/mpc_torque.png",
     "direct_min_time/direct.png",
+    "tables/paper_vs_flexopt.md",
     "tables/analytic_vs_optimized.md",
     "tables/analytic_vs_optimized.png",
     "tables/min_time_table.md",
@@ -61,6 +62,7 @@ def test_reproduce_fast_writes_every_listed_file(tmp_path):
     assert "| design |" in index and "rigid-body bound" in index  # the min-time table is shown
     assert "motion time [s]" in index and "torque ends [s]" in index
     assert "draws over the limit" in index  # the Monte Carlo outcomes are repeated in the index
+    assert index.index("## The paper against flexopt") < index.index("## The arm model")  # the paper first
     mpc_table = (out / "tables" / "mpc_vs_path_following.md").read_text()
     assert "MPC on the evaluation plant (kalman observer" in mpc_table  # the showcase's [evaluate] row
     entries = json.loads((out / "index.json").read_text())
