@@ -119,3 +119,86 @@ def sampled_loop_spectral_radius(plant: FlexibleArm, design: FlexibleArm, K: np.
     top = np.hstack([Ap, np.zeros((n, m + 1))]) + Bp @ u
     mid = obs.Ad @ xh + obs.Bd @ u
     return float(np.max(np.abs(np.linalg.eigvals(np.vstack([top, mid, u])))))
+
+
+def _actuated_plant(plant: FlexibleArm, actuator, dt: float):
+    """The plant as the sampled laws see it, linear: ZOH ``(Phi, Gam)`` of the arm with the
+    actuator's first-order lag (its torque a state) and viscous hub friction, and the measured
+    outputs ``z_k = Cz w_k + Dz u_{k-1}`` (hub angle, tip) read before the new command acts."""
+    c = 0.0 if actuator is None else float(actuator.viscous)
+    lag = actuator is not None and actuator.bandwidth_hz is not None
+    n = plant.n_x
+    fr = np.zeros((1, n))
+    fr[0, 0] = -c  # friction torque -c theta_dot (velocities first)
+    A = plant.A + plant.B @ fr
+    C = plant.C[[1, 0]] + plant.D[[1, 0]] @ fr
+    D = plant.D[[1, 0]]
+    if not lag:
+        Phi, Gam = zoh(A, plant.B, dt)
+        return Phi, Gam, C, D
+    w = 2.0 * np.pi * actuator.bandwidth_hz
+    Aw = np.block([[A, plant.B], [np.zeros((1, n)), -w * np.ones((1, 1))]])
+    Bw = np.vstack([np.zeros((n, 1)), [[w]]])
+    Phi, Gam = zoh(Aw, Bw, dt)
+    return Phi, Gam, np.hstack([C, D]), np.zeros_like(D)
+
+
+def state_feedback_loop_matrix(plant: FlexibleArm, design: FlexibleArm, K: np.ndarray, sensing: Sensing,
+                               actuator=None) -> np.ndarray:
+    """Transition matrix of the linear sampled loop ``u_k = K xh_k`` with the Kalman filter of
+    ``sensing`` on ``design``, on ``plant`` through ``actuator``.
+
+    As :func:`sampled_loop_spectral_radius` (loop state ``[w_k, xp_k, u_{k-1}]``), with the
+    actuator of the runner, linear: the first-order lag (its torque a plant state, so the
+    measurement sees the lagged torque, not ``u_{k-1}``) and the viscous hub friction. Not in it:
+    saturation, encoder quantisation and Coulomb friction (not linear; to linearise the smoothed
+    Coulomb friction at rest, pass an actuator whose ``viscous`` includes its slope
+    ``coulomb / COULOMB_SMOOTHING_RAD_S``). ``actuator=None`` is the ideal actuator
+    (:func:`sampled_loop_spectral_radius`'s loop).
+    """
+    K = np.atleast_2d(np.asarray(K, float))
+    if K.shape != (1, design.n_x):
+        raise InvalidInputError("K", f"must have shape (1, {design.n_x}) (the design model's state), got {K.shape}")
+    obs = kalman_observer(design, sensing)
+    Phi, Gam, Cz, Dz = _actuated_plant(plant, actuator, sensing.dt)
+    n, m = Phi.shape[0], design.n_x
+    xh = np.hstack([obs.L @ Cz, np.eye(m) - obs.L @ obs.Cm, obs.L @ Dz])
+    u = K @ xh
+    top = np.hstack([Phi, np.zeros((n, m + 1))]) + Gam @ u
+    return np.vstack([top, obs.Ad @ xh + obs.Bd @ u, u])
+
+
+def joint_pd_loop_matrix(plant: FlexibleArm, sensing: Sensing, kp: float, kv: float, velocity_filter_hz: float,
+                         actuator=None) -> np.ndarray:
+    """Transition matrix of the sampled joint PD loop the runner simulates
+    (:class:`~flexopt.evaluate.controllers.JointPDTracking` about its reference), linear.
+
+    ``e_k = -theta_k`` (the encoder exact), ``r_k = a r_{k-1} + (1 - a)(e_k - e_{k-1})/dt`` with
+    ``a = exp(-2 pi f dt)``, ``u_k = kp e_k + kv r_k``; loop state ``[w_k, e_{k-1}, r_{k-1},
+    u_{k-1}]`` (``w`` the plant with the actuator's lag, as :func:`state_feedback_loop_matrix`,
+    whose notes on what is left out apply).
+    """
+    dt = sensing.dt
+    Phi, Gam, Cz, Dz = _actuated_plant(plant, actuator, dt)
+    n = Phi.shape[0]
+    a = float(np.exp(-2.0 * np.pi * velocity_filter_hz * dt))
+    g = (1.0 - a) / dt
+    E = np.concatenate([-Cz[0], [0.0, 0.0, -Dz[0, 0]]])  # e_k on the loop state
+    R = g * E + np.concatenate([np.zeros(n), [-g, a, 0.0]])
+    U = kp * E + kv * R
+    top = np.hstack([Phi, np.zeros((n, 3))]) + Gam @ U[None, :]
+    return np.vstack([top, E, R, U])
+
+
+def least_stable_mode(M: np.ndarray, dt: float) -> dict:
+    """The eigenvalue of a sampled loop's transition matrix ``M`` nearest the unit circle.
+
+    Returns ``spectral_radius``, and that eigenvalue as a continuous-equivalent ``s = ln(z)/dt``:
+    ``frequency_rad_s`` (``|s|``), ``damping_ratio`` (``-Re s / |s|``, < 0 unstable) and
+    ``decay_rate_per_s`` (``-Re s = -ln(rho)/dt``).
+    """
+    z = np.linalg.eigvals(M)
+    i = int(np.argmax(np.abs(z)))
+    s = np.log(complex(z[i])) / dt
+    return {"spectral_radius": float(abs(z[i])), "frequency_rad_s": float(abs(s)),
+            "damping_ratio": float(-s.real / abs(s)) if abs(s) > 0 else 1.0, "decay_rate_per_s": float(-s.real)}
