@@ -35,12 +35,13 @@ from flexopt.report import evaluation_arm_table, model_report
 __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"]
 
 #: the comparison studies, in run order
-STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo", "beam_fit")
+STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "paper_claims", "montecarlo", "beam_fit")
 #: files each study must write into ``tables/`` (or into its directory of :data:`STUDY_DIRS`)
 STUDY_OUTPUTS = {
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
     "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
+    "paper_claims": ("paper_claims.csv", "paper_claims.md", "paper_claims.png"),
     "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
     "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
 }
@@ -65,6 +66,8 @@ FIGURE_NOTES = {
     "mpc_torque.png": "MPC and the smooth baseline: torque against the limit.",
     "mpc_path_error.png": "MPC: path error y - y_d(gamma).",
     "torque.png": "The planned torque.",
+    "paper_claims.png": "After arrival: the tip's error after a 1 mm deflection at rest at yf, reference tracking "
+                        "vs path following, on the evaluation plant and on the design model saturated at the limit.",
     "beam_fit.png": "Eq. (17) fitted by a uniform 16-element beam: every start's final cost and the best fits' "
                     "error per pole, zero and rigid gain.",
 }
@@ -210,6 +213,20 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                          "under a torque limit (the MPC showcase).")
         entry.update({"section": "Comparison tables", "title": "Reference tracking vs path following vs MPC",
                       "text": " ".join(texts), "figures": [], "tables": tabs})
+    elif name == "paper_claims":
+        # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
+        from flexopt.studies.paper_claims import paper_claims, write_paper_claims
+
+        runs: dict = {}
+        paths = write_paper_claims(paper_claims(fast=fast, runs=runs), tables, runs=runs)
+        entry.update({"section": "Comparison tables", "title": "The paper's claims on an evaluation plant",
+                      "text": "Reference tracking (exact plan + joint PD on the encoder) vs path following (LQR + "
+                              "Kalman, fastest smooth timing law under the plan's peak torque), same task, "
+                              "actuator and sensing, on the nonlinear design model and on the evaluation plant "
+                              "(4 residual modes, 0.5 % damping, saturation, 200 Hz lag, friction, 2^20 encoder, "
+                              "10 µm tip noise); sensitivity to friction, encoder and noise; a 1 mm tip deflection "
+                              "after arrival; the sampled loops' spectral radii.",
+                      "figures": [_rel(paths[2], out)], "tables": [_rel(paths[1], out)]})
     elif name == "montecarlo":
         # deferred: numba (MPC kernels) off the CLI start-up; an unimportable study fails alone (module docstring)
         from flexopt.studies.montecarlo import run_study

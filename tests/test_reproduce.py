@@ -32,6 +32,8 @@ EXPECTED = [
     "tables/min_time_table.md",
     "tables/min_time_table.csv",
     "tables/tracking_vs_path.md",
+    "tables/paper_claims.md",
+    "tables/paper_claims.png",
     "tables/mpc_vs_path_following.md",
     "tables/montecarlo.csv",
     "tables/montecarlo_summary.md",
@@ -104,6 +106,11 @@ def _fake_studies(monkeypatch, incomplete=()):
     monkeypatch.setattr(mt, "write_table", writer("min_time_table.csv", "min_time_table.md"))
     monkeypatch.setattr(tvp, "compare_tracking_and_path", lambda cases=None: [])
     monkeypatch.setattr(tvp, "write_comparison", writer("tracking_vs_path.csv", "tracking_vs_path.md"))
+    import flexopt.studies.paper_claims as pc
+
+    monkeypatch.setattr(pc, "paper_claims", lambda fast=False, runs=None: [])
+    write_pc = writer("paper_claims.csv", "paper_claims.md", "paper_claims.png")
+    monkeypatch.setattr(pc, "write_paper_claims", lambda rows, directory, runs=None: write_pc(rows, directory))
     import flexopt.studies.beam_fit as bf
     from flexopt.reproduce import STUDY_OUTPUTS
 
@@ -126,7 +133,7 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     assert [e["study"] for e in failed] == ["montecarlo"]
     assert "montecarlo" in (out / "README.md").read_text()
     ok = {e["study"] for e in entries if e.get("status") == "ok"}
-    assert ok == {"analytic_vs_optimized", "min_time", "tracking_vs_path", "beam_fit"}
+    assert ok == {"analytic_vs_optimized", "min_time", "tracking_vs_path", "paper_claims", "beam_fit"}
 
 
 def test_a_study_that_does_not_write_its_outputs_is_an_error(tmp_path, monkeypatch, capsys):
