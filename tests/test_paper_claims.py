@@ -157,3 +157,12 @@ def test_writer_lays_out_every_section(tmp_path):
     text = md.read_text()
     assert "| evaluation plant | " + RT + " | optimal | 2 | – | 1 | 2 |" in text
     assert "diverged" in text and "1.001900" in text and "v_d = 0.5" in text
+
+
+def test_fastest_speed_refuses_a_bracket_without_the_limit():
+    from flexopt.errors import InvalidInputError
+    from flexopt.studies.paper_claims import fastest_speed
+
+    with pytest.raises(InvalidInputError, match="does not bracket") as info:
+        fastest_speed(1e-6, lo=0.3, hi=0.31, iterations=1)  # 1 µN m: far below any path's peak
+    assert info.value.field == "speed"

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.arm import FlexibleArm
-from flexopt.errors import SimulationDivergedError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.evaluate import Actuator, EvaluationPlant, JointPDTracking, Sensing, StateFeedback, evaluate, run_design
 from flexopt.evaluate.observer import joint_pd_loop_matrix, least_stable_mode, state_feedback_loop_matrix
 from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, evaluation_arm
@@ -116,8 +116,12 @@ def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TI
     """The largest ``v_d`` in ``[lo, hi]`` (to ``(hi - lo) 2^-iterations``) whose sampled command
     stays at or under ``limit`` on the noise-free nonlinear design model; ``(v_d, its peak command)``.
 
-    Bisection: the peak command grows with ``v_d`` (checked at the bracket's ends, refused if not
-    bracketed).
+    Bisection: the peak command grows with ``v_d`` (checked at the bracket's ends).
+
+    Raises
+    ------
+    InvalidInputError
+        (field ``speed``) when ``[lo, hi]`` does not bracket the limit.
     """
     arm = FlexibleArm() if arm is None else arm
     plant = design_plant(arm)
@@ -128,7 +132,8 @@ def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TI
 
     p_lo, p_hi = peak(lo), peak(hi)
     if not (p_lo <= limit < p_hi):
-        raise ValueError(f"v_d in [{lo}, {hi}] does not bracket the limit {limit:.6g} (peaks {p_lo:.6g}, {p_hi:.6g})")
+        raise InvalidInputError("speed", f"v_d in [{lo:g}, {hi:g}] does not bracket the torque limit {limit:.6g} N m "
+                                         f"(peak commands {p_lo:.6g}, {p_hi:.6g} N m): widen the bracket (lo, hi)")
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         p = peak(mid)
