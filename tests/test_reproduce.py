@@ -36,6 +36,8 @@ EXPECTED = [
     "tables/min_time_table.md",
     "tables/min_time_table.csv",
     "tables/tracking_vs_path.md",
+    "tables/paper_claims.md",
+    "tables/paper_claims.png",
     "tables/mpc_vs_path_following.md",
     "tables/montecarlo.csv",
     "tables/montecarlo_summary.md",
@@ -113,6 +115,11 @@ def _fake_studies(monkeypatch, incomplete=()):
     monkeypatch.setattr(mt, "write_table", writer("min_time_table.csv", "min_time_table.md"))
     monkeypatch.setattr(tvp, "compare_tracking_and_path", lambda cases=None: [])
     monkeypatch.setattr(tvp, "write_comparison", writer("tracking_vs_path.csv", "tracking_vs_path.md"))
+    import flexopt.studies.paper_claims as pc
+
+    monkeypatch.setattr(pc, "paper_claims", lambda fast=False, runs=None: [])
+    write_pc = writer("paper_claims.csv", "paper_claims.md", "paper_claims.png")
+    monkeypatch.setattr(pc, "write_paper_claims", lambda rows, directory, runs=None: write_pc(rows, directory))
     import flexopt.studies.beam_fit as bf
     from flexopt.reproduce import STUDY_OUTPUTS
 
@@ -132,10 +139,12 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     assert "montecarlo" in capsys.readouterr().err
     entries = json.loads((out / "index.json").read_text())
     failed = [e for e in entries if e.get("status") == "failed"]
-    assert [e["study"] for e in failed] == ["montecarlo"]
+    # both Monte Carlo studies (design plant, evaluation plant) live in the missing module
+    assert [e["study"] for e in failed] == ["montecarlo", "montecarlo_evaluation"]
     assert "montecarlo" in (out / "README.md").read_text()
     ok = {e["study"] for e in entries if e.get("status") == "ok"}
-    assert ok == {"analytic_vs_optimized", "min_time", "tracking_vs_path", "beam_fit"}
+    assert ok == {"paper_vs_flexopt", "analytic_vs_optimized", "min_time", "tracking_vs_path", "paper_claims",
+                  "beam_fit"}
 
 
 def test_a_study_that_does_not_write_its_outputs_is_an_error(tmp_path, monkeypatch, capsys):
@@ -146,7 +155,7 @@ def test_a_study_that_does_not_write_its_outputs_is_an_error(tmp_path, monkeypat
     err = capsys.readouterr().err
     assert "min_time" in err and "min_time_table.csv" in err
     failed = {e["study"] for e in json.loads((out / "index.json").read_text()) if e.get("status") == "failed"}
-    assert failed == {"min_time", "montecarlo"}
+    assert failed == {"min_time", "montecarlo", "montecarlo_evaluation"}
 
 
 # ------------------------------------------------------------------ golden values
