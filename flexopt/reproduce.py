@@ -190,6 +190,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
     if name == "paper_vs_flexopt":
         rows = paper_vs_flexopt(FlexibleArm(), summaries.get("paper_stable_inversion"),
                                 summaries.get("paper_path_following"), summaries.get("paper_path_following_fast"))
+        tables.mkdir(parents=True, exist_ok=True)
         write_rows(rows, tables / "paper_vs_flexopt.csv", PAPER_COLUMNS)
         (tables / "paper_vs_flexopt.md").write_text(paper_vs_flexopt_markdown(rows))
         entry.update({"section": PAPER_SECTION, "title": "Paper vs flexopt",
