@@ -82,13 +82,14 @@ def test_pd_loop_matrix_propagates_the_runners_linear_run(ev_arm):
 
 
 def test_state_feedback_loop_matrix(ev_arm):
-    """Ideal actuator: the loop of sampled_loop_spectral_radius, to round-off. With the lag: the
-    runner's linear run of StateFeedback + Kalman from a deflected tip (tolerance as above)."""
+    """With the lag and viscous friction: the matrix's powers are the runner's linear run of
+    StateFeedback + Kalman from a deflected tip (tolerance as above); sampled_loop_spectral_radius
+    is its spectral radius (tests/test_evaluate_stability.py checks that against the runner's growth)."""
     nom = FlexibleArm()
     K = lqr_gain(nom.A, nom.B, LQRWeights.eq30(nom)).K
     sen = Sensing(1000.0, 2**20, 1e-5, observer="kalman")
     rho = least_stable_mode(state_feedback_loop_matrix(ev_arm, nom, K, sen), sen.dt)["spectral_radius"]
-    assert rho == pytest.approx(sampled_loop_spectral_radius(ev_arm, nom, K, sen), abs=1e-12)
+    assert rho == sampled_loop_spectral_radius(ev_arm, nom, K, sen)
     act = Actuator(None, 200.0, 2e-5)
     sen0 = Sensing(1000.0, None, 0.0, observer="kalman")
     x0 = tip_deflected(ev_arm)

@@ -12,8 +12,8 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.evaluate.spec import Actuator, Sensing
 
-__all__ = ["zoh", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius",
-           "ENCODER_FLOOR_RAD", "TIP_FLOOR_M"]
+__all__ = ["zoh", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius", "state_feedback_loop_matrix",
+           "joint_pd_loop_matrix", "least_stable_mode", "ENCODER_FLOOR_RAD", "TIP_FLOOR_M"]
 
 #: Measurement standard deviations the filter assumes at least, where the sensing is exact
 #: (encoder_counts None, tip_noise_m 0): a filter needs a positive definite R.
@@ -99,39 +99,18 @@ def kalman_observer(design: FlexibleArm, sensing: Sensing) -> KalmanObserver:
 def sampled_loop_spectral_radius(plant: FlexibleArm, design: FlexibleArm, K: np.ndarray, sensing: Sensing,
                                  actuator: Actuator | None = None) -> float:
     """Spectral radius of the linear sampled loop the runner simulates: ``plant`` (ZOH at the
-    control rate) behind the ``actuator``'s first-order lag (if it has a bandwidth; saturation and
-    friction are not linear and are left out), the Kalman filter of ``sensing`` on ``design`` and
-    ``u_k = K xh_k``.
+    control rate) through the ``actuator`` (its first-order lag and viscous friction; saturation,
+    quantisation and Coulomb friction are not linear and are left out), the Kalman filter of
+    ``sensing`` on ``design`` and ``u_k = K xh_k``: the largest eigenvalue modulus of
+    :func:`state_feedback_loop_matrix`. < 1: the sampled loop is stable (without saturation).
 
     Loop state ``[x_k, (tau_k), xp_k, u_{k-1}]`` (plant state, the applied torque with a lag, the
     filter's prediction, the command held until sample k): the measurement at sample k is taken
     before the new command acts, so the plant's feedthrough ``D`` (appended modes) sees the torque
-    then applied (``tau_k`` with a lag, ``u_{k-1}`` without). < 1: the sampled loop is stable
-    (without saturation).
+    then applied (``tau_k`` with a lag, ``u_{k-1}`` without).
     """
-    K = np.atleast_2d(np.asarray(K, float))
-    if K.shape != (1, design.n_x):
-        raise InvalidInputError("K", f"must have shape (1, {design.n_x}) (the design model's state), got {K.shape}")
-    obs = kalman_observer(design, sensing)
-    Cp, Dp = plant.C[[1, 0]], plant.D[[1, 0]]
-    n, m = plant.n_x, design.n_x
-    lag = actuator is not None and actuator.bandwidth_hz is not None
-    if lag:  # [x; tau]' = [[A, B], [0, -wc]] [x; tau] + [0; wc] u
-        wc = 2.0 * np.pi * actuator.bandwidth_hz
-        A = np.block([[plant.A, plant.B], [np.zeros((1, n)), -wc * np.ones((1, 1))]])
-        B = np.vstack([np.zeros((n, 1)), [[wc]]])
-        Ap, Bp = zoh(A, B, sensing.dt)
-        Cm, Dm, n = np.hstack([Cp, Dp]), np.zeros((2, 1)), n + 1
-    else:
-        Ap, Bp = zoh(plant.A, plant.B, sensing.dt)
-        Cm, Dm = Cp, Dp
-    IL = np.eye(m) - obs.L @ obs.Cm
-    # xh = L Cm x + IL xp + L Dm u_prev ; u = K xh
-    xh = np.hstack([obs.L @ Cm, IL, obs.L @ Dm])
-    u = K @ xh
-    top = np.hstack([Ap, np.zeros((n, m + 1))]) + Bp @ u
-    mid = obs.Ad @ xh + obs.Bd @ u
-    return float(np.max(np.abs(np.linalg.eigvals(np.vstack([top, mid, u])))))
+    M = state_feedback_loop_matrix(plant, design, K, sensing, actuator)
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
 def _actuated_plant(plant: FlexibleArm, actuator, dt: float):
@@ -161,9 +140,9 @@ def state_feedback_loop_matrix(plant: FlexibleArm, design: FlexibleArm, K: np.nd
     """Transition matrix of the linear sampled loop ``u_k = K xh_k`` with the Kalman filter of
     ``sensing`` on ``design``, on ``plant`` through ``actuator``.
 
-    As :func:`sampled_loop_spectral_radius` (loop state ``[w_k, xp_k, u_{k-1}]``), with the
-    actuator of the runner, linear: the first-order lag (its torque a plant state, so the
-    measurement sees the lagged torque, not ``u_{k-1}``) and the viscous hub friction. Not in it:
+    Loop state ``[w_k, xp_k, u_{k-1}]``, with the actuator of the runner, linear: the first-order
+    lag (its torque a plant state, so the measurement sees the lagged torque, not ``u_{k-1}``) and
+    the viscous hub friction. Not in it:
     saturation, encoder quantisation and Coulomb friction (not linear; to linearise the smoothed
     Coulomb friction at rest, pass an actuator whose ``viscous`` includes its slope
     ``coulomb / COULOMB_SMOOTHING_RAD_S``). ``actuator=None`` is the ideal actuator
