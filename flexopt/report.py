@@ -135,7 +135,8 @@ def paper_vs_flexopt(arm: FlexibleArm | None = None, inversion: dict | None = No
         The design model (default the IST arm): eq. (17)'s coefficients, poles, zeros (18).
     inversion, path, path_fast : dict, optional
         ``summary.json`` of the paper's stable-inversion run, of its path-following figures and of
-        the fast variant (``flexopt reproduce`` passes them): the task and the gain rows.
+        the fast variant (``flexopt reproduce`` passes them), as read from JSON (lists, not
+        arrays): the task and the gain rows.
     """
     arm = FlexibleArm() if arm is None else arm
     num, den = arm.tf_coefficients("tip")

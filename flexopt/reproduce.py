@@ -188,8 +188,10 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
     outputs = [_rel(out / STUDY_DIRS.get(name, "tables") / f, out) for f in STUDY_OUTPUTS[name]]
     entry = {"study": name, "status": "ok", "outputs": outputs}
     if name == "paper_vs_flexopt":
-        rows = paper_vs_flexopt(FlexibleArm(), summaries.get("paper_stable_inversion"),
-                                summaries.get("paper_path_following"), summaries.get("paper_path_following_fast"))
+        plain = {k: to_jsonable(summaries.get(k)) for k in ("paper_stable_inversion", "paper_path_following",
+                                                            "paper_path_following_fast")}
+        rows = paper_vs_flexopt(FlexibleArm(), plain["paper_stable_inversion"], plain["paper_path_following"],
+                                plain["paper_path_following_fast"])
         tables.mkdir(parents=True, exist_ok=True)
         write_rows(rows, tables / "paper_vs_flexopt.csv", PAPER_COLUMNS)
         (tables / "paper_vs_flexopt.md").write_text(paper_vs_flexopt_markdown(rows))

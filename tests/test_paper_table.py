@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from flexopt import FlexibleArm
+from flexopt.io.results import to_jsonable
 from flexopt.pathfollow.lqr import EQ30_GAIN
 from flexopt.pathfollow.problem import gain_comparison
 from flexopt.report import PAPER, paper_vs_flexopt, paper_vs_flexopt_markdown
@@ -40,7 +41,9 @@ def test_eq18_is_the_printed_eq17s_own_roots():
 def test_gain_rows_compare_30_with_the_lqr_gain_by_entry_and_by_poles():
     arm = FlexibleArm()
     lqr_k = EQ30_GAIN[0] * (1 + 0.01 * np.arange(6))  # any gain: the rows must carry it entry by entry
-    path = {"gain_comparison": gain_comparison(arm, lqr_k), "exosystem": {}, "duration": 5.0, "speed": 0.6}
+    path = to_jsonable({"gain_comparison": gain_comparison(arm, lqr_k), "duration": 5.0, "speed": 0.6,
+                        "exosystem": {"S": np.array([[0.0, 0, 0], [0, -20, 0], [0, 1, -20]]),
+                                      "Q": np.array([[0.3927, -0.3927, -7.85]]), "skew_symmetric": False}})
     rows = paper_vs_flexopt(arm, path=path)
     gains = [r for r in rows if r["quantity"].startswith("gain (30)")]
     np.testing.assert_array_equal([r["paper"] for r in gains], EQ30_GAIN[0])
@@ -48,6 +51,8 @@ def test_gain_rows_compare_30_with_the_lqr_gain_by_entry_and_by_poles():
     poles = next(r for r in rows if r["quantity"] == "closed-loop poles of A + B K")
     eig = np.linalg.eigvals(arm.A + arm.B.reshape(-1, 1) @ EQ30_GAIN)
     assert poles["paper"].startswith(f"{np.min(eig.real):.1f}")  # fastest pole of (30) first
+    omega = next(r for r in rows if r["quantity"] == "section 5.2: omega_d")
+    assert omega["flexopt"] == 20.0 and omega["rel_diff"] == 0.0
     md = paper_vs_flexopt_markdown(rows)
     assert md.count("\n") == len(rows) + 2 and "| gain (30), theta_dot entry | -10.25 |" in md
 
