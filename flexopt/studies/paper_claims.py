@@ -42,9 +42,10 @@ import numpy as np
 
 from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.evaluate import Actuator, EvaluationPlant, JointPDTracking, Sensing, StateFeedback, evaluate, run_design
+from flexopt.evaluate import (Actuator, EvaluationPlant, JointPDTracking, LabSetup, Sensing, StateFeedback, evaluate,
+                              run_design)
 from flexopt.evaluate.observer import joint_pd_loop_matrix, least_stable_mode, state_feedback_loop_matrix
-from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, evaluation_arm
+from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 from flexopt.plant import TransferFunctionPlant
@@ -92,12 +93,13 @@ def torque_limit(plan=None) -> float:
 
 def evaluation_plant(limit: float, *, friction: float = 1.0, encoder_counts: int = 2**20, noise_scale: float = 1.0,
                      damping_ratio: float = 0.005, seed: int = 0) -> EvaluationPlant:
-    """The laboratory set-up: the evaluation arm (4 residual modes), saturation at ``limit``,
-    a 200 Hz lag, ``friction`` x (viscous 2e-5, Coulomb 5e-5), 1 kHz, the encoder, ``noise_scale`` x
-    10 µm tip noise, the Kalman observer."""
-    return EvaluationPlant(evaluation_arm(damping_ratio=damping_ratio),
-                           Actuator(limit, 200.0, 2e-5 * friction, 5e-5 * friction),
-                           Sensing(1000.0, encoder_counts, 10e-6 * noise_scale, seed, observer="kalman"), "nonlinear")
+    """The laboratory set-up (:class:`~flexopt.evaluate.LabSetup`'s defaults): the evaluation arm
+    (4 residual modes), saturation at ``limit``, a 200 Hz lag, ``friction`` x (viscous 2e-5,
+    Coulomb 5e-5), 1 kHz, the encoder, ``noise_scale`` x 10 µm tip noise, the Kalman observer."""
+    lab = LabSetup()
+    lab = lab.replace(damping_ratio=damping_ratio, viscous=lab.viscous * friction, coulomb=lab.coulomb * friction,
+                      encoder_counts=encoder_counts, tip_noise_m=lab.tip_noise_m * noise_scale, seed=seed)
+    return lab.plant(FlexibleArm(), torque_limit=limit)
 
 
 def design_plant(arm: FlexibleArm) -> EvaluationPlant:
