@@ -91,6 +91,17 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         rows.append((f"MPC on the evaluation plant ({ev['observer']} observer, inner law at {ev['rate_hz']:g} Hz): "
                      "the command before the amplifier's saturation", ev["peak_command"], ev["saturated_time_s"],
                      ev.get("path_end_time_s")))
+    bl = summary.get("baselines")
+    primary = summary.get("model")
+    if isinstance(bl, dict) and isinstance(bl.get("models"), dict) and primary in bl["models"]:
+        # fair baselines on the primary model (flexopt.mpc.baselines)
+        b = bl["models"][primary]
+        fs, oo = b["smooth_fastest"], b["offline_optimum"]
+        rows.append((f"fastest smooth timing law within the limit (k = {fs['k']:.4g}, bracketed to "
+                     f"{fs['k_rtol']:g} relative)", fs["max_torque"], fs["time_over_limit_s"], fs["path_end_time_s"]))
+        rows.append(("offline optimum (IPOPT over the whole motion on the linear design model, local optimum), "
+                     f"replayed on the {primary} plant", oo["max_torque"], oo["time_over_limit_s"],
+                     oo["path_end_time_s"]))
     lines = [f"Torque limit {summary['torque_limit']:g} N m, v_d = {summary.get('speed', '?')}; "
              f"fast step median {summary['step_time_median_s'] * 1e6:.0f} µs, p99 "
              f"{summary['step_time_p99_s'] * 1e6:.0f} µs; IPOPT reference step median "
@@ -99,6 +110,27 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
     for name, tau, over, end in rows:
         end_s = "not reached" if end is None else f"{end:.4f}"
         lines.append(f"| {name} | {tau:.4f} | {over * 1e3:.1f} | {end_s} |")
+    if isinstance(bl, dict) and isinstance(bl.get("models"), dict):
+        lines += ["", "| model | smooth k = {k} [s] | fastest smooth within limit [s] | MPC [s] | offline optimum [s] "
+                      "| MPC gap to the optimum | bound from vmax, amax [s] |".format(
+                          k=next((m["smooth_file_k"]["k"] for m in bl["models"].values() if m.get("smooth_file_k")),
+                                 "?")),
+                  "|---|---|---|---|---|---|---|"]
+
+        def _s(v, fmt="{:.4f}"):
+            return "not reached" if v is None else fmt.format(v)
+
+        for m, b in bl["models"].items():
+            sk = b.get("smooth_file_k") or {}
+            lines.append(f"| {m} | {_s(sk.get('path_end_time_s'))} | {_s(b['smooth_fastest']['path_end_time_s'])} | "
+                         f"{_s(b['mpc']['path_end_time_s'])} | {_s(b['offline_optimum']['path_end_time_s'])} | "
+                         f"{_s(b.get('mpc_gap_to_optimum'), '{:.1%}')} | {_s(bl.get('kinematic_lower_bound_s'))} |")
+        oo = bl.get("offline_optimum", {})
+        lines += ["", f"Offline optimum: IPOPT {oo.get('ipopt_status')} in {oo.get('iterations')} iterations "
+                      f"({oo.get('solve_time_s', float('nan')):.1f} s over {len(oo.get('starts', {}))} warm starts, "
+                      f"best from {oo.get('best_start')}); the torque is constrained every "
+                      f"{oo.get('grid_step_s', float('nan')) * 1e3:g} ms at umax (the MPC uses its tightened bound "
+                      f"{summary.get('torque_bound_in_mpc', float('nan')):g} N m)."]
     path = directory / "mpc_vs_path_following.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -18,6 +18,8 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     reference = true        # also solve the IPOPT form on every state (timing, first-move difference)
     both_models = true      # also run the other plant model than [path].model
     qp_solver = "daqp"      # fast form's QP solver: "daqp" (dual active set, DAQP) or "osqp"
+    baselines = false       # also the fastest smooth law within umax and the offline optimum
+                            # (flexopt.mpc.baselines; summary key "baselines"; ~75 s more)
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
     [mpc.daqp]              # DAQP settings passed through (iter_limit, primal_tol, ...; names checked)
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
@@ -33,6 +35,14 @@ the primary run, with a ``warnings`` entry above 5 % (:mod:`flexopt.validity`); 
 domain, the summary has status ``diverged`` (``message`` with the time and the state,
 ``diverged_at_s``, ``diverged_state``) and the exit code is 4; a diverging baseline or other-model
 run is left out (its keys ``null``, ``runs[model]`` says ``diverged``) with a ``warnings`` entry.
+
+With ``baselines = true`` the summary gains ``baselines`` (:func:`baselines_summary`): per model the
+smooth law at the file's ``k`` and the fastest smooth law within ``umax`` (``smooth_fastest``), the
+offline optimum (IPOPT on the linear design model over the whole motion) replayed through the
+plant, and the MPC itself, each with ``max_torque``, ``time_over_limit_s``, ``path_end_time_s`` and
+``status``; ``offline_optimum`` its NLP figures (IPOPT word, iterations, solve time, the warm starts'
+arrival times); ``mpc_gap_to_optimum`` the MPC's relative gap in path end time on each model;
+``kinematic_lower_bound_s`` the bound any timing law obeys.
 """
 
 from __future__ import annotations
@@ -46,6 +56,7 @@ from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput, diverged_output
+from flexopt.mpc import baselines as mpc_baselines
 from flexopt.mpc.closedloop import crossing_time, run_mpc, time_over
 from flexopt.mpc.design import design_mpc
 from flexopt.mpc.fast import FastMPC
@@ -58,7 +69,11 @@ from flexopt.pathfollow.simulation import simulate_path_following
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_mpc_problem"]
+__all__ = ["run", "read_mpc_problem", "baselines_summary"]
+
+#: length of the offline optimum's plan beyond the MPC's path end (it must contain the optimum's
+#: path end; the torque is constrained over all of it, the plan's last sample is 0)
+OFFLINE_PLAN_MARGIN_S = 0.09
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
                 "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp"}
@@ -127,7 +142,8 @@ def read_mpc_problem(doc: dict):
         opts = {"output_rate": t.number("output_rate", 2000.0, minimum=1000.0),
                 "path_end_tol": t.number("path_end_tol", 1e-3, positive=True, maximum=0.5),
                 "reference": t.boolean("reference", True),
-                "both_models": t.boolean("both_models", True)}
+                "both_models": t.boolean("both_models", True),
+                "baselines": t.boolean("baselines", False)}
         t.finish()
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
@@ -275,6 +291,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "runs": {m: per_model(m) for m in models},
         "warnings": [],
     }
+    if opts["baselines"]:
+        summary["baselines"] = baselines_summary(design, runs, baselines, y_final, opts)
     add_warning(summary, *deflection_warnings)
     add_warning(summary, *(f"{kind} run on the {m} model diverged (left out): {exc}" for kind, m, exc in diverged))
 
@@ -293,3 +311,80 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "observer": req.plant.sensing.observer, "process_noise": req.plant.sensing.process_noise}, planning_arm=arm)
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None,
                        extra_tables=extra)
+
+
+def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opts: dict) -> dict:
+    """The ``baselines`` entry of ``summary.json``: the MPC against the fastest smooth law within the
+    limit and against the offline optimum (:mod:`flexopt.mpc.baselines`), on each model run.
+
+    Parameters
+    ----------
+    design : MPCDesign
+    runs : dict of str -> MPCRun
+        The MPC runs by model (``"linear"`` must be there: its plan warm-starts the offline optimum).
+    smooth_runs : dict of str -> PathFollowingResult or None
+        The smooth law of the problem file by model.
+    y_final : float
+    opts : dict
+        ``output_rate``, ``path_end_tol``.
+    """
+    spec, exo = design.spec, design.path_spec.exosystem
+    gamma_end = next(iter(runs.values())).gamma_end
+    out = {"torque_limit": spec.umax, "gamma_end": gamma_end,
+           "kinematic_lower_bound_s": mpc_baselines.kinematic_lower_bound(gamma_end, exo.gamma0, spec.vmax, spec.amax),
+           "models": {}}
+    fastest = {}
+    k_start = design.path_spec.timing.params().get("k", 10.0)
+    for m in runs:
+        # the second model's bracket starts next to the first one's (the two peaks differ by < 1 %)
+        prev = next(iter(fastest.values()), None)
+        fastest[m] = mpc_baselines.fastest_smooth_law(
+            design, m, gamma_end=gamma_end, output_rate=max(opts["output_rate"], 2000.0),
+            k_start=k_start if prev is None else prev.k, widen=2.0 if prev is None else 1.02,
+            n_checks=2 if prev is None else 0)
+    mpc_lin = runs.get("linear")
+    warm = {"smooth_fastest": mpc_baselines.sampled_smooth_plan(
+        fastest[next(iter(fastest))].k, design.speed, spec.sample_time, 200)}
+    ends = [r.path_end_time for r in runs.values() if r.path_end_time is not None]
+    if mpc_lin is not None:
+        warm = {"mpc": np.array([s.accel for s in mpc_lin.steps]), **warm}
+    plan_duration = (max(ends) if ends else design.path_spec.duration) + OFFLINE_PLAN_MARGIN_S
+    opt = mpc_baselines.offline_optimum(design, gamma_end=gamma_end, plan_duration=plan_duration, warm_starts=warm,
+                                        subdivisions=max(1, round(spec.sample_time * opts["output_rate"])))
+    out["offline_optimum"] = {
+        "kind": "offline optimum: the plan with the earliest path end, IPOPT over the whole motion on the linear "
+                "design model (a local optimum, from each warm start)",
+        "arrival_time_s": opt.arrival_time_s, "status": opt.status, "ipopt_status": opt.ipopt_status,
+        "iterations": opt.iterations, "solve_time_s": opt.solve_time_s, "build_time_s": opt.build_time_s,
+        "best_start": opt.best_start, "starts": opt.starts, "max_torque_on_grid": opt.max_torque_grid,
+        "plan_duration_s": opt.model.N * opt.model.Ts, "grid_step_s": opt.model.dt,
+        "plan": opt.plan.tolist()}
+    for m, r in runs.items():
+        rep = mpc_baselines.replay_plan(design, opt.plan, m, output_rate=opts["output_rate"], y_final=y_final,
+                                        path_end_tol=opts["path_end_tol"])
+        with np.errstate(invalid="ignore", divide="ignore"):  # a replay has no QP times (share_outside_qp)
+            rm = rep.metrics()
+        b = smooth_runs.get(m)
+        fs = fastest[m]
+        entry = {
+            "smooth_file_k": None if b is None else {
+                "kind": "smooth timing law of the problem file", "k": k_start, "max_torque": b.peak_torque,
+                "time_over_limit_s": time_over(b.t, b.tau, spec.umax),
+                "path_end_time_s": crossing_time(b.t, b.gamma, gamma_end),
+                "status": "within limit" if b.peak_torque <= spec.umax else "limit broken"},
+            "smooth_fastest": {**fs.summary(), "status": ("within limit" if fs.point.max_torque <= spec.umax
+                                                          else "limit broken") + ("" if fs.monotone else
+                                                                                  ", peak not monotone in k")},
+            "mpc": {"kind": "MPC on gamma_ddot (fast form)", "max_torque": r.max_torque,
+                    "time_over_limit_s": time_over(r.t, r.tau, spec.umax),
+                    "path_end_time_s": r.path_end_time,
+                    "status": "within limit" if r.max_torque <= spec.umax else "limit broken"},
+            "offline_optimum": {"kind": "offline optimum replayed through the plant", "max_torque": rm["max_torque"],
+                                "time_over_limit_s": rm["time_over_limit_s"], "path_end_time_s": rm["path_end_time_s"],
+                                "torque_excess_rel": rm["max_torque"] / spec.umax - 1.0,
+                                "status": "within limit" if rm["max_torque"] <= spec.umax else "limit broken"},
+        }
+        end_mpc, end_opt = r.path_end_time, rm["path_end_time_s"]
+        entry["mpc_gap_to_optimum"] = None if end_mpc is None or end_opt is None else end_mpc / end_opt - 1.0
+        out["models"][m] = entry
+    return out
