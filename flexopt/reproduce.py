@@ -131,6 +131,15 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
                       f"best from {oo.get('best_start')}); the torque is constrained every "
                       f"{oo.get('grid_step_s', float('nan')) * 1e3:g} ms at umax (the MPC uses its tightened bound "
                       f"{summary.get('torque_bound_in_mpc', float('nan')):g} N m)."]
+        var = bl.get("offline_optimum_variants") or {}
+        parts = []
+        for key, what in (("at_mpc_torque_bound", "at the MPC's tightened torque bound"),
+                          ("speed_at_most_v_d", "with gamma_dot <= v_d (the speed the MPC's cost pulls towards)")):
+            v = var.get(key)
+            if isinstance(v, dict) and v.get("arrival_time_s") is not None:
+                parts.append(f"{what}: {v['arrival_time_s']:.4f} s")
+        if parts:
+            lines.append("The same optimum (linear design model) " + "; ".join(parts) + ".")
     path = directory / "mpc_vs_path_following.md"
     path.write_text("\n".join(lines) + "\n")
     return path

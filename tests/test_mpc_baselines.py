@@ -152,6 +152,10 @@ def test_bad_inputs(setup):
     with pytest.raises(InvalidInputError) as e:
         B.offline_optimum(design, gamma_end=gamma_end, plan_duration=0.4, warm_starts={})
     assert e.value.field == "warm_starts"
+    with pytest.raises(InvalidInputError) as e:  # beyond the schedule's range [0, spec.vmax]
+        B.offline_optimum(design, gamma_end=gamma_end, plan_duration=0.4, warm_starts={"z": [0.0]},
+                          vmax=1.1 * design.spec.vmax)
+    assert e.value.field == "vmax"
     with pytest.raises(InvalidInputError) as e:
         B.smooth_law_point(design, -1.0, gamma_end=gamma_end)
     assert e.value.field == "k"

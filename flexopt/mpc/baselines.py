@@ -404,7 +404,8 @@ def _torque_callback(model: PredictionModel, state):
 
 
 def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float, warm_starts: dict,
-                    subdivisions: int = 20, ipopt: dict | None = None) -> OfflineOptimum:
+                    subdivisions: int = 20, ipopt: dict | None = None, umax: float | None = None,
+                    vmax: float | None = None) -> OfflineOptimum:
     """Earliest path end over all plans held over the MPC samples, from rest, on the linear design model.
 
     Parameters
@@ -422,11 +423,17 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
         Constraint points per sample (20 at 10 ms: the 2 kHz output grid of the MPC's check).
     ipopt : dict, optional
         IPOPT options over :data:`OFFLINE_IPOPT`.
+    umax : float, optional
+        Torque bound of the NLP (default the design's limit ``spec.umax``; e.g. the MPC's tightened
+        ``spec.torque_bound`` to compare at equal bounds).
+    vmax : float, optional
+        Largest ``gamma_dot`` of the NLP (default ``spec.vmax``; e.g. ``v_d``, the speed the MPC's
+        cost pulls towards), ``0 < vmax <= spec.vmax`` (the schedule's range).
 
     Raises
     ------
     InvalidInputError
-        No warm start (field ``warm_starts``); a plan not reaching ``gamma_end`` within
+        No warm start (field ``warm_starts``); ``umax`` not positive (``umax``); ``vmax`` outside ``(0, spec.vmax]`` (``vmax``); a plan not reaching ``gamma_end`` within
         ``plan_duration`` from any start is reported in ``status``, not raised.
     SolverError
         No start gave a solution (every solve raised).
@@ -438,13 +445,15 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
     subdivisions = integer("subdivisions", subdivisions, minimum=1)
     plan_duration = number("plan_duration", plan_duration, positive=True)
     spec = design.spec
+    umax = spec.umax if umax is None else number("umax", umax, positive=True)
+    vmax = spec.vmax if vmax is None else number("vmax", vmax, positive=True, maximum=spec.vmax)
     t0 = time.perf_counter()
     ospec = dataclasses.replace(spec, horizon=plan_duration, subdivisions=subdivisions)
     base = design.baseline
     m = PredictionModel(design.arm.A, design.arm.B, base.K, base.plant.C, design.path_spec.exosystem,
                         design.model.rational, ospec, D=base.plant.D)
     exo = design.path_spec.exosystem
-    N, Ts, umax = m.N, m.Ts, spec.umax
+    N, Ts = m.N, m.Ts
     state = (np.zeros(design.arm.n_x), float(exo.gamma0), 0.0, np.asarray(exo.omega(exo.gamma0), float))
     torque = _torque_callback(m, state)
     z = ca.MX.sym("z", N + 1)
@@ -453,7 +462,7 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
     u = torque(a)
     g = ca.vertcat(u, ca.mtimes(ca.DM(m.Gk), a), gam - gamma_end)
     lbg = np.concatenate([np.full(m.nf, -umax), np.zeros(N), [0.0]])
-    ubg = np.concatenate([np.full(m.nf, umax), np.full(N, spec.vmax), [np.inf]])
+    ubg = np.concatenate([np.full(m.nf, umax), np.full(N, vmax), [np.inf]])
     lbx = np.concatenate([np.full(N, -spec.amax), [0.0]])
     ubx = np.concatenate([np.full(N, spec.amax), [N * Ts]])
     lbx[N - 1] = ubx[N - 1] = 0.0

@@ -42,7 +42,9 @@ offline optimum (IPOPT on the linear design model over the whole motion) replaye
 plant, and the MPC itself, each with ``max_torque``, ``time_over_limit_s``, ``path_end_time_s`` and
 ``status``; ``offline_optimum`` its NLP figures (IPOPT word, iterations, solve time, the warm starts'
 arrival times); ``mpc_gap_to_optimum`` the MPC's relative gap in path end time on each model;
-``kinematic_lower_bound_s`` the bound any timing law obeys.
+``kinematic_lower_bound_s`` the bound any timing law obeys; ``offline_optimum_variants`` the same
+NLP at the MPC's tightened torque bound and with ``gamma_dot <= v_d`` (arrival times on the linear
+design model), which split the MPC's gap into the margin, the speed its cost asks for, and the rest.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.errors import InvalidInputError, SimulationDivergedError, SolverError
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput, diverged_output
@@ -359,6 +361,23 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         "best_start": opt.best_start, "starts": opt.starts, "max_torque_on_grid": opt.max_torque_grid,
         "plan_duration_s": opt.model.N * opt.model.Ts, "grid_step_s": opt.model.dt,
         "plan": opt.plan.tolist()}
+    # where the MPC's gap comes from: the same NLP at the MPC's tightened torque bound, and with
+    # gamma_dot <= v_d (the speed the MPC's cost pulls towards), each from the optimum scaled down
+    variants = {"at_mpc_torque_bound": {"umax": spec.torque_bound, "vmax": spec.vmax},
+                "speed_at_most_v_d": {"umax": spec.umax, "vmax": min(design.speed, spec.vmax)}}
+    out["offline_optimum_variants"] = {}
+    for name, lim in variants.items():
+        scale = min(lim["umax"] / spec.umax, lim["vmax"] / spec.vmax)
+        try:
+            var = mpc_baselines.offline_optimum(design, gamma_end=gamma_end, plan_duration=plan_duration,
+                                                warm_starts={"optimum_scaled": scale * opt.plan},
+                                                subdivisions=opt.model.M, **lim)
+            out["offline_optimum_variants"][name] = {
+                **lim, "arrival_time_s": var.arrival_time_s, "status": var.status, "ipopt_status": var.ipopt_status,
+                "iterations": var.iterations, "solve_time_s": var.solve_time_s}
+        except SolverError as exc:
+            out["offline_optimum_variants"][name] = {**lim, "arrival_time_s": None, "status": exc.status,
+                                                     "message": str(exc)}
     for m, r in runs.items():
         rep = mpc_baselines.replay_plan(design, opt.plan, m, output_rate=opts["output_rate"], y_final=y_final,
                                         path_end_tol=opts["path_end_tol"])
