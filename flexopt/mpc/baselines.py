@@ -4,9 +4,10 @@ The MPC (:mod:`flexopt.mpc.fast`) keeps ``|u| <= umax`` for the inner law ``u = 
 omega(gamma)``. Two timing laws put its path end time in context:
 
 * :func:`fastest_smooth_law`: the largest rate ``k`` of the smooth law ``gamma_ddot = -k (gamma_dot -
-  v_d)`` (same ``v_d``) whose torque stays within ``umax`` on the plant, found by bisection on ``k``.
-  The torque is checked on the inner-loop output grid (the grid of the MPC's ``max_torque`` and
-  ``time_over_limit_s``). The peak grows with ``k``; this is checked on a few points
+  v_d)`` (same ``v_d``) whose torque stays within ``umax`` on the plant, found by a bracketing search
+  on ``k`` (bisection safeguarding false-position steps; both bracket ends are simulated) stopped at a
+  bracket width of :data:`K_RTOL` relative. The torque is checked on the inner-loop output grid (the
+  grid of the MPC's ``max_torque`` and ``time_over_limit_s``). The peak grows with ``k``; this is checked on a few points
   (``monotone``), not assumed. The smooth law's largest ``|gamma_ddot|`` is ``k v_d``, so ``k`` is
   also kept at or below ``amax / v_d``.
 * :func:`offline_optimum`: the plan of path accelerations (held over each MPC sample) with the
@@ -19,8 +20,10 @@ omega(gamma)``. Two timing laws put its path end time in context:
   discretisation built on it) stays fixed. A bisection on ``T`` would need a feasibility verdict from
   each solve, and a local solver's "infeasible" is not a certificate. The result is a *local*
   optimum: it is solved from several warm starts (the MPC's closed-loop plan, the smooth law) and the
-  best is kept; each start is feasible or nearly so, and the solution is never worse than the start
-  it came from when IPOPT converges.
+  best is kept (on the showcase both starts reach the same arrival time to 1e-9 s, earlier than
+  either start's own). The torque is exact on the grid up to the prediction's cubic-hold error,
+  ``O(dt^4)`` (~4e-5 relative at 0.5 ms on the showcase, estimated by Richardson from a grid twice as
+  coarse); on the nonlinear plant the replayed plan exceeds ``umax`` by the model mismatch.
 
 The path end is :func:`~flexopt.mpc.closedloop.crossing_time` at
 :func:`~flexopt.mpc.closedloop.path_end_gamma`, as for the MPC. :func:`kinematic_lower_bound` is an

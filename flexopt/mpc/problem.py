@@ -19,7 +19,7 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     both_models = true      # also run the other plant model than [path].model
     qp_solver = "daqp"      # fast form's QP solver: "daqp" (dual active set, DAQP) or "osqp"
     baselines = false       # also the fastest smooth law within umax and the offline optimum
-                            # (flexopt.mpc.baselines; summary key "baselines"; ~75 s more)
+                            # (flexopt.mpc.baselines; summary key "baselines"; ~50 s more)
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
     [mpc.daqp]              # DAQP settings passed through (iter_limit, primal_tol, ...; names checked)
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
