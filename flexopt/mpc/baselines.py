@@ -7,9 +7,9 @@ omega(gamma)``. Two timing laws put its path end time in context:
   v_d)`` (same ``v_d``) whose torque stays within ``umax`` on the plant, found by a bracketing search
   on ``k`` (bisection safeguarding false-position steps; both bracket ends are simulated) stopped at a
   bracket width of :data:`K_RTOL` relative. The torque is checked on the inner-loop output grid (the
-  grid of the MPC's ``max_torque`` and ``time_over_limit_s``). The peak grows with ``k``; this is checked on a few points
-  (``monotone``), not assumed. The smooth law's largest ``|gamma_ddot|`` is ``k v_d``, so ``k`` is
-  also kept at or below ``amax / v_d``.
+  grid of the MPC's ``max_torque`` and ``time_over_limit_s``). The peak grows with ``k``; this is
+  checked on a few points (``monotone``), not assumed. The smooth law's largest ``|gamma_ddot|`` is
+  ``k v_d``, so ``k`` is also kept at or below ``amax / v_d``.
 * :func:`offline_optimum`: the plan of path accelerations (held over each MPC sample) with the
   earliest path end, from rest, subject to ``|u| <= umax`` at every point of a grid as fine as the
   inner-loop output, ``0 <= gamma_dot <= vmax`` and ``|gamma_ddot| <= amax``, solved once over the
@@ -115,7 +115,8 @@ class FastestSmoothLaw:
     def summary(self) -> dict:
         """JSON-able figures of the law."""
         p = self.point
-        return {"kind": "smooth timing law, the largest k within the torque limit (bracketing search on k)", "k": self.k,
+        return {"kind": "smooth timing law, the largest k within the torque limit (bracketing search on k)",
+                "k": self.k,
                 "k_over_limit": self.k_over, "k_rtol": self.rtol, "capped_by_amax": self.capped_by_amax,
                 "max_torque": p.max_torque, "time_over_limit_s": p.time_over_limit_s,
                 "path_end_time_s": p.path_end_time_s, "monotone_in_k": self.monotone,
@@ -217,7 +218,8 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
                                duration=design.path_spec.duration if duration is None else duration)
     res = simulate_path_following(spec, design.arm, model, controller=dataclasses.replace(ctrl, spec=spec))
     umax = design.spec.umax
-    return SmoothLawPoint(k=k, max_torque=float(np.max(np.abs(res.tau))), time_over_limit_s=time_over(res.t, res.tau, umax),
+    return SmoothLawPoint(k=k, max_torque=float(np.max(np.abs(res.tau))),
+                          time_over_limit_s=time_over(res.t, res.tau, umax),
                           path_end_time_s=crossing_time(res.t, res.gamma, gamma_end), result=res)
 
 
@@ -436,10 +438,11 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
     Raises
     ------
     InvalidInputError
-        No warm start (field ``warm_starts``); ``umax`` not positive (``umax``); ``vmax`` outside ``(0, spec.vmax]`` (``vmax``); a plan not reaching ``gamma_end`` within
-        ``plan_duration`` from any start is reported in ``status``, not raised.
+        No warm start (field ``warm_starts``); ``umax`` not positive (``umax``); ``vmax`` outside
+        ``(0, spec.vmax]`` (``vmax``).
     SolverError
-        No start gave a solution (every solve raised).
+        No start gave an acceptable solution (each start's IPOPT word in the message), e.g. when
+        ``gamma_end`` cannot be reached within ``plan_duration``.
     """
     import casadi as ca  # deferred: CasADi only for the offline optimum
 
