@@ -167,7 +167,7 @@ class MPCRun:
             "step_time_max_s": float(np.max(st)) if st.size else None,
             "qp_time_median_s": float(np.median(qp)) if qp.size else None,
             "qp_time_p99_s": float(np.percentile(qp, 99)) if qp.size else None,
-            "share_outside_qp": float(1.0 - np.sum(qp) / np.sum(st)) if st.size else None,
+            "share_outside_qp": float(1.0 - np.sum(qp) / np.sum(st)) if st.size and np.sum(st) > 0 else None,
             "qp_iterations_median": float(np.median([s.iterations for s in self.steps])),
             "linearise_time_median_s": float(np.median([s.info.get("linearise_time_s", np.nan)
                                                         for s in self.steps[1:]])) if st.size else None,
