@@ -37,7 +37,7 @@ __all__ = ["reproduce", "FIGURE_NOTES", "STUDIES", "STUDY_OUTPUTS", "STUDY_DIRS"
 
 #: the comparison studies, in run order
 STUDIES = ("paper_vs_flexopt", "analytic_vs_optimized", "min_time", "tracking_vs_path", "paper_claims", "montecarlo",
-           "montecarlo_evaluation", "beam_fit")
+           "montecarlo_evaluation", "beam_fit", "claims")
 #: files each study must write into ``tables/`` (or into its directory of :data:`STUDY_DIRS`)
 STUDY_OUTPUTS = {
     "paper_vs_flexopt": ("paper_vs_flexopt.csv", "paper_vs_flexopt.md"),
@@ -49,6 +49,7 @@ STUDY_OUTPUTS = {
     "montecarlo_evaluation": ("montecarlo_evaluation.csv", "montecarlo_evaluation_summary.md",
                               "montecarlo_evaluation.png"),
     "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
+    "claims": ("claims.csv", "claims.md"),
 }
 #: the index's first section: the paper's numbers and claims against flexopt's
 PAPER_SECTION = "The paper against flexopt"
@@ -333,6 +334,17 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                               "beam model to eq. (17)'s poles, zeros and rigid gain, and to its poles and gain "
                               f"only; report `{_rel(written['paths'][0], out)}`. " + written["text"],
                       "figures": [_rel(written["paths"][2], out)], "tables": []})
+    elif name == "claims":
+        # deferred: read only here, after every table it reads was written
+        from flexopt.studies.claims import claims, write_claims
+
+        rows = claims(tables)
+        paths = write_claims(rows, tables)
+        entry.update({"section": PAPER_SECTION, "title": "Claims",
+                      "text": "Each claim of the paper's sections 5 and 6, what flexopt measured (the tables of "
+                              "this run it comes from), the number and a verdict by the stated rule: holds / does "
+                              "not hold / holds only under stated conditions.",
+                      "figures": [], "tables": [_rel(paths[1], out)]})
     else:  # pragma: no cover - STUDIES and this function change together
         raise _StudyIncomplete(f"unknown study {name!r}")
     return entry

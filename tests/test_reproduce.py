@@ -31,6 +31,7 @@ EXPECTED = [
     "mpc_path_following/mpc_torque.png",
     "direct_min_time/direct.png",
     "tables/paper_vs_flexopt.md",
+    "tables/claims.md",
     "tables/analytic_vs_optimized.md",
     "tables/analytic_vs_optimized.png",
     "tables/min_time_table.md",
@@ -144,7 +145,7 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     assert "montecarlo" in (out / "README.md").read_text()
     ok = {e["study"] for e in entries if e.get("status") == "ok"}
     assert ok == {"paper_vs_flexopt", "analytic_vs_optimized", "min_time", "tracking_vs_path", "paper_claims",
-                  "beam_fit"}
+                  "beam_fit", "claims"}
 
 
 def test_a_study_that_does_not_write_its_outputs_is_an_error(tmp_path, monkeypatch, capsys):

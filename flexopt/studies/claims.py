@@ -1,0 +1,232 @@
+"""The paper's claims (sections 5 and 6), each against what flexopt measured, with a verdict.
+
+Built from the tables the other studies of the same ``flexopt reproduce`` run wrote (``tables/``):
+``tracking_causes.csv`` (reference tracking's error, cause by cause), ``paper_claims.csv`` (the same
+task, actuator and sensing for both controllers, after arrival, loop stability),
+``montecarlo_evaluation.csv`` (mismatch on the evaluation plant) and ``paper_vs_flexopt.csv``.
+Nothing is measured here: a claim whose table is missing is "not measured".
+
+Verdicts follow stated rules (:data:`RULES`), never tuning: "holds", "does not hold", or "holds only
+under stated conditions" (the conditions named in the row).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+from flexopt.studies.tables import markdown_table, write_rows
+
+__all__ = ["CLAIMS_COLUMNS", "RULES", "claims", "write_claims"]
+
+CLAIMS_COLUMNS = ("claim", "section", "paper", "measured", "number", "verdict", "rule")
+
+HOLDS, FAILS, CONDITIONAL, UNMEASURED = ("holds", "does not hold", "holds only under stated conditions",
+                                         "not measured")
+
+#: the rule behind each verdict, as printed in the table
+RULES = {
+    "fig2": "holds if the nonlinearity's share of Fig. 2's max error during the move exceeds 1/2",
+    "no_residual": "holds if the exact plan's residual after the move is below 1 % of the paper plan's own "
+                   "residual on the design model and below 10 µm on the evaluation plant",
+    "converge": "holds if path following's residual vibration is below 1 µm on the design model and on the "
+                "evaluation plant; conditional if only on the design model",
+    "mismatch": "holds if the nonlinearity adds less than 1 µm to the exact plan's error during the move",
+    "permanent": "holds if reference tracking does not decay to 1 % of a 1 mm deflection after arrival (decay time "
+                 "absent) on the evaluation plant",
+    "removes": "holds if path following decays to 1 % of the deflection on every plant; conditional if only on "
+               "some (named)",
+    "robust": "holds if path following's median residual vibration over the mismatch draws on the evaluation plant "
+              "is below reference tracking's",
+    "lqr": "holds if every entry is within 1 % and the closed-loop poles within 1 %; conditional if only the "
+           "entries are",
+}
+
+
+def _read(path: Path) -> list[dict] | None:
+    if not path.is_file():
+        return None
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _num(v) -> float | None:
+    if v is None or v == "":
+        return None
+    try:
+        return float(v)
+    except ValueError:
+        return None
+
+
+def _find(rows, **match):
+    for r in rows or ():
+        if all(r.get(k) == v or (callable(v) and v(r.get(k))) for k, v in match.items()):
+            return r
+    return None
+
+
+def _um(v) -> str:
+    return "–" if v is None else f"{v * 1e6:.3g} µm"
+
+
+def _median(values):
+    v = sorted(x for x in values if x is not None)
+    if not v:
+        return None
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def claims(tables: Path) -> list[dict]:
+    """One row per claim (:data:`CLAIMS_COLUMNS`), from the tables in ``tables``."""
+    tables = Path(tables)
+    causes = _read(tables / "tracking_causes.csv")
+    pc = _read(tables / "paper_claims.csv")
+    mc = _read(tables / "montecarlo_evaluation.csv")
+    pv = _read(tables / "paper_vs_flexopt.csv")
+    rows = []
+
+    def add(key, section, paper, measured, number, verdict):
+        rows.append({"claim": key, "section": section, "paper": paper, "measured": measured, "number": number,
+                     "verdict": verdict, "rule": RULES[key]})
+
+    # 5.1: Fig. 2's error is the nonlinearity's
+    quote = ("\"The tracking error is very small, and this error is due to the fact that the simulated model is "
+             "quadratic in the deformation and not linear as assumed for the controller\"")
+    fig2 = [r for r in causes or () if r["task"].startswith("Fig. 2")]
+    total = _find(fig2, cause="all (Fig. 2 as run)")
+    nl = _find(fig2, cause="(b) nonlinearity")
+    rnd = _find(fig2, cause="(c) eq. (17) as printed")
+    plan = _find(fig2, cause="(a) the plan's form")
+    if total and nl and rnd and plan:
+        t = _num(total["max_error_move_m"])
+        parts = {k: abs(_num(r["max_error_move_m"]) or 0.0) for k, r in
+                 (("nonlinearity", nl), ("rounding of eq. (17)", rnd), ("plan's form", plan))}
+        share = parts["nonlinearity"] / sum(parts.values()) if sum(parts.values()) > 0 else math.nan
+        add("fig2", "5.1", quote, "Fig. 2's max tip error during the move, split into the plan's form, planning on "
+            "the printed (rounded) eq. (17), and the nonlinear model (tables/tracking_causes.md)",
+            f"total {_um(t)}: " + ", ".join(f"{k} {_um(v)}" for k, v in parts.items())
+            + f" (nonlinearity {share:.0%})", HOLDS if share > 0.5 else FAILS)
+    else:
+        add("fig2", "5.1", quote, "tables/tracking_causes.csv", "–", UNMEASURED)
+
+    # 5.1: point-to-point motion without residual vibration
+    quote = "\"point to point motion without residual vibration\" (Fig. 3)"
+    paper_plan = _find(causes, cause="(a) the plan's form", task=lambda s: s and s.startswith("study task"))
+    floor = _find(causes, cause="none (numerical floor)")
+    rt_eval = _find(pc, section="motion", case="evaluation plant", controller=lambda s: s and s.startswith("reference"))
+    if paper_plan and floor and rt_eval:
+        after_paper = abs(_num(paper_plan["max_error_after_m"]) or 0.0)
+        after_exact = abs(_num(floor["max_error_after_m"]) or 0.0)
+        vib_eval = _num(rt_eval["residual_vibration_m"])
+        ok_design = after_exact < 0.01 * after_paper
+        ok_eval = vib_eval is not None and vib_eval < 1e-5
+        add("no_residual", "5.1", quote, "residual after the move: the paper's plan and the exact plan (finite/rest) "
+            "on the linear design model; the exact plan on the evaluation plant (residual vibration, last 1 s)",
+            f"paper plan {_um(after_paper)}, exact plan {_um(after_exact)}; evaluation plant {_um(vib_eval)}",
+            HOLDS if ok_design and ok_eval else (CONDITIONAL if ok_design or ok_eval else FAILS))
+    else:
+        add("no_residual", "5.1", quote, "tables/tracking_causes.csv, tables/paper_claims.csv", "–", UNMEASURED)
+
+    # 5.1/6: good results in the presence of the higher-order deformation terms
+    quote = "\"Very good results were obtained in the presence of model mismatch due to the higher order terms\""
+    nl_task = _find(causes, cause="(b) nonlinearity", task=lambda s: s and s.startswith("study task"))
+    if nl_task:
+        v = abs(_num(nl_task["max_error_move_m"]) or 0.0)
+        add("mismatch", "6", quote, "what the nonlinear model adds to the exact plan's tip error during the move",
+            _um(v), HOLDS if v < 1e-6 else FAILS)
+    else:
+        add("mismatch", "6", quote, "tables/tracking_causes.csv", "–", UNMEASURED)
+
+    # 5.2: the tracking error and the deformation converge to zero
+    quote = "\"the tracking error and the end-effector deformation converge to zero\""
+    pf_design = _find(pc, section="motion", case="design model", controller=lambda s: s and s.startswith("path"))
+    pf_eval = _find(pc, section="motion", case="evaluation plant", controller=lambda s: s and s.startswith("path"))
+    loop = _find(pc, section="stability", case="evaluation arm, lag + viscous friction",
+                 controller=lambda s: s and s.startswith("path"))
+    if pf_design and pf_eval:
+        vd, ve = _num(pf_design["residual_vibration_m"]), _num(pf_eval["residual_vibration_m"])
+        rho = _num(loop["spectral_radius"]) if loop else None
+        ok_d, ok_e = vd is not None and vd < 1e-6, ve is not None and ve < 1e-6
+        add("converge", "5.2", quote, "path following's residual vibration over the last second of the 5 s move, "
+            "nonlinear design model (full state) and evaluation plant (Kalman filter); the sampled loop's "
+            "spectral radius there",
+            f"design model {_um(vd)}; evaluation plant {_um(ve)}" + (f", spectral radius {rho:.6f}" if rho else ""),
+            HOLDS if ok_d and ok_e else (CONDITIONAL + ": on the design model with the full state" if ok_d else FAILS))
+    else:
+        add("converge", "5.2", quote, "tables/paper_claims.csv", "–", UNMEASURED)
+
+    # 6: reference tracking becomes passive and leaves a permanent vibration
+    quote = ("\"when the reference achieves the final value, the controller becomes passive ... resulting on a "
+             "permanent vibration\"")
+    after = [r for r in pc or () if r["section"] == "after arrival"]
+    rt_after = [r for r in after if r["controller"].startswith("reference")]
+    if rt_after:
+        ev = _find(rt_after, plant="evaluation plant")
+        parts = [f"{r['plant']}: decay {r['decay_time_s'] or 'never'} s" for r in rt_after]
+        permanent = ev is not None and _num(ev["decay_time_s"]) is None
+        add("permanent", "6", quote, "a 1 mm tip deflection at rest at yf, the joint PD about its final reference: "
+            "time to decay to 10 µm", "; ".join(parts), HOLDS if permanent else FAILS)
+    else:
+        add("permanent", "6", quote, "tables/paper_claims.csv", "–", UNMEASURED)
+
+    # 6: path following removes the perturbation even at the final value
+    quote = "\"Even when the system reaches the final value, it still removes the external perturbation\""
+    pf_after = [r for r in after if r["controller"].startswith("path")]
+    if pf_after:
+        decayed = [r["plant"] for r in pf_after if _num(r["decay_time_s"]) is not None]
+        parts = [f"{r['plant']}: decay {r['decay_time_s'] or 'never'} s" for r in pf_after]
+        verdict = HOLDS if len(decayed) == len(pf_after) else (
+            CONDITIONAL + ": only on " + "; ".join(decayed) if decayed else FAILS)
+        add("removes", "6", quote, "the same 1 mm deflection under path following's law at the end of its path",
+            "; ".join(parts), verdict)
+    else:
+        add("removes", "6", quote, "tables/paper_claims.csv", "–", UNMEASURED)
+
+    # 6: path following is the more robust controller
+    quote = "\"the path-following controller is a much more developed and robust controller\""
+    if mc:
+        draws = [r for r in mc if r.get("nominal") in ("False", "false", "0")]
+        med = {c: _median([_num(r["residual_vibration_m"]) for r in draws if r["controller"] == c])
+               for c in ("tracking", "path")}
+        if None not in med.values():
+            add("robust", "6", quote, "residual vibration (offset removed, last second) over the ±10 % mismatch draws "
+                "on the evaluation plant, median", f"reference tracking {_um(med['tracking'])}, path following "
+                f"{_um(med['path'])} ({len(draws) // 3} draws)", HOLDS if med["path"] < med["tracking"] else FAILS)
+        else:
+            add("robust", "6", quote, "tables/montecarlo_evaluation.csv", "–", UNMEASURED)
+    else:
+        add("robust", "6", quote, "tables/montecarlo_evaluation.csv", "–", UNMEASURED)
+
+    # 5.2: the Matlab LQR gives (30)
+    quote = "\"the Matlab LQR function was used yielding the following gains\" (30)"
+    gains = [r for r in pv or () if r["quantity"].startswith("gain (30)")]
+    poles = _find(pv, quantity="closed-loop poles of A + B K")
+    if gains and poles:
+        worst = max(abs(_num(r["rel_diff"]) or 0.0) for r in gains)
+        fast30 = float(poles["paper"].split(",")[0])
+        fastq = float(poles["flexopt"].split(",")[0])
+        pole_diff = abs(fastq - fast30) / abs(fast30)
+        add("lqr", "5.2", quote, "flexopt's LQR (Q = 1e5 C_tip' C_tip + 0.085 e1 e1', R = 1) against the printed "
+            "entries, and the closed-loop poles of each", f"largest entry difference {worst:.2%}; fastest pole "
+            f"{fast30:g} with (30), {fastq:g} with the LQR gain ({pole_diff:.0%})",
+            HOLDS if worst < 0.01 and pole_diff < 0.01 else (CONDITIONAL + ": the entries only" if worst < 0.01
+                                                              else FAILS))
+    else:
+        add("lqr", "5.2", quote, "tables/paper_vs_flexopt.csv", "–", UNMEASURED)
+    return rows
+
+
+def write_claims(rows: list[dict], directory, name: str = "claims") -> tuple[Path, Path]:
+    """``<name>.csv`` (:data:`CLAIMS_COLUMNS`) and ``<name>.md``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    csv_path = write_rows(rows, directory / f"{name}.csv", CLAIMS_COLUMNS)
+    md = markdown_table(["§", "the paper says", "measured", "number", "verdict"],
+                        ([r["section"], r["paper"], r["measured"], r["number"], f"**{r['verdict']}** ({r['rule']})"]
+                         for r in rows))
+    md_path = directory / f"{name}.md"
+    md_path.write_text(md + "\n")
+    return csv_path, md_path
