@@ -1,0 +1,79 @@
+"""The claims table: each verdict follows its stated rule from the measured tables it reads."""
+
+import pytest
+
+from flexopt.studies.claims import CLAIMS_COLUMNS, claims, write_claims
+from flexopt.studies.tables import write_rows
+
+RT, PF = "reference tracking (inversion + joint PD)", "path following (internal model + LQR)"
+
+
+def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", "", "")):
+    t = tmp_path / "tables"
+    t.mkdir()
+    task, fig = "study task (tf = 2.7 s, yf = -0.35 m, 5 s)", "Fig. 2 (problems/paper_stable_inversion.toml, 4 s)"
+    write_rows([
+        {"task": task, "cause": "none (numerical floor)", "max_error_move_m": 1e-13, "max_error_after_m": 1e-13},
+        {"task": task, "cause": "(a) the plan's form", "max_error_move_m": 1.3e-6, "max_error_after_m": 9.8e-7},
+        {"task": task, "cause": "(b) nonlinearity", "max_error_move_m": 1.3e-7, "max_error_after_m": 1e-12},
+        {"task": fig, "cause": "all (Fig. 2 as run)", "max_error_move_m": nl + rnd + 1e-7, "max_error_after_m": 0.0},
+        {"task": fig, "cause": "(a) the plan's form", "max_error_move_m": 1e-7, "max_error_after_m": 0.0},
+        {"task": fig, "cause": "(c) eq. (17) as printed", "max_error_move_m": rnd, "max_error_after_m": 0.0},
+        {"task": fig, "cause": "(b) nonlinearity", "max_error_move_m": nl, "max_error_after_m": 0.0},
+    ], t / "tracking_causes.csv", ["task", "cause", "max_error_move_m", "max_error_after_m"])
+    plants = ("nonlinear design model, ideal actuator, full state",
+              "nonlinear design model, saturated at the limit, full state", "evaluation plant")
+    rows = [{"section": "motion", "case": "design model", "controller": PF, "residual_vibration_m": 3e-7},
+            {"section": "motion", "case": "evaluation plant", "controller": PF, "residual_vibration_m": 4.6e-4},
+            {"section": "motion", "case": "evaluation plant", "controller": RT, "residual_vibration_m": 3.6e-6},
+            {"section": "stability", "case": "evaluation arm, lag + viscous friction", "controller": PF,
+             "spectral_radius": 1.00188}]
+    rows += [{"section": "after arrival", "controller": RT, "plant": p, "decay_time_s": rt_decay} for p in plants]
+    rows += [{"section": "after arrival", "controller": PF, "plant": p, "decay_time_s": d}
+             for p, d in zip(plants, pf_decays)]
+    write_rows(rows, t / "paper_claims.csv", ["section", "case", "controller", "plant", "residual_vibration_m",
+                                               "spectral_radius", "decay_time_s"])
+    gains = [{"quantity": f"gain (30), x{i} entry", "rel_diff": d} for i, d in enumerate((0.0073, -0.0098))]
+    write_rows(gains + [{"quantity": "closed-loop poles of A + B K", "paper": "-415.7, -59.4±223j",
+                         "flexopt": "-273.5, -76.0±239j"}], t / "paper_vs_flexopt.csv",
+               ["quantity", "paper", "flexopt", "rel_diff"])
+    mc = [{"nominal": n, "controller": c, "residual_vibration_m": v} for n in (True, False, False)
+          for c, v in (("tracking", 3e-6), ("path", 3e-2), ("mpc", 4e-3))]
+    write_rows(mc, t / "montecarlo_evaluation.csv", ["nominal", "controller", "residual_vibration_m"])
+    return t
+
+
+def _verdicts(t):
+    return {r["claim"]: r["verdict"] for r in claims(t)}
+
+
+def test_verdicts_follow_the_rules(tmp_path):
+    v = _verdicts(_tables(tmp_path))
+    assert v["fig2"] == "does not hold"  # nonlinearity 0.4 of 4.5 µm
+    assert v["mismatch"] == "holds"  # 0.13 µm < 1 µm
+    assert v["no_residual"] == "holds"  # exact plan 1e-13 << paper plan's 0.98 µm; 3.6 µm < 10 µm on the plant
+    assert v["converge"].startswith("holds only under stated conditions: on the design model")
+    assert v["permanent"] == "does not hold"  # it decays in 1.8 s
+    assert v["removes"] == ("holds only under stated conditions: only on "
+                            "nonlinear design model, ideal actuator, full state")
+    assert v["robust"] == "does not hold"  # path 3 cm median against 3 µm
+    assert v["lqr"] == "holds only under stated conditions: the entries only"
+
+
+def test_the_other_side_of_each_rule(tmp_path):
+    v = _verdicts(_tables(tmp_path, nl=4e-6, rnd=4e-7, rt_decay="", pf_decays=("1.2", "0.4", "0.5")))
+    assert v["fig2"] == "holds" and v["permanent"] == "holds" and v["removes"] == "holds"
+
+
+def test_missing_tables_are_not_measured_and_the_files_are_written(tmp_path):
+    rows = claims(tmp_path)
+    assert {r["verdict"] for r in rows} == {"not measured"} and len(rows) == 8
+    csv_path, md = write_claims(rows, tmp_path / "out")
+    assert csv_path.read_text().splitlines()[0] == ",".join(CLAIMS_COLUMNS)
+    assert md.read_text().count("\n") == len(rows) + 2
+
+
+@pytest.mark.parametrize("claim", ["fig2", "permanent", "removes", "lqr"])
+def test_each_row_carries_its_rule(tmp_path, claim):
+    row = next(r for r in claims(_tables(tmp_path)) if r["claim"] == claim)
+    assert row["rule"] and row["paper"].startswith('"') and row["number"] != "–"
