@@ -40,7 +40,7 @@ STUDIES = ("analytic_vs_optimized", "min_time", "tracking_vs_path", "montecarlo"
 STUDY_OUTPUTS = {
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
-    "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
+    "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md", "tracking_causes.csv", "tracking_causes.md"),
     "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
     "beam_fit": ("beam_fit.md", "beam_fit.json", "beam_fit.png"),
 }
@@ -194,14 +194,16 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                       "figures": [], "tables": [_rel(paths[1], out)]})
     elif name == "tracking_vs_path":
         # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
-        from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
+        from flexopt.studies.tracking_vs_path import MISMATCH_10, run_study as run_tracking
 
         cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
-        paths = write_comparison(compare_tracking_and_path(cases=cases), tables)
-        texts = ["Reference tracking (inversion + joint PD) vs path following (internal model + LQR), "
-                 f"same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and a 1 mm tip "
-                 "perturbation."]
-        tabs = [_rel(paths[1], out)]
+        paths = run_tracking(tables, cases=cases)["paths"]
+        texts = ["Reference tracking (inversion + joint PD; the exact plan and the paper's form) vs path following "
+                 f"(internal model + LQR), same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and "
+                 "a 1 mm tip perturbation. The causes table separates reference tracking's tip error into the "
+                 "plan's form, the nonlinearity, eq. (17)'s printed digits and mismatch, for this task and for "
+                 "Fig. 2."]
+        tabs = [_rel(paths[1], out), _rel(paths[3], out)]
         mpc = next((s for s in summaries.values() if s.get("problem") == "mpc"), None)
         if mpc is not None:
             tabs.append(_rel(_mpc_table(mpc, tables), out))

@@ -7,15 +7,34 @@ from flexopt.studies.tracking_vs_path import compare_tracking_and_path, write_co
 
 @pytest.mark.slow
 def test_path_following_removes_what_reference_tracking_leaves(tmp_path):
+    from flexopt.studies.tracking_vs_path import COLUMNS, EXACT, PAPER
+
     rows = compare_tracking_and_path(cases={"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"},
                                      duration=5.0)
-    by = {(r["case"], r["method"].split(" ")[0]): r for r in rows}
+    by = {(r["case"], r["method"].split(" ")[0], r["plan"]): r for r in rows}
+    assert len(by) == len(rows) == 9
     for case in ("nominal", "EI-10%", "perturbed"):
-        ref, path = by[(case, "reference")], by[(case, "path")]
-        # both reach the target; path following leaves far less in the last second
-        assert ref["final_error"] < 1e-5 and path["final_error"] < 1e-6
-        assert path["residual_vibration"] < 0.1 * ref["residual_vibration"]
+        paper, exact, path = by[(case, "reference", PAPER)], by[(case, "reference", EXACT)], by[(case, "path", "")]
+        # all reach the target; path following leaves far less in the last second than the paper's plan
+        for r in (paper, exact):
+            assert r["final_error"] < 1e-5
+        assert path["final_error"] < 1e-6
+        assert path["residual_vibration"] < 0.1 * paper["residual_vibration"]
+        for r in (paper, exact, path):
+            # the shared metrics against the original columns: over the same last second the offset and
+            # the oscillation about it are within max |y - yf| there, which is within the residual + |y_ref - yf|
+            assert abs(r["final_offset_m"]) <= r["residual_vibration"] + 2e-6
+            assert r["residual_vibration_m"] <= 2 * (r["residual_vibration"] + 2e-6)
+            assert r["settle_band_m"] == 1e-4 and r["settle_time_s"] is not None and r["settle_time_s"] < 5.0
+            assert r["max_deflection_m"] > 0.0
+    # the nominal arm, exact plan: at rest the nonlinear terms vanish and the PD damps what they left during
+    # the move, so the last second is at the integrator tolerance (rtol 1e-10 of |yf| ~ 3.5e-11 m; 1e-9 m
+    # bounds it), while the paper's plan leaves far more
+    assert by[("nominal", "reference", EXACT)]["residual_vibration"] <= 1e-9
+    assert by[("nominal", "reference", PAPER)]["residual_vibration"] > 100 * 1e-9
     csv_path, md_path = write_comparison(rows, tmp_path)
+    assert csv_path.read_text().splitlines()[0] == ",".join(COLUMNS)
+    assert COLUMNS[:5] == ("case", "method", "final_error", "residual_vibration", "peak_torque")
     assert md_path.read_text().count("\n") == 2 + len(rows)
 
 
