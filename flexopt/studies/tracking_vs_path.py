@@ -293,7 +293,7 @@ def run_study(out_dir, cases: dict | None = None, duration: float = 5.0, yf: flo
     """
     rows, runs = _compare(cases, duration, "nonlinear", yf, 0.2, progress)
     causes = tracking_causes(runs, duration=duration, yf=yf, progress=progress)
-    paths = write_comparison(rows, out_dir) + write_causes(causes, out_dir)
+    paths = (*write_comparison(rows, out_dir), *write_causes(causes, out_dir))
     return {"rows": rows, "causes": causes, "paths": paths}
 
 
