@@ -43,7 +43,7 @@ STUDY_OUTPUTS = {
     "paper_vs_flexopt": ("paper_vs_flexopt.csv", "paper_vs_flexopt.md"),
     "analytic_vs_optimized": ("analytic_vs_optimized.csv", "analytic_vs_optimized.md", "analytic_vs_optimized.png"),
     "min_time": ("min_time_table.csv", "min_time_table.md"),
-    "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md"),
+    "tracking_vs_path": ("tracking_vs_path.csv", "tracking_vs_path.md", "tracking_causes.csv", "tracking_causes.md"),
     "paper_claims": ("paper_claims.csv", "paper_claims.md", "paper_claims.png"),
     "montecarlo": ("montecarlo.csv", "montecarlo_summary.md", "montecarlo.png"),
     "montecarlo_evaluation": ("montecarlo_evaluation.csv", "montecarlo_evaluation_summary.md",
@@ -60,7 +60,11 @@ STUDY_DIRS = {"beam_fit": "model"}
 FIGURE_NOTES = {
     "model.png": "Bode magnitude of torque -> tip and the pole-zero map: two right-half-plane zeros (eq. (18)).",
     "fig2_tracking_error.png": "Fig. 2: tip tracking error of the stable-inversion plan with the joint PD (22), "
-                               "nonlinear and linear models.",
+                               "nonlinear and linear models. Its ~4.4 µm error is almost all (4.2 µm, a constant "
+                               "offset) from planning on eq. (17)'s printed, rounded coefficients and simulating the "
+                               "fitted arm, whose rigid gain differs by 1.2e-5; the nonlinearity the paper names adds "
+                               "0.35 µm during the move and nothing after, the paper's plan form (laplace, torque "
+                               "initial conditions) 0.16 µm during and 0.5 µm after (tables/tracking_causes.md).",
     "fig3_tip_deflection.png": "Fig. 3: elastic tip displacement during the move (nearly antisymmetric, no residual).",
     "fig4_torque.png": "Fig. 4: the planned torque and the torque applied with the PD loop.",
     "plan.png": "The planned tip output y_d(t).",
@@ -268,14 +272,16 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
                       "figures": [], "tables": [_rel(paths[1], out)]})
     elif name == "tracking_vs_path":
         # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
-        from flexopt.studies.tracking_vs_path import MISMATCH_10, compare_tracking_and_path, write_comparison
+        from flexopt.studies.tracking_vs_path import MISMATCH_10, run_study as run_tracking
 
         cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
-        paths = write_comparison(compare_tracking_and_path(cases=cases), tables)
-        texts = ["Reference tracking (inversion + joint PD) vs path following (internal model + LQR), "
-                 f"same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and a 1 mm tip "
-                 "perturbation."]
-        tabs = [_rel(paths[1], out)]
+        paths = run_tracking(tables, cases=cases)["paths"]
+        texts = ["Reference tracking (inversion + joint PD; the exact plan and the paper's form) vs path following "
+                 f"(internal model + LQR), same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and "
+                 "a 1 mm tip perturbation. The causes table separates reference tracking's tip error into the "
+                 "plan's form, the nonlinearity, eq. (17)'s printed digits and mismatch, for this task and for "
+                 "Fig. 2."]
+        tabs = [_rel(paths[1], out), _rel(paths[3], out)]
         mpc = next((s for s in summaries.values() if s.get("problem") == "mpc"), None)
         if mpc is not None:
             tabs.append(_rel(_mpc_table(mpc, tables), out))
@@ -315,8 +321,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         from flexopt.studies.montecarlo import run_study
 
         written = run_study(n_samples=2 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
-                            out_dir=tables, fast=fast, plant="evaluation", stem="montecarlo_evaluation",
-                            tracking_plan="exact")
+                            out_dir=tables, fast=fast, plant="evaluation", stem="montecarlo_evaluation")
         entry.update({"section": "Robustness", "title": "Monte Carlo over model mismatch on the evaluation plant",
                       "text": "The same draws, each arm as an evaluation plant (4 appended modes, damping 0.005, "
                               "200 Hz amplifier, friction, 2^20 encoder, 10 µm tip sensor, Kalman observer at "

@@ -51,16 +51,21 @@ def test_table_layout_and_finite_metrics(serial):
     s = serial.summary()
     assert set(s) == set(mc.CONTROLLERS)
     assert s["path"]["residual_vibration"]["n"] == 1
-    assert s["tracking"]["peak_torque"]["nominal"] == pytest.approx(6.139e-3, rel=1e-3)  # docs/design-notes.md §1
+    # the exact plan's peak (the paper's form on the printed eq. (17) peaks at 6.139e-3: docs/design-notes.md §1)
+    assert s["tracking"]["peak_torque"]["nominal"] == pytest.approx(6.139e-3, rel=1e-3)
 
 
 def test_nominal_sample_reproduces_tracking_vs_path(serial):
     from flexopt.studies.tracking_vs_path import compare_tracking_and_path
 
+    from flexopt.studies.tracking_vs_path import EXACT, PATH, TRACKING
+
     rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0)
+    theirs = {"tracking": next(r for r in rows if r["method"] == TRACKING and r["plan"] == EXACT),  # the default plan
+              "path": next(r for r in rows if r["method"] == PATH)}
     ours = {r["controller"]: r for r in serial.rows() if r["nominal"]}
-    for row, key in zip(rows, ("tracking", "path")):
-        for m in mc.METRICS:
+    for key, row in theirs.items():
+        for m in mc.METRICS + ("final_offset_m", "residual_vibration_m", "max_deflection_m"):
             assert ours[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
 
 

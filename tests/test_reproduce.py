@@ -114,8 +114,10 @@ def _fake_studies(monkeypatch, incomplete=()):
                                                                    "analytic_vs_optimized.png"))
     monkeypatch.setattr(mt, "min_time_table", lambda fast=False: [])
     monkeypatch.setattr(mt, "write_table", writer("min_time_table.csv", "min_time_table.md"))
-    monkeypatch.setattr(tvp, "compare_tracking_and_path", lambda cases=None: [])
-    monkeypatch.setattr(tvp, "write_comparison", writer("tracking_vs_path.csv", "tracking_vs_path.md"))
+    from flexopt.reproduce import STUDY_OUTPUTS
+
+    monkeypatch.setattr(tvp, "run_study", lambda out_dir, cases=None, **kw:
+                        {"paths": writer(*STUDY_OUTPUTS["tracking_vs_path"])([], out_dir)})
     import flexopt.studies.paper_claims as pc
 
     monkeypatch.setattr(pc, "paper_claims", lambda fast=False, runs=None: [])

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexopt import validate
+from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
 
 __all__ = ["OUTCOME_METRICS", "outcome_metrics", "time_above"]
@@ -23,6 +25,14 @@ __all__ = ["OUTCOME_METRICS", "outcome_metrics", "time_above"]
 #: the outcome metrics, in order (the run's settings follow them in an evaluation's ``metrics``)
 OUTCOME_METRICS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "settle_band_m", "peak_torque",
                    "peak_command", "saturated_time_s", "max_deflection_m", "deflection_ratio", "max_tracking_error_m")
+
+
+def _series(field: str, value, n: int) -> np.ndarray:
+    """A finite 1-D array of ``n`` samples (one per time of ``t``)."""
+    arr = validate.array(field, value, 1)
+    if arr.size != n:
+        raise InvalidInputError(field, f"must have one value per time sample ({n}), got {arr.size}")
+    return arr
 
 
 def time_above(t: np.ndarray, u: np.ndarray, level: float, *, held: bool) -> float:
@@ -61,9 +71,15 @@ def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float,
     held : bool
         ``tau_cmd`` is a sampled, held command (True) or a continuous signal (see :func:`time_above`).
     """
-    t, y = np.asarray(t, float), np.asarray(y, float)
-    tau = np.asarray(tau, float)
-    tau_cmd = tau if tau_cmd is None else np.asarray(tau_cmd, float)
+    t = validate.array("metrics.t", t, 1)
+    n = t.size
+    y = _series("metrics.y", y, n)
+    tau = _series("metrics.tau", tau, n)
+    tip_deflection = _series("metrics.tip_deflection", tip_deflection, n)
+    tau_cmd = tau if tau_cmd is None else _series("metrics.tau_cmd", tau_cmd, n)
+    yf = validate.number("metrics.yf", yf)
+    settle_band_m = validate.number("metrics.settle_band_m", settle_band_m, positive=True)
+    window_s = validate.number("metrics.window_s", window_s, positive=True)
     last = t >= t[-1] - window_s - 1e-12
     mean = float(np.mean(y[last]))
     outside = np.nonzero(np.abs(y - yf) > settle_band_m)[0]
@@ -84,5 +100,5 @@ def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float,
         "peak_command": float(np.max(np.abs(tau_cmd))),
         "saturated_time_s": saturated,
         **fields,
-        "max_tracking_error_m": None if y_ref is None else float(np.max(np.abs(y - np.asarray(y_ref, float)))),
+        "max_tracking_error_m": None if y_ref is None else float(np.max(np.abs(y - _series("metrics.y_ref", y_ref, n)))),
     }, warnings

@@ -4,8 +4,8 @@ Each sample draws factors for the flexural rigidity ``EI``, the mass per length 
 hub inertia ``I_H`` (default: independent, uniform on ``1 +- 10%``; see :class:`UniformMismatch`
 and :class:`NormalMismatch`) and simulates, on the **nonlinear** model of that arm:
 
-* ``"tracking"``: reference tracking, the stable-inversion plan (tf = 2.7 s, p = 12; the paper's
-  form by default, the exact one with ``tracking_plan = "exact"``, see :class:`StudyConfig`) on the
+* ``"tracking"``: reference tracking, the stable-inversion plan (tf = 2.7 s, p = 12; the exact
+  form by default, the paper's with ``tracking_plan = "paper"``, see :class:`StudyConfig`) on the
   nominal arm's own transfer function plus the joint PD (22) (Kp = 4, Kv = 0.33) around the
   joint trajectory planned on the nominal linear model
   (:func:`flexopt.inversion.tracking.reference_tracking`); task: the tip from rest to
@@ -220,10 +220,11 @@ class StudyConfig:
         :data:`TORQUE_LIMITS` (the MPC's limit; none for the two others).
     lab : LabSetup
         The evaluation plant's set-up (``plant = "evaluation"``).
-    tracking_plan : {"paper", "exact"}
-        Reference tracking's plan: the paper's form (``cancellation = "laplace"``, torque initial
-        conditions: it leaves ~1 µm of its own residual on the design model) or the exact one
-        (``"finite"``, ``"rest"``: the arm at rest at tf on its design model).
+    tracking_plan : {"exact", "paper"}
+        Reference tracking's plan: the exact one (``"finite"``, ``"rest"``: the arm at rest at tf on
+        its design model, so what remains is the mismatch's; the default) or the paper's form
+        (``cancellation = "laplace"``, torque initial conditions: it leaves ~1 µm of its own residual
+        on the design model, whatever the mismatch).
     """
 
     yf: float = -0.35
@@ -235,7 +236,7 @@ class StudyConfig:
     controllers: tuple = CONTROLLERS
     plant: str = "design"
     lab: LabSetup = LabSetup()
-    tracking_plan: str = "paper"
+    tracking_plan: str = "exact"
 
     def __post_init__(self):
         for name in ("tracking_duration", "path_duration", "mpc_duration", "window"):
@@ -751,7 +752,7 @@ def plot_montecarlo(result: MonteCarloResult, path) -> Path:
 
 def run_study(n_samples: int | None = None, seed: int = 0, n_jobs: int = -1, scheduler=None,
               out_dir="results/montecarlo", fast: bool = False, progress: bool = True, plant: str = "design",
-              stem: str = "montecarlo", tracking_plan: str = "paper") -> dict:
+              stem: str = "montecarlo", tracking_plan: str = "exact") -> dict:
     """Run the study and write ``<stem>.csv``, ``<stem>_summary.md``, ``<stem>.png`` into ``out_dir``.
 
     ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations); ``plant`` and
