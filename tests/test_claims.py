@@ -66,6 +66,7 @@ def test_the_other_side_of_each_rule(tmp_path):
 
 
 def test_missing_tables_are_not_measured_and_the_files_are_written(tmp_path):
+    (tmp_path / "paper_claims.csv").write_text("| a table of something else |\n")  # lacks the columns read
     rows = claims(tmp_path)
     assert {r["verdict"] for r in rows} == {"not measured"} and len(rows) == 8
     csv_path, md = write_claims(rows, tmp_path / "out")

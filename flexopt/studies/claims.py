@@ -44,11 +44,17 @@ RULES = {
 }
 
 
-def _read(path: Path) -> list[dict] | None:
+def _read(path: Path, columns: tuple) -> list[dict] | None:
+    """The table's rows, or None when it is missing or lacks one of ``columns`` (then its claims
+    are "not measured")."""
     if not path.is_file():
         return None
     with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+        if not set(columns) <= set(reader.fieldnames or ()):
+            return None
+        return rows
 
 
 def _num(v) -> float | None:
@@ -82,10 +88,11 @@ def _median(values):
 def claims(tables: Path) -> list[dict]:
     """One row per claim (:data:`CLAIMS_COLUMNS`), from the tables in ``tables``."""
     tables = Path(tables)
-    causes = _read(tables / "tracking_causes.csv")
-    pc = _read(tables / "paper_claims.csv")
-    mc = _read(tables / "montecarlo_evaluation.csv")
-    pv = _read(tables / "paper_vs_flexopt.csv")
+    causes = _read(tables / "tracking_causes.csv", ("task", "cause", "max_error_move_m", "max_error_after_m"))
+    pc = _read(tables / "paper_claims.csv", ("section", "case", "controller", "plant", "residual_vibration_m",
+                                             "decay_time_s", "spectral_radius"))
+    mc = _read(tables / "montecarlo_evaluation.csv", ("nominal", "controller", "residual_vibration_m"))
+    pv = _read(tables / "paper_vs_flexopt.csv", ("quantity", "paper", "flexopt", "rel_diff"))
     rows = []
 
     def add(key, section, paper, measured, number, verdict):
