@@ -330,7 +330,8 @@ class FastMPC:
             info["sqp_converged"] = bool(sol is not None and done)
         if fallback:
             plan = shifted  # the shifted previous plan
-            self._backend.drop_warm_start()
+            if not getattr(self._backend, "resumes_after_failure", False):
+                self._backend.drop_warm_start()
             self._slack = np.zeros(2)
             pred = float("nan")
         else:

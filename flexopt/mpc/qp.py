@@ -22,11 +22,26 @@ __all__ = ["QPBackend", "DAQPBackend", "OSQPBackend", "QP_SOLVERS", "DAQP_DEFAUL
 #: DAQP settings (merged under ``spec.daqp``; the rest are DAQP's): the cap bounds a bad step (it then falls back)
 DAQP_DEFAULTS = {"iter_limit": 1000}
 
-#: on the scaled QP; polishing recovers the active-set solution to ~1e-12, so the first move agrees with
-#: IPOPT's (see tests); the iteration cap keeps a bad step bounded (the step then falls back)
-OSQP_DEFAULTS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-6, "eps_dual_inf": 1e-6, "max_iter": 1000,
-                 "polishing": True, "polish_refine_iter": 3, "adaptive_rho": True, "verbose": False,
-                 "warm_starting": True, "check_termination": 5}
+#: OSQP settings for the fast form's scaled QP (variables in ``amax`` and ``umax``, torque rows in
+#: ``umax``, cost normalised to a unit largest diagonal of its constant part; ``benchmarks/README.md``):
+#:
+#: * ``eps_abs = eps_rel = 1e-7``: a torque-row residual of 1e-7 umax is 5 orders below the torque
+#:   margin; the tight tolerance is for polishing, which must read the active set off the ADMM iterate:
+#:   on the saturated arc ~10 nearly parallel torque rows (2 ms apart) are active together, and at 1e-5
+#:   the guess was wrong on two of the showcase's steps;
+#: * ``polishing``: the active-set KKT solve of the guessed set, so where it succeeds the move is the
+#:   active-set solution itself (the tests compare it with DAQP's); ``polish_refine_iter = 10``: polish
+#:   solves the KKT system regularised by ``delta = 1e-6`` and each refinement shrinks that error by about
+#:   ``delta ||K^-1||`` (~0.16 unscaled here, the inverse large on the nearly parallel rows); after 3 a
+#:   step of the linear showcase run still differed from DAQP's solution by 5e-11 (more than rounding);
+#: * ``adaptive_rho``: the curvature spans 0.4 (the path accelerations) to 1.6e5 (the slacks' exact
+#:   penalty), no fixed ``rho`` suits both (fixed 0.1/1/10 measured slower or not converging);
+#: * ``max_iter = 10000``: a cold solve on the saturated arc takes 1e3-3e3 iterations (ADMM on the
+#:   nearly parallel active rows), warm-started steps 1-25; the cap bounds a failed step (~0.1 s);
+#: * ``check_termination = 1``: a warm-started step is often done after one iteration.
+OSQP_DEFAULTS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-6, "eps_dual_inf": 1e-6, "max_iter": 10000,
+                 "polishing": True, "polish_refine_iter": 10, "adaptive_rho": True, "verbose": False,
+                 "warm_starting": True, "check_termination": 1}
 
 
 @runtime_checkable
@@ -34,12 +49,14 @@ class QPBackend(Protocol):
     """What :class:`~flexopt.mpc.fast.FastMPC` needs of a QP solver ``min x'Px/2 + q'x, l <= A x <= u``.
 
     Built as ``cls(P, q, A, l, u, settings, row_next)`` (``settings`` merged over its defaults);
-    ``needs_x0``: :meth:`solve` uses the primal start ``x0`` (else None is passed).
+    ``needs_x0``: :meth:`solve` uses the primal start ``x0`` (else None is passed);
+    ``resumes_after_failure``: the warm start is kept after a failed solve (else the caller drops it).
     """
 
     name: str
     settings: dict
     needs_x0: bool
+    resumes_after_failure: bool
 
     def solve(self, P, q, A, l, u, x0, shifted: bool) -> tuple[np.ndarray | None, Status, str, int]:
         """``(x or None, status, backend's words, iterations)``; ``shifted``: move the warm start by one sample."""
@@ -76,6 +93,7 @@ class DAQPBackend(_WarmStarted):
 
     name = "daqp"
     needs_x0 = False  # an active-set method: the working set is its warm start, not a primal point
+    resumes_after_failure = False  # a failed working set is no start
 
     def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
         import daqp
@@ -130,10 +148,21 @@ class DAQPBackend(_WarmStarted):
 
 class OSQPBackend(_WarmStarted):
     """OSQP: a fixed dense pattern (every entry of ``P`` and ``A`` stored), ``update`` each step; warm-started
-    in the primal (the shifted plan, from the caller) and the dual (the last multipliers moved by one sample)."""
+    in the primal (the shifted plan, from the caller) and the dual (the last multipliers moved by one sample).
+
+    Cold start (first step, after :meth:`drop_warm_start`): the dual starts at the multipliers of the simple
+    bounds on which ``x0`` sits, from the cost gradient there. For the fast form these are the slack
+    bounds ``s >= 0``, whose multiplier is the exact penalty (~1.6e3 in the scaled cost, ~100 times any
+    torque multiplier, on a curvature of 1.6e5): from zero, ADMM moves it by a factor ``rho / (P_ss + rho)``
+    per iteration and does not reach it in any useful number of iterations. After an iteration limit the
+    last ADMM dual iterate is kept as the next start (``resumes_after_failure``): dropping it made every
+    following step cold again, so one failed cold step became a run of fallbacks. ``last_polish`` is
+    OSQP's ``status_polish`` of the last solve (1: the returned point is the polished active-set solution).
+    """
 
     name = "osqp"
     needs_x0 = True  # ADMM: warm-started in the primal (and the dual)
+    resumes_after_failure = True  # after the iteration limit: the last ADMM dual iterate (see solve)
 
     def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
         import osqp
@@ -153,10 +182,26 @@ class OSQPBackend(_WarmStarted):
             self._solver.setup(ones_P, q, ones_A, l, u, **self.settings)
         except Exception as exc:  # noqa: BLE001 - keep OSQP's words
             raise _setup_failed("osqp", exc) from exc
+        self._next = row_next
         old = np.full(A.shape[0], -1)
         ok = row_next >= 0
         old[row_next[ok]] = np.nonzero(ok)[0]
         self._row_prev = old  # new row -> old row (-1: none)
+        self._bounds_first = bool(np.array_equal(A[:nv], np.eye(nv)))
+        self.last_polish = 0
+
+    def _bound_multipliers(self, P, q, l, u, x0):
+        """Cold dual start: the multipliers of the simple bounds (the first ``n`` rows) on which ``x0`` sits,
+        from the cost gradient there (``P x0 + q + y = 0`` on those rows), zero elsewhere."""
+        n = P.shape[0]
+        y = np.zeros(l.shape[0])
+        if x0 is None or not self._bounds_first:
+            return y
+        grad = P @ x0 + q
+        at_lo = (x0 <= l[:n]) & (grad > 0.0)
+        at_hi = (x0 >= u[:n]) & (grad < 0.0)
+        y[:n] = np.where(at_lo | at_hi, -grad, 0.0)
+        return y
 
     def solve(self, P, q, A, l, u, x0, shifted: bool):
         s = self._solver
@@ -164,12 +209,15 @@ class OSQPBackend(_WarmStarted):
         y = self._warm
         if y is not None and shifted:
             y = np.where(self._row_prev >= 0, y[np.maximum(self._row_prev, 0)], 0.0)
+        if y is None:
+            y = self._bound_multipliers(P, q, l, u, x0)
         s.warm_start(x=x0, y=y)
         res = s.solve(raise_error=False)
         status = str(res.info.status)
+        self.last_polish = int(res.info.status_polish)
         ok = status in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x))
-        if ok:
-            self._warm = np.array(res.y)
+        if ok or (status == "maximum iterations reached" and res.y is not None and np.all(np.isfinite(res.y))):
+            self._warm = np.array(res.y)  # an unfinished ADMM iterate is still the best dual start
         return (np.array(res.x) if ok else None), OSQP_STATUS.get(status, Status.SOLVER_ERROR), status, \
             int(res.info.iter)
 
