@@ -1,8 +1,10 @@
 """Benchmark: MPC on the path speed — per-step time of the fast (RTI) and reference (IPOPT) forms.
 
-Run: ``python benchmarks/bench_mpc.py [--duration T] [--model linear|nonlinear] [--qp-solver daqp|osqp]
+Run: ``python benchmarks/bench_mpc.py [--duration T] [--model linear|nonlinear] [--qp-solver daqp|osqp|both]
 [--no-reference] [--no-blas-limit]``. Prints median and p99 step times over a closed-loop run (the first, cold step
-excluded), the ratio to IPOPT on the same states, the share of the step spent outside the QP solver,
+excluded) for each QP backend (default both, DAQP and OSQP in the same run, then a side-by-side table with the
+QP-only times and "rest" = step - QP - linearisation), the ratio to IPOPT on the same states (IPOPT solved on
+the first backend's run), the share of the step spent outside the QP solver,
 the first-move differences (median and max over the run), fallbacks and softened steps, the torque
 prediction error of the model against the simulated linear plant, and the max torque and path end
 on both plant models (IPOPT is solved on the states of both runs). Also measured: what
@@ -106,11 +108,43 @@ def _threadpool_entry_cost(us: float) -> None:
           f"(held once around run_mpc's loop)")
 
 
+def _print_run(model: str, name: str, m: dict, d, us: float) -> None:
+    print(f"--- {model}, {name}: steps {m['n_steps']}, fallbacks {m['n_fallback']}, softened {m['n_softened']} "
+          f"(max slack {m['max_torque_slack']:.2e} N m), statuses {m['step_statuses']}")
+    print(f"fast form   median {m['step_time_median_s'] * us:8.1f} us   p99 {m['step_time_p99_s'] * us:8.1f} us"
+          f"   max {m['step_time_max_s'] * us:8.1f} us")
+    print(f"  QP        median {m['qp_time_median_s'] * us:8.1f} us   p99 {m['qp_time_p99_s'] * us:8.1f} us"
+          f"   share outside QP {m['share_outside_qp']:.2f}   QP iterations median {m['qp_iterations_median']:g}")
+    print(f"  linearise median {m['linearise_time_median_s'] * us:8.1f} us (prediction kernel: {d.model.kernel})")
+    if "reference_step_time_median_s" in m:
+        print(f"IPOPT form  median {m['reference_step_time_median_s'] * us:8.1f} us   p99 "
+              f"{m['reference_step_time_p99_s'] * us:8.1f} us   ratio {m['reference_to_fast_ratio']:.1f}")
+        print(f"first move |fast - ipopt|: median {m['first_move_median_diff']:.2e}, max "
+              f"{m['first_move_max_diff']:.2e} (amax {d.spec.amax:g}); IPOPT statuses {m['reference_statuses']}")
+    end = "not reached" if m["path_end_time_s"] is None else f"{m['path_end_time_s']:.4f} s"
+    print(f"max torque {m['max_torque']:.5f} N m (limit {d.spec.umax:g}), path end {end}")
+
+
+def _print_side_by_side(rows: list, first: str, us: float) -> None:
+    """One line per (plant model, backend), all from this run: step and QP times, the rest of the step, ratios."""
+    print(f"=== side by side (same run; 'rest' = step - QP - linearise, medians; ratio = IPOPT median on the "
+          f"{first} run's states / step median; moves against the {first} run) ===")
+    print(f"{'model':9s} {'qp':5s} {'step med':>9s} {'step p99':>9s} {'QP med':>8s} {'QP p99':>9s} {'lin med':>8s} "
+          f"{'rest med':>8s} {'outside':>7s} {'ratio':>6s} {'fallb':>5s} {'max tau':>8s} {'max|da|':>8s}")
+    for model, name, m, rest, ipopt, dmove in rows:
+        ratio = f"{ipopt / m['step_time_median_s']:6.1f}" if ipopt else "     -"
+        print(f"{model:9s} {name:5s} {m['step_time_median_s'] * us:9.1f} {m['step_time_p99_s'] * us:9.1f} "
+              f"{m['qp_time_median_s'] * us:8.1f} {m['qp_time_p99_s'] * us:9.1f} "
+              f"{m['linearise_time_median_s'] * us:8.1f} {rest * us:8.1f} {m['share_outside_qp']:7.2f} {ratio} "
+              f"{m['n_fallback']:5d} {m['max_torque']:8.5f} {dmove:8.1e}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=1.0)
     ap.add_argument("--model", default="nonlinear")
-    ap.add_argument("--qp-solver", default="daqp")
+    ap.add_argument("--qp-solver", default="both", choices=["daqp", "osqp", "both"],
+                    help="QP backend(s) of the fast form; 'both': DAQP and OSQP side by side in the same run")
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--no-blas-limit", action="store_true",
                     help="run the loop with the default BLAS threads (to see what the limit buys)")
@@ -124,14 +158,15 @@ def main() -> None:
     arm = FlexibleArm()
     yf = math.pi / 8
     ps = PathSpec(decaying_step_path(yf, 20.0), SmoothTiming(2.0, 10.0), duration=args.duration)
-    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0, qp_solver=args.qp_solver), arm)
+    backends = ["daqp", "osqp"] if args.qp_solver == "both" else [args.qp_solver]
+    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0, qp_solver=backends[0]), arm)
     fast, ref = FastMPC(d), ReferenceMPC(d)
     ref.reset()
     plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
     us = 1e6
     m_ = d.model
     print(f"horizon {m_.N} x {d.spec.sample_time * 1e3:g} ms, {m_.nf} prediction points, schedule terms "
-          f"{m_.schedule_terms} (of {d.schedule.coeffs.shape[0]}), qp solver {fast.backend}, "
+          f"{m_.schedule_terms} (of {d.schedule.coeffs.shape[0]}), qp solvers {', '.join(backends)}, "
           f"torque margin {d.spec.torque_margin:g}")
     # torque prediction error against the simulated linear plant, open loop from rest
     for name, plan in (("rest plan", plan0), ("aggressive plan", np.r_[np.full(4, 40.0), np.full(4, 10.0),
@@ -145,24 +180,28 @@ def main() -> None:
     rec = None
     if fast.backend == "daqp":
         rec = fast._backend = _Recorder(fast._backend)
-    for i, model in enumerate((args.model, other)):
-        run = run_mpc(d, args.duration, model, fast=fast, reference=None if args.no_reference else ref,
-                      initial_plan=plan0, y_final=yf)
-        m = run.metrics()
-        print(f"--- {model}: steps {m['n_steps']}, fallbacks {m['n_fallback']}, softened {m['n_softened']} "
-              f"(max slack {m['max_torque_slack']:.2e} N m), statuses {m['step_statuses']}")
-        print(f"fast form   median {m['step_time_median_s'] * us:8.1f} us   p99 {m['step_time_p99_s'] * us:8.1f} us"
-              f"   max {m['step_time_max_s'] * us:8.1f} us")
-        print(f"  QP        median {m['qp_time_median_s'] * us:8.1f} us   p99 {m['qp_time_p99_s'] * us:8.1f} us"
-              f"   share outside QP {m['share_outside_qp']:.2f}   QP iterations median {m['qp_iterations_median']:g}")
-        print(f"  linearise median {m['linearise_time_median_s'] * us:8.1f} us (prediction kernel: {d.model.kernel})")
-        if "reference_step_time_median_s" in m:
-            print(f"IPOPT form  median {m['reference_step_time_median_s'] * us:8.1f} us   p99 "
-                  f"{m['reference_step_time_p99_s'] * us:8.1f} us   ratio {m['reference_to_fast_ratio']:.1f}")
-            print(f"first move |fast - ipopt|: median {m['first_move_median_diff']:.2e}, max "
-                  f"{m['first_move_max_diff']:.2e} (amax {d.spec.amax:g}); IPOPT statuses {m['reference_statuses']}")
-        end = "not reached" if m["path_end_time_s"] is None else f"{m['path_end_time_s']:.4f} s"
-        print(f"max torque {m['max_torque']:.5f} N m (limit {d.spec.umax:g}), path end {end}")
+    fasts = {backends[0]: fast}
+    for name in backends[1:]:
+        fasts[name] = FastMPC(d, qp_solver=name)
+    rows = []
+    for model in (args.model, other):
+        ipopt_median, moves = None, {}
+        for name in backends:
+            # IPOPT on the states of the first backend's run only; the others' ratio uses its median (same process)
+            with_ref = name == backends[0] and not args.no_reference
+            run = run_mpc(d, args.duration, model, fast=fasts[name], reference=ref if with_ref else None,
+                          initial_plan=plan0, y_final=yf)
+            m = run.metrics()
+            moves[name] = np.array([s.accel for s in run.steps])
+            _print_run(model, name, m, d, us)
+            if with_ref and "reference_step_time_median_s" in m:
+                ipopt_median = m["reference_step_time_median_s"]
+            st = np.array([s.time_s for s in run.steps[1:]])
+            qp = np.array([s.solver_time_s for s in run.steps[1:]])
+            lin = np.array([s.info["linearise_time_s"] for s in run.steps[1:]])
+            rows.append((model, name, m, np.median(st - qp - lin), ipopt_median,
+                         float(np.max(np.abs(moves[name] - moves[backends[0]])))))
+    _print_side_by_side(rows, backends[0], us)
     _kernel_against_numpy(d, run, us)
     _threadpool_entry_cost(us)
     if rec is not None:

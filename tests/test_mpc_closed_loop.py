@@ -93,7 +93,7 @@ def test_fast_and_reference_agree_on_first_move(setup, nonlinear_run, qp_solver)
     _, _, d, ref, _ = setup
     fast = FastMPC(d, sqp_iterations=30, qp_solver=qp_solver)
     run = nonlinear_run
-    ks = (3, 8, 14, 25) if qp_solver == "daqp" else (14, 25)  # OSQP: away from the saturated arc
+    ks = (3, 8, 14, 25)  # the saturated arc (3, 8) and after it
     for k in ks:
         i = int(round(k * d.spec.sample_time / np.median(np.diff(run.t))))
         x, g, v = run.x[:, i], run.gamma[i], run.gamma_dot[i]
