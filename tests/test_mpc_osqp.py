@@ -104,3 +104,43 @@ def test_osqp_showcase_closed_loop_holds_the_limit_and_matches_daqp(design, mode
         # the first move, in amax (the QP's scaled variable)
         assert abs(x[0] - xd[0]) <= tol, (k, x[0], xd[0], tol, polished)
     assert n_polished >= len(run.steps) // 2  # the polished route is the one mostly taken
+
+
+def test_cold_dual_start_at_the_slack_bound_multipliers(design):
+    """Settled at the end of the path only the slack bounds are active; their multiplier is the exact penalty.
+
+    Started from the bounds' multipliers (the cost gradient where the primal start sits on a bound) OSQP
+    only confirms it; from a zero dual ADMM moves it by a factor rho / (P_ss + rho) per iteration."""
+    from dataclasses import replace
+
+    d, _ = design
+    fast = FastMPC(replace(d, spec=replace(d.spec, osqp={"max_iter": 2000})))
+    g_end = 10.0  # far past the end of the path (y_d settled), moving at v_d, the arm at rest at yf
+    exo = d.path_spec.exosystem
+    x_rest = np.array([0.0, 0.0, 0.0, YF, 0.0, 0.0])
+    P, q, A, l, u, ok = fast._qp(x_rest, g_end, d.speed, exo.omega(g_end), np.zeros(d.model.N))
+    assert ok
+    x0 = np.zeros(P.shape[0])
+    backend = fast._backend
+    backend.drop_warm_start()
+    x, status, _, cold_bounds = backend.solve(P, q, A, l, u, x0, False)
+    assert status is Status.OPTIMAL
+    backend._warm = np.zeros(A.shape[0])  # a zero dual start instead
+    _, _, _, cold_zero = backend.solve(P, q, A, l, u, x0, False)
+    assert cold_bounds <= 25 and cold_zero >= 10 * cold_bounds, (cold_bounds, cold_zero)
+
+
+def test_iteration_limit_keeps_the_admm_iterate(design):
+    """A step stopped by OSQP's iteration limit falls back and reports it, and keeps the last dual iterate as
+    the next start (dropping it made every following step cold: a run of fallbacks)."""
+    from dataclasses import replace
+
+    d, plan0 = design
+    fast = FastMPC(replace(d, spec=replace(d.spec, osqp={"max_iter": 20})))
+    fast.reset(plan0)
+    res = fast.step(np.zeros(6), 0.0, 0.0)
+    assert res.status is Status.ITERATION_LIMIT and res.fallback, res.backend_status
+    assert fast._backend._warm is not None and np.all(np.isfinite(fast._backend._warm))
+    daqp = FastMPC(replace(d, spec=replace(d.spec, qp_solver="daqp", daqp={"iter_limit": 2})))
+    daqp.reset(plan0)
+    assert daqp.step(np.zeros(6), 0.0, 0.0).fallback and daqp._backend._warm is None  # DAQP starts cold again
