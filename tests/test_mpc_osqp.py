@@ -88,7 +88,14 @@ def test_osqp_showcase_closed_loop_holds_the_limit_and_matches_daqp(design, mode
         log.append((P.copy(), q.copy(), A.copy(), out[0], y, backend.last_polish == 1, np.flatnonzero(lam), lam, xd))
         return out
 
-    backend.solve = both
+    pat_P, pat_A = fast._pattern()
+
+    def both_checked(P, q, A, l, u, x0, shifted):
+        # what OSQP does not store is structurally zero
+        assert not np.any(P[~pat_P]) and not np.any(A[~pat_A])
+        return both(P, q, A, l, u, x0, shifted)
+
+    backend.solve = both_checked
     run = run_mpc(d, DURATION, model, fast=fast, initial_plan=plan0, y_final=YF)
     assert not any(s.fallback for s in run.steps), [s.backend_status for s in run.steps if s.fallback]
     assert all(s.status.ok for s in run.steps), [s.backend_status for s in run.steps if not s.status.ok]

@@ -206,10 +206,30 @@ class FastMPC:
         exo = design.path_spec.exosystem
         P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
-        self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt)
+        self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt, pattern=self._pattern())
         self.backend = name
         self.settings = self._backend.settings
         self.n_setups = 1
+
+    def _pattern(self) -> tuple[np.ndarray, np.ndarray]:
+        """Boolean masks of the QP entries that can be nonzero (:class:`~flexopt.mpc.qp.QPBackend`): the
+        Hessian's acceleration block and slack diagonal; in ``A`` the bound rows' identity, the torque rows'
+        causal part (point ``j`` depends on the samples up to its own, ``i <= j // M``) and their slack, the
+        constant speed rows' nonzeros."""
+        m = self.model
+        N, nf, M, g, r, nv = m.N, m.nf, m.M, self._g, self._r, self.model.N + 2
+        pP = np.zeros((nv, nv), dtype=bool)
+        pP[:N, :N] = True
+        pP[N, N] = pP[N + 1, N + 1] = True
+        pA = np.zeros(self._A.shape, dtype=bool)
+        pA[:nv] = np.eye(nv, dtype=bool)
+        causal = np.arange(N)[None, :] <= (np.arange(nf) // M)[:, None]
+        for top in (g, g + nf):
+            pA[top:top + nf, :N] = causal
+            pA[top:top + M, N] = True
+            pA[top + M:top + nf, N + 1] = True
+        pA[r:] = self._A[r:] != 0.0
+        return pP, pA
 
     def reset(self, plan=None) -> None:
         """Start again: the next step linearises around ``plan`` (not shifted; default zeros)."""

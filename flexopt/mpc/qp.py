@@ -48,7 +48,9 @@ OSQP_DEFAULTS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-6, "eps_du
 class QPBackend(Protocol):
     """What :class:`~flexopt.mpc.fast.FastMPC` needs of a QP solver ``min x'Px/2 + q'x, l <= A x <= u``.
 
-    Built as ``cls(P, q, A, l, u, settings, row_next)`` (``settings`` merged over its defaults);
+    Built as ``cls(P, q, A, l, u, settings, row_next, pattern=None)`` (``settings`` merged over its defaults;
+    ``pattern``: optional boolean masks ``(P_mask, A_mask)`` of the entries that may ever be nonzero, the
+    others structurally zero, which a sparse backend need not store);
     ``needs_x0``: :meth:`solve` uses the primal start ``x0`` (else None is passed);
     ``resumes_after_failure``: the warm start is kept after a failed solve (else the caller drops it).
     """
@@ -95,7 +97,7 @@ class DAQPBackend(_WarmStarted):
     needs_x0 = False  # an active-set method: the working set is its warm start, not a primal point
     resumes_after_failure = False  # a failed working set is no start
 
-    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
+    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray, pattern=None):
         import daqp
 
         self._n = n = P.shape[0]
@@ -147,7 +149,8 @@ class DAQPBackend(_WarmStarted):
 
 
 class OSQPBackend(_WarmStarted):
-    """OSQP: a fixed dense pattern (every entry of ``P`` and ``A`` stored), ``update`` each step; warm-started
+    """OSQP: a fixed sparsity pattern (``pattern``, else every entry of ``P`` and ``A``), ``update`` each step
+    (a KKT refactorisation: its cost grows with the stored entries, ``benchmarks/README.md``); warm-started
     in the primal (the shifted plan, from the caller) and the dual (the last multipliers moved by one sample).
 
     Cold start (first step, after :meth:`drop_warm_start`): the dual starts at the multipliers of the simple
@@ -164,18 +167,22 @@ class OSQPBackend(_WarmStarted):
     needs_x0 = True  # ADMM: warm-started in the primal (and the dual)
     resumes_after_failure = True  # after the iteration limit: the last ADMM dual iterate (see solve)
 
-    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray):
+    def __init__(self, P, q, A, l, u, settings: dict, row_next: np.ndarray, pattern=None):
         import osqp
         import scipy.sparse as sp
 
         nv = P.shape[0]
-        iu = np.triu_indices(nv)
-        order = np.lexsort((iu[0], iu[1]))  # CSC order of the upper triangle
-        self._iu = (iu[0][order], iu[1][order])
-        ones_P = sp.csc_matrix(np.triu(np.ones((nv, nv))))
-        ones_A = sp.csc_matrix(np.ones_like(A))
-        ones_P.data[:] = P[self._iu]
-        ones_A.data[:] = A.ravel(order="F")
+        if pattern is None:  # every entry (of P's upper triangle)
+            pattern = (np.triu(np.ones((nv, nv), dtype=bool)), np.ones(A.shape, dtype=bool))
+        pat_P, pat_A = np.triu(np.asarray(pattern[0], dtype=bool)), np.asarray(pattern[1], dtype=bool)
+        # flat (row-major) positions of the stored entries, in CSC order (column by column)
+        cP, rP = np.nonzero(pat_P.T)
+        cA, rA = np.nonzero(pat_A.T)
+        self._flat_P, self._flat_A = rP * nv + cP, rA * A.shape[1] + cA
+        ones_P = sp.csc_matrix(pat_P.astype(float))
+        ones_A = sp.csc_matrix(pat_A.astype(float))
+        ones_P.data[:] = P.take(self._flat_P)
+        ones_A.data[:] = A.take(self._flat_A)
         self.settings = {**OSQP_DEFAULTS, **settings}
         self._solver = osqp.OSQP()
         try:
@@ -205,7 +212,7 @@ class OSQPBackend(_WarmStarted):
 
     def solve(self, P, q, A, l, u, x0, shifted: bool):
         s = self._solver
-        s.update(Px=P[self._iu], q=q, Ax=A.ravel(order="F"), l=l, u=u)
+        s.update(Px=P.take(self._flat_P), q=q, Ax=A.take(self._flat_A), l=l, u=u)
         y = self._warm
         if y is not None and shifted:
             y = np.where(self._row_prev >= 0, y[np.maximum(self._row_prev, 0)], 0.0)
