@@ -128,12 +128,13 @@ def _print_run(model: str, name: str, m: dict, d, us: float) -> None:
 def _print_side_by_side(rows: list, first: str, us: float) -> None:
     """One line per (plant model, backend), all from this run: step and QP times, the rest of the step, ratios."""
     print(f"=== side by side (same run; 'rest' = step - QP - linearise, medians; ratio = IPOPT median on the "
-          f"{first} run's states / step median; moves against the {first} run) ===")
-    print(f"{'model':9s} {'qp':5s} {'step med':>9s} {'step p99':>9s} {'QP med':>8s} {'QP p99':>9s} {'lin med':>8s} "
+          f"{first} run's states / step median; moves against the {first} run; '-np': the step's bookkeeping "
+          f"in numpy, FastMPC.fused = False) ===")
+    print(f"{'model':9s} {'qp':7s} {'step med':>9s} {'step p99':>9s} {'QP med':>8s} {'QP p99':>9s} {'lin med':>8s} "
           f"{'rest med':>8s} {'outside':>7s} {'ratio':>6s} {'fallb':>5s} {'max tau':>8s} {'max|da|':>8s}")
     for model, name, m, rest, ipopt, dmove in rows:
         ratio = f"{ipopt / m['step_time_median_s']:6.1f}" if ipopt else "     -"
-        print(f"{model:9s} {name:5s} {m['step_time_median_s'] * us:9.1f} {m['step_time_p99_s'] * us:9.1f} "
+        print(f"{model:9s} {name:7s} {m['step_time_median_s'] * us:9.1f} {m['step_time_p99_s'] * us:9.1f} "
               f"{m['qp_time_median_s'] * us:8.1f} {m['qp_time_p99_s'] * us:9.1f} "
               f"{m['linearise_time_median_s'] * us:8.1f} {rest * us:8.1f} {m['share_outside_qp']:7.2f} {ratio} "
               f"{m['n_fallback']:5d} {m['max_torque']:8.5f} {dmove:8.1e}")
@@ -186,11 +187,16 @@ def main() -> None:
     rows = []
     for model in (args.model, other):
         ipopt_median, moves = None, {}
-        for name in backends:
+        # the first backend again with the step's bookkeeping in numpy (FastMPC.fused = False: before the fused
+        # kernel), for the before/after ratio in the same run
+        for name in backends + [backends[0] + "-np"]:
             # IPOPT on the states of the first backend's run only; the others' ratio uses its median (same process)
             with_ref = name == backends[0] and not args.no_reference
-            run = run_mpc(d, args.duration, model, fast=fasts[name], reference=ref if with_ref else None,
+            fm = fasts[name.removesuffix("-np")]
+            fm.fused = d.model.kernel == "numba" and not name.endswith("-np")
+            run = run_mpc(d, args.duration, model, fast=fm, reference=ref if with_ref else None,
                           initial_plan=plan0, y_final=yf)
+            fm.fused = d.model.kernel == "numba"
             m = run.metrics()
             moves[name] = np.array([s.accel for s in run.steps])
             _print_run(model, name, m, d, us)

@@ -116,3 +116,32 @@ def test_plain_chebyshev_schedule_gives_the_same_prediction(design):
         k, c = m.linearise(x, g, v, om, a), cheb.linearise(x, g, v, om, a)
         # the Chebyshev fit's derivatives are ~1e-8 relative (Pi''' enters du_da)
         assert _rel(k.u, c.u) <= 1e-8 and _rel(k.du_da, c.du_da) <= 1e-6 and _rel(k.de_da, c.de_da) <= 1e-6
+
+
+@pytest.mark.parametrize("model", ["nonlinear", "linear"])
+def test_fused_bookkeeping_gives_the_same_moves_to_the_bit(model):
+    """The step's bookkeeping after each solve in one compiled call (``FastMPC.fused``) against the numpy
+    lines it replaces, on the showcase closed loop (1 s): the same arithmetic on each move (a product and a
+    clip), so the moves, plans and slacks are bit-identical; the predicted max torque is summed in another
+    order: within 1e-12 relative (16 products of magnitude <= |u|)."""
+    from flexopt.mpc import ReferenceMPC
+
+    ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=1.0)
+    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
+    ref = ReferenceMPC(d)
+    ref.reset()
+    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    runs = []
+    for fused in (True, False):
+        fast = FastMPC(d)
+        assert fast.fused  # numba available: fused by default
+        fast.fused = fused
+        runs.append(run_mpc(d, 1.0, model, fast=fast, initial_plan=plan0, y_final=YF))
+    new, old = runs
+    assert [s.accel for s in new.steps] == [s.accel for s in old.steps]
+    assert all(np.array_equal(a.plan, b.plan) for a, b in zip(new.steps, old.steps))
+    assert [s.info["torque_slack"] for s in new.steps] == [s.info["torque_slack"] for s in old.steps]
+    pn = np.array([s.predicted_max_torque for s in new.steps])
+    po = np.array([s.predicted_max_torque for s in old.steps])
+    np.testing.assert_allclose(pn, po, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(new.tau, old.tau)

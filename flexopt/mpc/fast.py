@@ -32,7 +32,7 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
-from flexopt.mpc.kernels import qp_data_kernel
+from flexopt.mpc.kernels import post_solve_kernel, qp_data_kernel
 from flexopt.mpc.qp import QP_SOLVERS
 from flexopt.status import Status
 
@@ -207,6 +207,11 @@ class FastMPC:
         P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
         self._backend = QP_SOLVERS[name](P, q, Ad, l, u, dict(settings), nxt, pattern=self._pattern())
+        #: the step's bookkeeping after each solve in one compiled call (False: the numpy lines, the reference)
+        self.fused = m.kernel == "numba" and post_solve_kernel is not None
+        if self.fused:  # load it now (from Numba's disk cache), not on the first step
+            post_solve_kernel(np.zeros(N + 2), am, np.zeros(N), np.zeros(nf), np.zeros((nf, N)), np.zeros(N),
+                              np.empty(N))
         self.backend = name
         self.settings = self._backend.settings
         self.n_setups = 1
@@ -330,16 +335,26 @@ class FastMPC:
             xs, status, backend_status, k = backend.solve(P, q, A, l, u, x0, shift_rows and it == 0)
             solver_time += time.perf_counter() - t0
             iters += k
-            if not status.ok or xs is None or not np.isfinite(xs).all():  # x checked even on success
+            if self.fused and status.ok and xs is not None:
+                # one compiled call for the bookkeeping (same moves to the bit as the numpy lines below)
+                a_new = np.empty(xs.shape[0] - 2)
+                lin = self._lin
+                finite_x, dmax, s1, s2, pred = post_solve_kernel(xs, am, a_bar, lin.u, lin.du_da,
+                                                                 self._abar_lin, a_new)
+            else:
+                finite_x = xs is not None and bool(np.isfinite(xs).all())
+            if not status.ok or not finite_x:  # x checked even on success
                 if status.ok:
                     status, backend_status = Status.SOLVER_ERROR, backend_status + " (non-finite x)"
                 sol = None
                 break
-            a_new = xs[:-2] * am
-            np.minimum(np.maximum(a_new, -am, out=a_new), am, out=a_new)
-            done = n_it == 1 or float(np.abs(a_new - a_bar).max()) <= 1e-10 * am
+            if not self.fused:
+                a_new = xs[:-2] * am
+                np.minimum(np.maximum(a_new, -am, out=a_new), am, out=a_new)
+                dmax = float(np.abs(a_new - a_bar).max())
+                s1, s2 = max(float(xs[-2]), 0.0), max(float(xs[-1]), 0.0)
+            done = n_it == 1 or dmax <= 1e-10 * am
             a_bar, sol = a_new, xs
-            s1, s2 = max(float(xs[-2]), 0.0), max(float(xs[-1]), 0.0)
             self._slack = np.array([s1, s2])
             slack = max(s1, s2) * self._um
             if done:
@@ -356,8 +371,9 @@ class FastMPC:
             pred = float("nan")
         else:
             plan = a_bar
-            lin = self._lin
-            pred = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin)).max())
+            if not self.fused:
+                lin = self._lin
+                pred = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin)).max())
             status, backend_status = judge_slack(self.spec, slack, status, backend_status, info)
         res = finish_step(self.spec, plan, gamma_dot, status, backend_status, fallback, t_start, solver_time, iters,
                           pred, info)

@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover
     numba = None
     KERNEL_AVAILABLE = False
 
-__all__ = ["KERNEL_AVAILABLE", "linearise_kernel", "qp_data_kernel", "warm_start_sense"]
+__all__ = ["KERNEL_AVAILABLE", "linearise_kernel", "qp_data_kernel", "warm_start_sense", "post_solve_kernel"]
 
 
 def _cheb_table(T, x, lo, hi, n):
@@ -350,3 +350,41 @@ if KERNEL_AVAILABLE:
     warm_start_sense = numba.njit(cache=True, nogil=True)(_warm_sense)
 else:  # pragma: no cover
     warm_start_sense = None
+
+
+def _post_solve(xs, am, a_bar, u, du, abar_lin, a_new):
+    """After a QP solve of the fast form, in one call: ``a_new = clip(xs[:-2] am, -am, am)`` (in place),
+    ``max |a_new - a_bar|``, the slacks ``max(xs[-2:], 0)`` and the predicted ``max |u + du (a_new - abar_lin)|``.
+
+    Returns ``(finite, dmax, s1, s2, pred)``; ``finite`` False (nothing else computed) when ``xs`` is not finite.
+    What :meth:`FastMPC.step <flexopt.mpc.fast.FastMPC.step>` did in ~10 numpy calls; the moves are the
+    same to the bit, ``pred`` (a reported figure) sums in another order.
+    """
+    n = xs.shape[0]
+    for i in range(n):
+        if not abs(xs[i]) < np.inf:
+            return False, 0.0, 0.0, 0.0, 0.0
+    N = n - 2
+    dmax = 0.0
+    for i in range(N):
+        v = xs[i] * am
+        v = min(max(v, -am), am)
+        a_new[i] = v
+        dv = abs(v - a_bar[i])
+        if dv > dmax:
+            dmax = dv
+    pred = 0.0
+    for j in range(u.shape[0]):
+        acc = 0.0
+        for i in range(N):
+            acc += du[j, i] * (a_new[i] - abar_lin[i])
+        val = abs(u[j] + acc)
+        if val > pred:
+            pred = val
+    return True, dmax, max(xs[n - 2], 0.0), max(xs[n - 1], 0.0), pred
+
+
+if KERNEL_AVAILABLE:
+    post_solve_kernel = numba.njit(cache=True, nogil=True)(_post_solve)
+else:  # pragma: no cover
+    post_solve_kernel = None
