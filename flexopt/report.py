@@ -113,7 +113,7 @@ def evaluation_arm_table(design: FlexibleArm, ev: FlexibleArm) -> str:
 PAPER = {"eq17_num": (92.5, -4.924e6, 1.163e10), "eq17_den": (56780.0, 1.307e8), "eq17_sig": (3, 4, 4, 4, 4),
          "eq18_zeros": (49.77, 225.29),
          "tf": 2.7, "yf": -0.35, "p": 12, "kp": 4.0, "kv": 0.33, "path_yf": float(np.pi / 8), "omega_d": 20.0,
-         "path_duration": 5.0, "speed_range": (0.0, 5.0)}
+         "path_duration": 5.0}
 
 PAPER_COLUMNS = ("quantity", "paper", "flexopt", "rel_diff", "note")
 
@@ -181,8 +181,11 @@ def paper_vs_flexopt(arm: FlexibleArm | None = None, inversion: dict | None = No
                       "eigenvalue"),
                  _row("section 5.2: simulated time [s]", PAPER["path_duration"], path.get("duration")),
                  _row("section 5.2: path speed v_d", "not given", path.get("speed"),
-                      "the largest speed (step 0.1) whose peak tip deflection stays within 5 % of the link with the "
-                      "printed gain (30)" + (f"; the fast variant uses {path_fast.get('speed')}" if path_fast else ""))]
+                      f"flexopt's choice, with the {path.get('gain_source', '?')} gain; its peak tip deflection "
+                      f"{path.get('deflection_ratio', float('nan')):.1%} of the link (problems/paper_path_following.toml "
+                      "says why)" + (f"; the fast variant: v_d = {path_fast.get('speed')} with the "
+                                     f"{path_fast.get('gain_source', '?')} gain, "
+                                     f"{path_fast.get('deflection_ratio', float('nan')):.1%}" if path_fast else ""))]
         gc = path.get("gain_comparison")
         if gc:
             names = gc["state_order"]
@@ -196,6 +199,13 @@ def paper_vs_flexopt(arm: FlexibleArm | None = None, inversion: dict | None = No
                              poles(gc["lqr_closed_loop_poles"]),
                              "paper column: the printed (30); flexopt column: the LQR gain. Entries within 1 % "
                              "do not make the closed loops agree"))
+
+            def moduli(p):  # one per pole pair or real pole, largest first
+                return sorted((float(np.hypot(re, im)) for re, im in p if im >= 0), reverse=True)
+            for i, (m30, mq) in enumerate(zip(moduli(gc["eq30_closed_loop_poles"]),
+                                             moduli(gc["lqr_closed_loop_poles"]))):
+                rows.append(_row(f"closed-loop pole modulus {i + 1} [rad/s]", m30, mq,
+                                 "|s| of each pole (pairs once), sorted, (30) against the LQR gain"))
     return rows
 
 

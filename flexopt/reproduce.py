@@ -232,6 +232,8 @@ class _StudyIncomplete(Exception):
 def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) -> dict:
     """Run one study of :data:`STUDIES`; return its index entry (``status`` ``"ok"``)."""
     outputs = [_rel(out / STUDY_DIRS.get(name, "tables") / f, out) for f in STUDY_OUTPUTS[name]]
+    for f in outputs:  # an earlier run's file must not pass for this run's (nor be read by a later study)
+        (out / f).unlink(missing_ok=True)
     entry = {"study": name, "status": "ok", "outputs": outputs}
     if name == "paper_vs_flexopt":
         plain = {k: to_jsonable(summaries.get(k)) for k in ("paper_stable_inversion", "paper_path_following",

@@ -8,9 +8,9 @@ from flexopt.studies.tables import write_rows
 RT, PF = "reference tracking (inversion + joint PD)", "path following (internal model + LQR)"
 
 
-def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", "", "")):
+def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", "", ""), status="optimal"):
     t = tmp_path / "tables"
-    t.mkdir()
+    t.mkdir(parents=True)
     task, fig = "study task (tf = 2.7 s, yf = -0.35 m, 5 s)", "Fig. 2 (problems/paper_stable_inversion.toml, 4 s)"
     write_rows([
         {"task": task, "cause": "none (numerical floor)", "max_error_move_m": 1e-13, "max_error_after_m": 1e-13},
@@ -23,20 +23,24 @@ def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", ""
     ], t / "tracking_causes.csv", ["task", "cause", "max_error_move_m", "max_error_after_m"])
     plants = ("nonlinear design model, ideal actuator, full state",
               "nonlinear design model, saturated at the limit, full state", "evaluation plant")
-    rows = [{"section": "motion", "case": "design model", "controller": PF, "residual_vibration_m": 3e-7},
-            {"section": "motion", "case": "evaluation plant", "controller": PF, "residual_vibration_m": 4.6e-4},
-            {"section": "motion", "case": "evaluation plant", "controller": RT, "residual_vibration_m": 3.6e-6},
+    rows = [{"section": "motion", "case": "design model", "controller": PF, "residual_vibration_m": 3e-7,
+             "final_offset_m": 5e-8},
+            {"section": "motion", "case": "evaluation plant", "controller": PF, "residual_vibration_m": 4.6e-4,
+             "final_offset_m": -1.3e-4},
+            {"section": "motion", "case": "evaluation plant", "controller": RT, "residual_vibration_m": 3.6e-6,
+             "final_offset_m": 3e-7},
             {"section": "stability", "case": "evaluation arm, lag + viscous friction", "controller": PF,
              "spectral_radius": 1.00188}]
-    rows += [{"section": "after arrival", "controller": RT, "plant": p, "decay_time_s": rt_decay} for p in plants]
-    rows += [{"section": "after arrival", "controller": PF, "plant": p, "decay_time_s": d}
+    rows += [{"section": "after arrival", "controller": RT, "plant": p, "decay_time_s": rt_decay,
+              "status": status} for p in plants]
+    rows += [{"section": "after arrival", "controller": PF, "plant": p, "decay_time_s": d, "status": status}
              for p, d in zip(plants, pf_decays)]
-    write_rows(rows, t / "paper_claims.csv", ["section", "case", "controller", "plant", "residual_vibration_m",
-                                               "spectral_radius", "decay_time_s"])
+    write_rows(rows, t / "paper_claims.csv", ["section", "case", "controller", "plant", "status", "residual_vibration_m",
+                                               "final_offset_m", "spectral_radius", "decay_time_s"])
     gains = [{"quantity": f"gain (30), x{i} entry", "rel_diff": d} for i, d in enumerate((0.0073, -0.0098))]
-    write_rows(gains + [{"quantity": "closed-loop poles of A + B K", "paper": "-415.7, -59.4±223j",
-                         "flexopt": "-273.5, -76.0±239j"}], t / "paper_vs_flexopt.csv",
-               ["quantity", "paper", "flexopt", "rel_diff"])
+    moduli = [{"quantity": f"closed-loop pole modulus {i + 1} [rad/s]", "paper": p, "flexopt": q,
+               "rel_diff": (q - p) / p} for i, (p, q) in enumerate(((415.7, 273.5), (230.4, 250.8)))]
+    write_rows(gains + moduli, t / "paper_vs_flexopt.csv", ["quantity", "paper", "flexopt", "rel_diff"])
     mc = [{"nominal": n, "controller": c, "residual_vibration_m": v} for n in (True, False, False)
           for c, v in (("tracking", 3e-6), ("path", 3e-2), ("mpc", 4e-3))]
     write_rows(mc, t / "montecarlo_evaluation.csv", ["nominal", "controller", "residual_vibration_m"])
@@ -63,6 +67,16 @@ def test_verdicts_follow_the_rules(tmp_path):
 def test_the_other_side_of_each_rule(tmp_path):
     v = _verdicts(_tables(tmp_path, nl=4e-6, rnd=4e-7, rt_decay="", pf_decays=("1.2", "0.4", "0.5")))
     assert v["fig2"] == "holds" and v["permanent"] == "holds" and v["removes"] == "holds"
+
+
+def test_a_decay_at_the_end_of_the_run_is_not_a_decay_and_a_failed_run_is_not_measured(tmp_path):
+    """A decay time within the last second of the 5 s after-arrival run (an oscillation entering the
+    band at the end) does not count; a run that diverged has no verdict."""
+    v = _verdicts(_tables(tmp_path / "a", rt_decay="4.5", pf_decays=("1.2", "4.9", "4.99")))
+    assert v["permanent"] == "holds"
+    assert v["removes"].endswith("only on nonlinear design model, ideal actuator, full state")
+    v = _verdicts(_tables(tmp_path / "b", status="diverged"))
+    assert v["permanent"] == "not measured" and v["removes"] == "not measured"
 
 
 def test_missing_tables_are_not_measured_and_the_files_are_written(tmp_path):

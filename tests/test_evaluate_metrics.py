@@ -49,3 +49,18 @@ def test_time_above_held_and_continuous():
     assert time_above(tt, np.array([0.0, 1.0, 0.0]), 0.5, held=False) == pytest.approx(1.0, abs=2e-5)
     m = _run(np.full(6, -0.35), t, tau=np.minimum(u, 1.0), tau_cmd=u, torque_limit=1.0)
     assert m["peak_command"] == 5.0 and m["peak_torque"] == 1.0 and m["saturated_time_s"] == pytest.approx(3e-3)
+
+
+def test_an_oscillation_that_ends_in_the_band_is_not_settled():
+    """A steady 100 µm oscillation about yf whose last samples fall inside the 1e-4 m band: without
+    the dwell rule its 'settle time' would be the run's end. It must stay inside for
+    DEFAULT_SETTLE_DWELL_S (longer than the slowest flexible mode's period) to count."""
+    from flexopt.evaluate.metrics import DEFAULT_SETTLE_DWELL_S, settle_time
+
+    t = np.linspace(0.0, 5.0, 5001)
+    y = -0.35 + 1e-4 * 1.5 * np.cos(2 * np.pi * 7.8 * (t - 5.0))  # the last sample at the crest: outside
+    y[-3:] = -0.35  # the last three samples inside
+    assert settle_time(t, y, -0.35, 1e-4) is None
+    assert 2 * np.pi / 49.03 < DEFAULT_SETTLE_DWELL_S
+    y[t > 4.5] = -0.35  # inside for the last 0.5 s: settled then
+    assert settle_time(t, y, -0.35, 1e-4) == pytest.approx(4.501, abs=1e-9)

@@ -51,8 +51,12 @@ def test_table_layout_and_finite_metrics(serial):
     s = serial.summary()
     assert set(s) == set(mc.CONTROLLERS)
     assert s["path"]["residual_vibration"]["n"] == 1
-    # the exact plan's peak (the paper's form on the printed eq. (17) peaks at 6.139e-3: docs/design-notes.md §1)
-    assert s["tracking"]["peak_torque"]["nominal"] == pytest.approx(6.139e-3, rel=1e-3)
+    # the default plan is the exact one (finite/rest): the nominal run's peak (plan + a small PD correction)
+    # is nearer the exact plan's peak than the paper form's
+    plans = {p: mc.design_controllers(dataclasses.replace(CONFIG, controllers=("tracking",), tracking_plan=p)).plan
+             for p in ("exact", "paper")}
+    peak = s["tracking"]["peak_torque"]["nominal"]
+    assert abs(peak - plans["exact"].peak_torque) < abs(peak - plans["paper"].peak_torque)
 
 
 def test_nominal_sample_reproduces_tracking_vs_path(serial):
@@ -177,7 +181,7 @@ def test_summary_states_limit_breaches_and_non_optimal_draws_per_controller():
     assert "| MPC on gamma_ddot (showcase path) | abs(tau) <= 0.2 N m | 3 of 5 | 0.262 | 2 of 5 | 2 infeasible |" in md
     assert "| reference tracking (inversion + PD) | none | – | – | 0 of 5 | – |" in md
     text = res.outcomes_text()
-    assert "3 of 5 draws above |tau| <= 0.2 N m (worst 0.262 N m)" in text and "2 infeasible" in text
+    assert "3 of 5 draws commanding above |tau| <= 0.2 N m (worst 0.262 N m)" in text and "2 infeasible" in text
 
 
 def test_shared_outcome_columns_on_the_design_plant(serial):

@@ -94,5 +94,5 @@ def test_kalman_loop_on_the_residual_mode_arm_completes_and_says_how_far_the_lim
     m = ev.metrics
     assert ev.status == Status.OPTIMAL and m["mpc_step_statuses"] == {"optimal": 46}
     assert m["peak_torque"] <= 0.2 * (1 + 1e-12) and m["peak_command"] > m["peak_torque"]
-    assert m["path_end_time_s"] is not None and m["torque_limit_in_mpc"] == 0.2
+    assert m["path_end_time_s"] is not None and m["torque_limit_in_mpc"] == d.spec.torque_bound == pytest.approx(0.2 * (1 - 0.02), rel=1e-15)
     assert np.all(np.isfinite(ev.y))

@@ -5,7 +5,9 @@ The names are those of ``summary.json``'s ``evaluation`` object (:data:`OUTCOME_
 * ``final_offset_m``: mean of ``y - yf`` over the last window;
 * ``residual_vibration_m``: ``max |y - mean|`` over the last window (the oscillation, offset removed);
 * ``settle_time_s``: the first sample after the last one with ``|y - yf| > settle_band_m`` (0 when
-  never outside, None when the run ends outside the band);
+  never outside), None when the run does not stay inside the band for at least
+  :data:`DEFAULT_SETTLE_DWELL_S` after it (:func:`settle_time`: an oscillation whose last sample
+  happens to fall inside the band is not settled);
 * ``peak_torque`` (applied), ``peak_command`` (before saturation);
 * ``saturated_time_s``: the time the command spends above the torque limit (0 without one);
 * ``max_deflection_m``, ``deflection_ratio`` (over the link length);
@@ -20,7 +22,12 @@ from flexopt import validate
 from flexopt.errors import InvalidInputError
 from flexopt.validity import deflection_fields
 
-__all__ = ["OUTCOME_METRICS", "outcome_metrics", "time_above"]
+__all__ = ["OUTCOME_METRICS", "DEFAULT_SETTLE_DWELL_S", "outcome_metrics", "settle_time", "time_above"]
+
+#: a run is settled only if it stays in the band for at least this long [s] after the settle time:
+#: longer than one period of the IST arm's slowest flexible mode (2 pi / 49.03 rad/s = 0.128 s), so
+#: an oscillation about yf crossing into the band near the end of a run is not read as settled
+DEFAULT_SETTLE_DWELL_S = 0.2
 
 #: the outcome metrics, in order (the run's settings follow them in an evaluation's ``metrics``)
 OUTCOME_METRICS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "settle_band_m", "peak_torque",
@@ -33,6 +40,19 @@ def _series(field: str, value, n: int) -> np.ndarray:
     if arr.size != n:
         raise InvalidInputError(field, f"must have one value per time sample ({n}), got {arr.size}")
     return arr
+
+
+def settle_time(t, y, yf: float, band: float, dwell_s: float = DEFAULT_SETTLE_DWELL_S) -> float | None:
+    """The first sample after the last one with ``|y - yf| > band`` [s]: 0 when never outside; None
+    when the run ends outside the band or stays inside it for less than ``dwell_s`` after that."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    outside = np.nonzero(np.abs(y - yf) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] == t.size - 1:
+        return None
+    settle = float(t[outside[-1] + 1])
+    return settle if t[-1] - settle >= dwell_s - 1e-12 else None
 
 
 def time_above(t: np.ndarray, u: np.ndarray, level: float, *, held: bool) -> float:
@@ -50,7 +70,7 @@ def time_above(t: np.ndarray, u: np.ndarray, level: float, *, held: bool) -> flo
 
 def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float, window_s: float,
                     settle_band_m: float, tau_cmd=None, torque_limit: float | None = None, y_ref=None,
-                    held: bool = True) -> tuple[dict, list[str]]:
+                    held: bool = True, settle_dwell_s: float = DEFAULT_SETTLE_DWELL_S) -> tuple[dict, list[str]]:
     """The outcome metrics of one run (module docstring) and its small-deflection warnings.
 
     Parameters
@@ -70,6 +90,8 @@ def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float,
         The design's tip reference (for ``max_tracking_error_m``).
     held : bool
         ``tau_cmd`` is a sampled, held command (True) or a continuous signal (see :func:`time_above`).
+    settle_dwell_s : float
+        See :func:`settle_time`.
     """
     t = validate.array("metrics.t", t, 1)
     n = t.size
@@ -82,13 +104,7 @@ def outcome_metrics(t, y, yf: float, *, tau, tip_deflection, link_length: float,
     window_s = validate.number("metrics.window_s", window_s, positive=True)
     last = t >= t[-1] - window_s - 1e-12
     mean = float(np.mean(y[last]))
-    outside = np.nonzero(np.abs(y - yf) > settle_band_m)[0]
-    if outside.size == 0:
-        settle = 0.0
-    elif outside[-1] == t.size - 1:
-        settle = None
-    else:
-        settle = float(t[outside[-1] + 1])
+    settle = settle_time(t, y, yf, settle_band_m, settle_dwell_s)
     saturated = 0.0 if torque_limit is None else time_above(t, tau_cmd, torque_limit, held=held)
     fields, warnings = deflection_fields(float(np.max(np.abs(tip_deflection))), link_length)
     return {

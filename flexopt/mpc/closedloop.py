@@ -39,7 +39,8 @@ from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
 from flexopt.validity import deflection_fields
 
-__all__ = ["MPCLaw", "MPCRun", "run_mpc", "path_end_gamma", "crossing_time", "time_over"]
+__all__ = ["MPCLaw", "MPCRun", "run_mpc", "path_end_gamma", "crossing_time", "time_over", "worst_step_status",
+           "STEP_STATUS_ORDER"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,15 @@ class MPCLaw:
 
     def dz(self, t, x, z) -> np.ndarray:
         return np.array([z[1], self.accel])
+
+
+#: the MPC steps' statuses, best first (a run's status is the worst met)
+STEP_STATUS_ORDER = (Status.OPTIMAL, Status.INACCURATE, Status.ITERATION_LIMIT, Status.INFEASIBLE, Status.SOLVER_ERROR)
+
+
+def worst_step_status(steps) -> Status:
+    """The worst status of ``steps`` (:data:`STEP_STATUS_ORDER`); ``optimal`` for none."""
+    return max((s.status for s in steps), key=STEP_STATUS_ORDER.index, default=Status.OPTIMAL)
 
 
 def time_over(t: np.ndarray, tau: np.ndarray, level: float) -> float:
@@ -120,8 +130,7 @@ class MPCRun:
     @property
     def status(self) -> Status:
         """``optimal`` when every fast step solved, else the worst status met (the loop still ran)."""
-        order = [Status.OPTIMAL, Status.INACCURATE, Status.ITERATION_LIMIT, Status.INFEASIBLE, Status.SOLVER_ERROR]
-        return max((s.status for s in self.steps), key=order.index, default=Status.OPTIMAL)
+        return worst_step_status(self.steps)
 
     @property
     def max_deflection(self) -> float:

@@ -20,16 +20,12 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError
 from flexopt.evaluate.design import register_sampled_form
-from flexopt.mpc.closedloop import crossing_time, path_end_gamma
+from flexopt.mpc.closedloop import MPCLaw, crossing_time, path_end_gamma, worst_step_status
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC
 from flexopt.status import Status
 
 __all__ = ["MPCSampled"]
-
-#: the worst-first order of step statuses (the run's status is the worst met)
-_ORDER = (Status.OPTIMAL, Status.INACCURATE, Status.ITERATION_LIMIT, Status.INFEASIBLE, Status.SOLVER_ERROR)
-
 
 class MPCSampled:
     """The MPC on the path speed around the internal-model law, as a sampled controller.
@@ -74,7 +70,6 @@ class MPCSampled:
         p = design.arm.params
         self._scale = 1.0 if design.path_spec.output == "tip" else p.hub_radius + p.link_length
         self.yf = self._scale * y_final
-        self._K = np.asarray(design.K[0], float)
         self._gamma: list[float] = []
         self._steps: list = []
 
@@ -105,7 +100,7 @@ class MPCSampled:
             self._steps.append(res)
             self._accel = float(res.accel)
         self._gamma.append(g)
-        u = float(self._K @ m.x + self.design.gain(v)[0] @ omega)
+        u = MPCLaw(self.design, self._z, self._accel).torque(m.t, m.x, self._z)  # the inner law, as in run_mpc
         h, a = self._dt, self._accel
         self._z = np.array([g + h * v + 0.5 * h * h * a, v + h * a])  # exact under the held gamma_ddot
         self._k += 1
@@ -132,10 +127,11 @@ class MPCSampled:
         """``status`` (the worst step status) and the MPC's figures of the last run: ``path_end_time_s``
         (None when the path did not end), ``mpc_steps`` (one per MPC sample, the run's last sample
         included: the runner commands there too, and that move is never applied), ``mpc_n_fallback``, ``mpc_n_softened``,
-        ``mpc_step_statuses`` (count per status), ``mpc_accel_max_abs``."""
+        ``mpc_step_statuses`` (count per status), ``mpc_accel_max_abs``, ``mpc_sample_time_s`` and
+        ``torque_limit_in_mpc`` (the bound the MPC keeps in its prediction, ``(1 - torque_margin) umax``)."""
         steps = self._steps
         t = self._dt * np.arange(len(self._gamma))
-        status = max((s.status for s in steps), key=_ORDER.index, default=Status.OPTIMAL)
+        status = worst_step_status(steps)
         return {
             "status": status,
             "path_end_time_s": crossing_time(t, self.gamma, self.gamma_end) if t.size else None,
@@ -146,7 +142,7 @@ class MPCSampled:
                                   if any(s.status == k for s in steps)},
             "mpc_accel_max_abs": float(max((abs(s.accel) for s in steps), default=0.0)),
             "mpc_sample_time_s": self.design.spec.sample_time,
-            "torque_limit_in_mpc": self.design.spec.umax,
+            "torque_limit_in_mpc": self.design.spec.torque_bound,
         }
 
     def duration(self) -> float:

@@ -13,9 +13,9 @@ under stated conditions" (the conditions named in the row).
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
+from flexopt.studies.paper_claims import AFTER_ARRIVAL_S
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["CLAIMS_COLUMNS", "RULES", "claims", "write_claims"]
@@ -27,19 +27,21 @@ HOLDS, FAILS, CONDITIONAL, UNMEASURED = ("holds", "does not hold", "holds only u
 
 #: the rule behind each verdict, as printed in the table
 RULES = {
-    "fig2": "holds if the nonlinearity's share of Fig. 2's max error during the move exceeds 1/2",
+    "fig2": "holds if the nonlinearity's max error during the move exceeds half of Fig. 2's total max error "
+            "during the move",
     "no_residual": "holds if the exact plan's residual after the move is below 1 % of the paper plan's own "
                    "residual on the design model and below 10 µm on the evaluation plant",
-    "converge": "holds if path following's residual vibration is below 1 µm on the design model and on the "
-                "evaluation plant; conditional if only on the design model",
+    "converge": "holds if path following's residual vibration and final offset are both below 1 µm on the design "
+                "model and on the evaluation plant; conditional if only on the design model",
     "mismatch": "holds if the nonlinearity adds less than 1 µm to the exact plan's error during the move",
-    "permanent": "holds if reference tracking does not decay to 1 % of a 1 mm deflection after arrival (decay time "
-                 "absent) on the evaluation plant",
-    "removes": "holds if path following decays to 1 % of the deflection on every plant; conditional if only on "
-               "some (named)",
-    "robust": "holds if path following's median residual vibration over the mismatch draws on the evaluation plant "
-              "is below reference tracking's",
-    "lqr": "holds if every entry is within 1 % and the closed-loop poles within 1 %; conditional if only the "
+    "permanent": "holds if reference tracking does not decay to 1 % of a 1 mm deflection after arrival on the "
+                 "evaluation plant (no decay time, or one less than 1 s before the run's end); a run that did not "
+                 "complete is not measured",
+    "removes": "holds if path following decays to 1 % of the deflection (at least 1 s before the run's end) on "
+               "every plant; conditional if only on some (named); a run that did not complete is not measured",
+    "robust": "holds if path following's median residual vibration (offset removed) over the mismatch draws on "
+              "the evaluation plant is below reference tracking's",
+    "lqr": "holds if every entry and every closed-loop pole modulus is within 1 %; conditional if only the "
            "entries are",
 }
 
@@ -73,6 +75,25 @@ def _find(rows, **match):
     return None
 
 
+#: after arrival, a decay counts only if the run then stays in the band for this long [s]
+DECAY_DWELL_S = 1.0
+
+
+def _complete(r) -> bool:
+    """A run that completed (a diverged or failed one has no metrics to judge)."""
+    return r.get("status") == "optimal"
+
+
+def _decayed(r) -> bool:
+    d = _num(r["decay_time_s"])
+    return d is not None and d <= AFTER_ARRIVAL_S - DECAY_DWELL_S
+
+
+def _decay_text(r) -> str:
+    d = _num(r["decay_time_s"])
+    return "never decays" if d is None else f"decays in {d:.3g} s"
+
+
 def _um(v) -> str:
     return "–" if v is None else f"{v * 1e6:.3g} µm"
 
@@ -89,8 +110,8 @@ def claims(tables: Path) -> list[dict]:
     """One row per claim (:data:`CLAIMS_COLUMNS`), from the tables in ``tables``."""
     tables = Path(tables)
     causes = _read(tables / "tracking_causes.csv", ("task", "cause", "max_error_move_m", "max_error_after_m"))
-    pc = _read(tables / "paper_claims.csv", ("section", "case", "controller", "plant", "residual_vibration_m",
-                                             "decay_time_s", "spectral_radius"))
+    pc = _read(tables / "paper_claims.csv", ("section", "case", "controller", "plant", "status", "residual_vibration_m",
+                                             "final_offset_m", "decay_time_s", "spectral_radius"))
     mc = _read(tables / "montecarlo_evaluation.csv", ("nominal", "controller", "residual_vibration_m"))
     pv = _read(tables / "paper_vs_flexopt.csv", ("quantity", "paper", "flexopt", "rel_diff"))
     rows = []
@@ -107,15 +128,15 @@ def claims(tables: Path) -> list[dict]:
     nl = _find(fig2, cause="(b) nonlinearity")
     rnd = _find(fig2, cause="(c) eq. (17) as printed")
     plan = _find(fig2, cause="(a) the plan's form")
-    if total and nl and rnd and plan:
-        t = _num(total["max_error_move_m"])
+    t = abs(_num(total["max_error_move_m"]) or 0.0) if total else 0.0
+    if total and nl and rnd and plan and t > 0:
         parts = {k: abs(_num(r["max_error_move_m"]) or 0.0) for k, r in
                  (("nonlinearity", nl), ("rounding of eq. (17)", rnd), ("plan's form", plan))}
-        share = parts["nonlinearity"] / sum(parts.values()) if sum(parts.values()) > 0 else math.nan
-        add("fig2", "5.1", quote, "Fig. 2's max tip error during the move, split into the plan's form, planning on "
-            "the printed (rounded) eq. (17), and the nonlinear model (tables/tracking_causes.md)",
+        share = parts["nonlinearity"] / t
+        add("fig2", "5.1", quote, "Fig. 2's max tip error during the move, and what the plan's form, planning on "
+            "the printed (rounded) eq. (17) and the nonlinear model each add (tables/tracking_causes.md)",
             f"total {_um(t)}: " + ", ".join(f"{k} {_um(v)}" for k, v in parts.items())
-            + f" (nonlinearity {share:.0%})", HOLDS if share > 0.5 else FAILS)
+            + f" (nonlinearity {share:.0%} of the total)", HOLDS if share > 0.5 else FAILS)
     else:
         add("fig2", "5.1", quote, "tables/tracking_causes.csv", "–", UNMEASURED)
 
@@ -154,13 +175,17 @@ def claims(tables: Path) -> list[dict]:
     loop = _find(pc, section="stability", case="evaluation arm, lag + viscous friction",
                  controller=lambda s: s and s.startswith("path"))
     if pf_design and pf_eval:
-        vd, ve = _num(pf_design["residual_vibration_m"]), _num(pf_eval["residual_vibration_m"])
+        def small(r):
+            v, o = _num(r["residual_vibration_m"]), _num(r.get("final_offset_m"))
+            return v is not None and o is not None and v < 1e-6 and abs(o) < 1e-6, v, o
+        ok_d, vd, od = small(pf_design)
+        ok_e, ve, oe = small(pf_eval)
         rho = _num(loop["spectral_radius"]) if loop else None
-        ok_d, ok_e = vd is not None and vd < 1e-6, ve is not None and ve < 1e-6
-        add("converge", "5.2", quote, "path following's residual vibration over the last second of the 5 s move, "
-            "nonlinear design model (full state) and evaluation plant (Kalman filter); the sampled loop's "
-            "spectral radius there",
-            f"design model {_um(vd)}; evaluation plant {_um(ve)}" + (f", spectral radius {rho:.6f}" if rho else ""),
+        add("converge", "5.2", quote, "path following's residual vibration and final offset over the last second "
+            "of the 5 s move, nonlinear design model (full state) and evaluation plant (Kalman filter); the "
+            "sampled loop's spectral radius there",
+            f"design model {_um(vd)} (offset {_um(od)}); evaluation plant {_um(ve)} (offset {_um(oe)})"
+            + (f", spectral radius {rho:.6f}" if rho else ""),
             HOLDS if ok_d and ok_e else (CONDITIONAL + ": on the design model with the full state" if ok_d else FAILS))
     else:
         add("converge", "5.2", quote, "tables/paper_claims.csv", "–", UNMEASURED)
@@ -170,21 +195,20 @@ def claims(tables: Path) -> list[dict]:
              "permanent vibration\"")
     after = [r for r in pc or () if r["section"] == "after arrival"]
     rt_after = [r for r in after if r["controller"].startswith("reference")]
-    if rt_after:
-        ev = _find(rt_after, plant="evaluation plant")
-        parts = [f"{r['plant']}: decay {r['decay_time_s'] or 'never'} s" for r in rt_after]
-        permanent = ev is not None and _num(ev["decay_time_s"]) is None
+    ev = _find(rt_after, plant="evaluation plant")
+    if ev is not None and _complete(ev):
+        parts = [f"{r['plant']}: {_decay_text(r)}" for r in rt_after]
         add("permanent", "6", quote, "a 1 mm tip deflection at rest at yf, the joint PD about its final reference: "
-            "time to decay to 10 µm", "; ".join(parts), HOLDS if permanent else FAILS)
+            "time to decay to 10 µm (1 %)", "; ".join(parts), FAILS if _decayed(ev) else HOLDS)
     else:
         add("permanent", "6", quote, "tables/paper_claims.csv", "–", UNMEASURED)
 
     # 6: path following removes the perturbation even at the final value
     quote = "\"Even when the system reaches the final value, it still removes the external perturbation\""
     pf_after = [r for r in after if r["controller"].startswith("path")]
-    if pf_after:
-        decayed = [r["plant"] for r in pf_after if _num(r["decay_time_s"]) is not None]
-        parts = [f"{r['plant']}: decay {r['decay_time_s'] or 'never'} s" for r in pf_after]
+    if pf_after and all(_complete(r) for r in pf_after):
+        decayed = [r["plant"] for r in pf_after if _decayed(r)]
+        parts = [f"{r['plant']}: {_decay_text(r)}" for r in pf_after]
         verdict = HOLDS if len(decayed) == len(pf_after) else (
             CONDITIONAL + ": only on " + "; ".join(decayed) if decayed else FAILS)
         add("removes", "6", quote, "the same 1 mm deflection under path following's law at the end of its path",
@@ -198,10 +222,14 @@ def claims(tables: Path) -> list[dict]:
         draws = [r for r in mc if r.get("nominal") in ("False", "false", "0")]
         med = {c: _median([_num(r["residual_vibration_m"]) for r in draws if r["controller"] == c])
                for c in ("tracking", "path")}
+        n = sum(r["controller"] == "path" for r in draws)
         if None not in med.values():
+            unstable = (f"; path following's sampled loop is unstable on the evaluation arm (spectral radius "
+                        f"{_num(loop['spectral_radius']):.6f}), on every draw as on the nominal arm"
+                        if loop and (_num(loop["spectral_radius"]) or 0.0) >= 1.0 else "")
             add("robust", "6", quote, "residual vibration (offset removed, last second) over the ±10 % mismatch draws "
                 "on the evaluation plant, median", f"reference tracking {_um(med['tracking'])}, path following "
-                f"{_um(med['path'])} ({len(draws) // 3} draws)", HOLDS if med["path"] < med["tracking"] else FAILS)
+                f"{_um(med['path'])} ({n} draws){unstable}", HOLDS if med["path"] < med["tracking"] else FAILS)
         else:
             add("robust", "6", quote, "tables/montecarlo_evaluation.csv", "–", UNMEASURED)
     else:
@@ -210,15 +238,15 @@ def claims(tables: Path) -> list[dict]:
     # 5.2: the Matlab LQR gives (30)
     quote = "\"the Matlab LQR function was used yielding the following gains\" (30)"
     gains = [r for r in pv or () if r["quantity"].startswith("gain (30)")]
-    poles = _find(pv, quantity="closed-loop poles of A + B K")
-    if gains and poles:
+    moduli = [r for r in pv or () if r["quantity"].startswith("closed-loop pole modulus")]
+    if gains and moduli:
         worst = max(abs(_num(r["rel_diff"]) or 0.0) for r in gains)
-        fast30 = float(poles["paper"].split(",")[0])
-        fastq = float(poles["flexopt"].split(",")[0])
-        pole_diff = abs(fastq - fast30) / abs(fast30)
+        pole_diff = max(abs(_num(r["rel_diff"]) or 0.0) for r in moduli)
+        fast = moduli[0]
         add("lqr", "5.2", quote, "flexopt's LQR (Q = 1e5 C_tip' C_tip + 0.085 e1 e1', R = 1) against the printed "
-            "entries, and the closed-loop poles of each", f"largest entry difference {worst:.2%}; fastest pole "
-            f"{fast30:g} with (30), {fastq:g} with the LQR gain ({pole_diff:.0%})",
+            "entries, and the closed-loop pole moduli of each", f"largest entry difference {worst:.2%}; largest "
+            f"pole-modulus difference {pole_diff:.0%} (fastest {_num(fast['paper']):.4g} rad/s with (30), "
+            f"{_num(fast['flexopt']):.4g} with the LQR gain)",
             HOLDS if worst < 0.01 and pole_diff < 0.01 else (CONDITIONAL + ": the entries only" if worst < 0.01
                                                               else FAILS))
     else:

@@ -579,7 +579,7 @@ class MonteCarloResult:
             if o["torque_limit"] is None:
                 lim = "no torque limit"
             else:
-                lim = (f"{o['n_over_limit']} of {o['n']} draws above |tau| <= {o['torque_limit']:g} N m "
+                lim = (f"{o['n_over_limit']} of {o['n']} draws commanding above |tau| <= {o['torque_limit']:g} N m "
                        f"(worst {o['worst_torque']:.3g} N m)")
             other = {k: v for k, v in o["statuses"].items() if k != "optimal"}
             st = (f"{o['n_not_optimal']} of {o['n']} ended with a status other than optimal"
@@ -636,7 +636,7 @@ class MonteCarloResult:
         lines += ["", "Outcomes of the random draws (a draw breaks the limit when its peak command exceeds it: the "
                   "applied torque on the design plant, the command before the amplifier's saturation on an "
                   "evaluation plant):", "",
-                  markdown_table(["controller", "torque limit", "draws over the limit", "worst abs(tau) [N m]",
+                  markdown_table(["controller", "torque limit", "draws over the limit", "worst peak command [N m]",
                                   "draws not optimal", "their statuses", "nominal arm"], out_rows)]
         fb = self.table["fallbacks"][self.table["controller"] == "mpc"]
         if fb.size:

@@ -10,9 +10,10 @@ sensing for both controllers, on the design model and on a plant that is not the
   ``cancellation = "finite"``, ``initial_conditions = "rest"``), computed (:func:`torque_limit`).
 * Reference tracking: that plan through :func:`~flexopt.evaluate.run_design` (joint PD (22),
   Kp = 4, Kv = 0.33, on the encoder, 200 Hz rate filter).
-* Path following: path (29) in metres, omega_d = 20, the LQR preset reproducing (30), the smooth
-  timing law ``gamma_ddot = -k (gamma_dot - v_d)`` with ``k = TIMING_K`` and the largest ``v_d``
-  whose sampled command stays under the limit on the noise-free nonlinear design model
+* Path following: path (29) in metres, omega_d = 20, the LQR gain of the eq30 preset (every entry
+  within 1 % of (30), not its closed loop), the smooth timing law
+  ``gamma_ddot = -k (gamma_dot - v_d)`` with ``k = TIMING_K`` and the largest ``v_d`` whose
+  sampled command stays under the limit on the noise-free nonlinear design model
   (:func:`fastest_speed`, bisection on ``v_d``); then run unchanged on the evaluation plant.
 * Evaluation plant: the IST arm with the 16-element beam's next 4 modes, 0.5 % damping on every
   mode; saturation at the limit, a 200 Hz amplifier lag, viscous 2e-5 N m s/rad and Coulomb
@@ -44,6 +45,7 @@ from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.evaluate import (Actuator, EvaluationPlant, JointPDTracking, LabSetup, Sensing, StateFeedback, evaluate,
                               run_design)
+from flexopt.evaluate.metrics import settle_time
 from flexopt.evaluate.observer import joint_pd_loop_matrix, least_stable_mode, state_feedback_loop_matrix
 from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S
 from flexopt.inversion import OutputPlan, stable_inversion
@@ -108,7 +110,8 @@ def design_plant(arm: FlexibleArm) -> EvaluationPlant:
 
 
 def path_spec(speed: float, k: float = TIMING_K, yf: float = YF) -> PathSpec:
-    """Path (29) in metres (omega_d = 20), the smooth timing law, the LQR preset of (30)."""
+    """Path (29) in metres (omega_d = 20), the smooth timing law, the LQR gain of the eq30 preset
+    (entries within 1 % of (30))."""
     return PathSpec(exosystem=decaying_step_path(yf, 20.0), timing=SmoothTiming(speed=speed, k=k), lqr="eq30",
                     duration=DURATION, output="tip")
 
@@ -146,14 +149,6 @@ def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TI
     return lo, p_lo
 
 
-def _band_time(t, err, band):
-    """The first sample after the last with ``|err| > band`` (0 if none, None if the last)."""
-    out = np.nonzero(np.abs(err) > band)[0]
-    if out.size == 0:
-        return 0.0
-    return None if out[-1] == t.size - 1 else float(t[out[-1] + 1])
-
-
 def _run(section, case, controller, plant_name, fn, note=""):
     row = {"section": section, "case": case, "controller": controller, "plant": plant_name, "note": note}
     try:
@@ -164,7 +159,7 @@ def _run(section, case, controller, plant_name, fn, note=""):
     m = ev.metrics
     row.update(status=m["status"], **{k: m[k] for k in ("settle_time_s", "final_offset_m", "residual_vibration_m",
                                                          "saturated_time_s", "peak_torque", "peak_command")})
-    row["motion_time_s"] = _band_time(ev.t, ev.y - ev.yf, MOTION_BAND * abs(ev.yf)) if ev.yf else None
+    row["motion_time_s"] = settle_time(ev.t, ev.y, ev.yf, MOTION_BAND * abs(ev.yf)) if ev.yf else None
     return row, ev
 
 
@@ -243,7 +238,7 @@ def paper_claims(progress=None, *, fast: bool = False, seed: int = 0, runs: dict
                                             settle_band_m=DECAY_BAND * DEFLECTION_M))
             if ev is not None:
                 row.update(motion_time_s=None, settle_time_s=None, decay_time_s=ev.metrics["settle_time_s"],
-                           residual_after_1s_m=float(np.max(np.abs(ev.y[ev.t >= 1.0]))))
+                           residual_after_1s_m=float(np.max(np.abs(ev.y[ev.t >= 1.0] - ev.yf))))
             rows.append(row)
             runs[("after arrival", plant_name, name)] = ev
 
