@@ -55,7 +55,8 @@ def test_verdicts_follow_the_rules(tmp_path):
     v = _verdicts(_tables(tmp_path))
     assert v["fig2"] == "does not hold"  # nonlinearity 0.4 of 4.5 µm
     assert v["mismatch"] == "holds"  # 0.13 µm < 1 µm
-    assert v["no_residual"] == "holds"  # exact plan 1e-13 << paper plan's 0.98 µm; 3.6 µm < 10 µm on the plant
+    # the paper's plan leaves 0.98 µm; the exact one 1e-13 m (and 3.6 µm < 10 µm on the plant)
+    assert v["no_residual"].startswith("holds only under stated conditions: with the exact plan")
     assert v["converge"].startswith("holds only under stated conditions: on the design model")
     assert v["permanent"] == "does not hold"  # it decays in 1.8 s
     assert v["removes"] == ("holds only under stated conditions: only on "

@@ -29,8 +29,9 @@ HOLDS, FAILS, CONDITIONAL, UNMEASURED = ("holds", "does not hold", "holds only u
 RULES = {
     "fig2": "holds if the nonlinearity's max error during the move exceeds half of Fig. 2's total max error "
             "during the move",
-    "no_residual": "holds if the exact plan's residual after the move is below 1 % of the paper plan's own "
-                   "residual on the design model and below 10 µm on the evaluation plant",
+    "no_residual": "holds if the paper's plan itself leaves less than 1 nm after the move on its design model; "
+                   "conditional (with the exact plan) if the exact plan leaves below 1 % of the paper plan's "
+                   "residual there and below 10 µm on the evaluation plant",
     "converge": "holds if path following's residual vibration and final offset are both below 1 µm on the design "
                 "model and on the evaluation plant; conditional if only on the design model",
     "mismatch": "holds if the nonlinearity adds less than 1 µm to the exact plan's error during the move",
@@ -151,10 +152,13 @@ def claims(tables: Path) -> list[dict]:
         vib_eval = _num(rt_eval["residual_vibration_m"])
         ok_design = after_exact < 0.01 * after_paper
         ok_eval = vib_eval is not None and vib_eval < 1e-5
+        verdict = HOLDS if after_paper < 1e-9 else (
+            CONDITIONAL + ": with the exact plan (finite cancellation, from rest), not the paper's form"
+            if ok_design and ok_eval else FAILS)
         add("no_residual", "5.1", quote, "residual after the move: the paper's plan and the exact plan (finite/rest) "
             "on the linear design model; the exact plan on the evaluation plant (residual vibration, last 1 s)",
             f"paper plan {_um(after_paper)}, exact plan {_um(after_exact)}; evaluation plant {_um(vib_eval)}",
-            HOLDS if ok_design and ok_eval else (CONDITIONAL if ok_design or ok_eval else FAILS))
+            verdict)
     else:
         add("no_residual", "5.1", quote, "tables/tracking_causes.csv, tables/paper_claims.csv", "–", UNMEASURED)
 
