@@ -163,7 +163,8 @@ def design(plant, task: MotionTask, method=None, solver: str | None = None, opti
     Parameters
     ----------
     plant : FlexibleArm or TransferFunctionPlant
-        The design model (a FlexibleArm also serves the tip-deflection and joint-speed limits).
+        The design model (a FlexibleArm also serves the tip-deflection and joint-speed limits); a
+        SISO python-control ``TransferFunction`` or ``StateSpace`` is taken as its TransferFunctionPlant.
     task : MotionTask
     method : OutputPlanning, DirectTorque or Flatness
     solver : str, optional

@@ -31,6 +31,7 @@ import numpy as np
 
 from flexopt.arm import ArmParameters, FlexibleArm
 from flexopt.errors import InvalidInputError
+from flexopt.plant import as_plant
 
 __all__ = ["ModalModel", "modal_model", "phi1", "response_matrix", "simulate_pc", "terminal_state", "free_response"]
 
@@ -225,8 +226,11 @@ class ModalModel:
 def modal_model(plant, key: str = "model") -> ModalModel:
     """A :class:`ModalModel` from a FlexibleArm, ArmParameters, TransferFunctionPlant or ModalModel.
 
-    ``key`` names the input in the :class:`~flexopt.errors.InvalidInputError` raised for anything else.
+    A SISO python-control ``TransferFunction`` or ``StateSpace`` is taken as its
+    :class:`~flexopt.plant.TransferFunctionPlant` (:func:`~flexopt.plant.as_plant`). ``key`` names the
+    input in the :class:`~flexopt.errors.InvalidInputError` raised for anything else.
     """
+    plant = as_plant(plant, key)
     if isinstance(plant, ModalModel):
         return plant
     if isinstance(plant, ArmParameters):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -9,12 +10,17 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError
 
-__all__ = ["TransferFunctionPlant", "IMAG_AXIS_TOL", "ZERO_SEPARATION_TOL"]
+__all__ = ["TransferFunctionPlant", "as_plant", "is_control_system", "IMAG_AXIS_TOL", "ZERO_SEPARATION_TOL",
+           "ORIGIN_TOL"]
 
 #: a zero with |Re z| <= IMAG_AXIS_TOL * |z| is treated as lying on the imaginary axis (cancelled)
 IMAG_AXIS_TOL = 1e-9
 #: zeros closer than ZERO_SEPARATION_TOL * max(|z|, 1) are refused as repeated
 ZERO_SEPARATION_TOL = 1e-6
+#: converting a python-control ``StateSpace``: a pole with |p| <= ORIGIN_TOL * max|p| is put at s = 0
+#: (a rigid body's double pole at 0 comes out of an eigenvalue solver at ~sqrt(eps ||A||) in a
+#: general realisation; 1e-6 of the fastest pole is a time constant far beyond any motion planned)
+ORIGIN_TOL = 1e-6
 
 
 def _coeffs(name: str, c) -> np.ndarray:
@@ -57,6 +63,35 @@ def _refine_roots(coeffs: np.ndarray, roots: np.ndarray, steps: int = 4) -> np.n
             zc = complex(z)
             out.append(zc if np.isfinite(zc) and abs(zc - r) <= 1e-6 * max(abs(r), 1.0) else r)
     return np.array(out, dtype=complex)
+
+
+def _tidy(roots: np.ndarray) -> np.ndarray:
+    """Roots with ``|Re| <= IMAG_AXIS_TOL |z|`` put on the imaginary axis, ``|Im| <= 1e-12 |z|`` on the real axis."""
+    z = np.asarray(roots, dtype=complex)
+    z = np.where(np.abs(z.real) <= IMAG_AXIS_TOL * np.abs(z), 1j * z.imag, z)
+    return np.where(np.abs(z.imag) <= 1e-12 * np.abs(z), z.real + 0j, z)
+
+
+def is_control_system(value) -> bool:
+    """Whether ``value`` is a python-control LTI system (``TransferFunction``, ``StateSpace``, ...).
+
+    Reads ``sys.modules`` only: a python-control object exists only once ``control`` is imported.
+    """
+    ct = sys.modules.get("control")
+    lti = getattr(ct, "LTI", None) if ct is not None else None
+    return lti is not None and isinstance(value, lti)
+
+
+def as_plant(value, field: str = "plant"):
+    """``value`` as a plant flexopt designs on: a python-control system becomes a :class:`TransferFunctionPlant`.
+
+    Every other value (a ``TransferFunctionPlant``, a ``FlexibleArm``, ...) is returned unchanged,
+    for the caller's own check. The one conversion at the boundary of the design functions that
+    take a SISO transfer-function plant; see :meth:`TransferFunctionPlant.from_control`.
+    """
+    if is_control_system(value):
+        return TransferFunctionPlant.from_control(value, field=field)
+    return value
 
 
 _TF_ACCURACY = 1e-8  # largest relative error of an arm's monomial transfer function accepted for design
@@ -142,12 +177,72 @@ class TransferFunctionPlant:
         return cls(num, den, name=f"{arm.params.name}:{output}")
 
     @classmethod
-    def from_control(cls, sys, name: str = "plant") -> "TransferFunctionPlant":
-        """From a SISO python-control ``TransferFunction``."""
-        if getattr(sys, "ninputs", 1) != 1 or getattr(sys, "noutputs", 1) != 1:
-            raise InvalidInputError("plant", "must be SISO")
-        num, den = sys.num[0][0], sys.den[0][0]
-        return cls(num, den, name=name)
+    def from_control(cls, sys, name: str | None = None, field: str = "plant") -> "TransferFunctionPlant":
+        """From a SISO continuous-time python-control ``TransferFunction`` or ``StateSpace``.
+
+        A ``TransferFunction`` keeps its coefficients as given (so ``control.tf(num, den)`` gives
+        the same plant as ``TransferFunctionPlant(num, den)``). A ``StateSpace`` is converted as
+        :meth:`~flexopt.arm.FlexibleArm.tf_coefficients` does, never by expanding determinants:
+        ``D(s)`` from the eigenvalues of ``A``, ``N(s)`` from the invariant zeros (``sys.zeros()``)
+        and the leading coefficient, the feedthrough ``D`` or the Markov parameter ``C A^(r-1) B``
+        (``r`` the relative degree). Poles and zeros with ``|Re p| <= IMAG_AXIS_TOL |p|`` are put on
+        the imaginary axis, poles with ``|p| <= ORIGIN_TOL max|p|`` at the origin.
+
+        Parameters
+        ----------
+        sys : control.TransferFunction or control.StateSpace
+            One input, one output, continuous time (``dt = 0`` or ``None``). For a MIMO system
+            pass one channel, ``sys[i, j]`` (output ``i`` from input ``j``).
+        name : str, optional
+            Label for reports (default: the system's own name).
+        field : str
+            The input named in errors.
+
+        Raises
+        ------
+        InvalidInputError
+            (``field``) for anything but a python-control LTI system, a MIMO or discrete-time
+            system, and for what :class:`TransferFunctionPlant` refuses.
+        """
+        if not is_control_system(sys):
+            raise InvalidInputError(field, f"must be a control.TransferFunction or control.StateSpace, "
+                                           f"got {type(sys).__name__}")
+        import control as ct  # imported already: sys is one of its objects
+
+        shape = (sys.noutputs, sys.ninputs)
+        if shape != (1, 1):
+            raise InvalidInputError(field, f"a python-control system with {shape[1]} inputs and {shape[0]} outputs "
+                                           "is not SISO: pass one channel, sys[i, j] (output i from input j), "
+                                           "e.g. arm.statespace()[0, 0] for the tip")
+        if sys.isdtime(strict=True):
+            raise InvalidInputError(field, f"a discrete-time system (dt = {sys.dt}) is not a continuous plant: pass "
+                                           "the continuous-time model (dt = 0), e.g. before control.sample_system")
+        label = name if name is not None else (getattr(sys, "name", None) or "plant")
+        if isinstance(sys, ct.TransferFunction):
+            return cls(np.asarray(sys.num[0][0], dtype=float), np.asarray(sys.den[0][0], dtype=float), name=label)
+        if not isinstance(sys, ct.StateSpace):
+            raise InvalidInputError(field, f"must be a control.TransferFunction or control.StateSpace, "
+                                           f"got {type(sys).__name__}")
+        A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+        if A.shape[0] == 0:
+            raise InvalidInputError(field, "a static gain (no states) is not a plant to plan a motion on")
+        poles = _tidy(np.linalg.eigvals(A))
+        big = np.max(np.abs(poles))
+        poles = np.where(np.abs(poles) <= ORIGIN_TOL * big, 0.0, poles)
+        zeros = _tidy(np.asarray(sys.zeros(), dtype=complex))
+        zeros = zeros[np.isfinite(zeros)]
+        r = poles.size - zeros.size
+        if r == 0:
+            lead = float(D[0, 0])
+        else:
+            lead = float((C @ np.linalg.matrix_power(A, r - 1) @ B)[0, 0])
+        if lead == 0.0 or not np.isfinite(lead):
+            raise InvalidInputError(field, f"the leading coefficient of N(s) (the Markov parameter for relative "
+                                           f"degree {r}) is {lead}: the system is not a minimal SISO realisation; "
+                                           "pass control.minreal(sys) or a TransferFunction")
+        num = lead * np.real(np.poly(zeros)) if zeros.size else np.array([lead])
+        den = np.real(np.poly(poles))
+        return cls(num, den, name=label)
 
     # ----------------------------------------------------------------- properties
     @property

@@ -94,7 +94,7 @@ def residual(torque, t_end: float, model=None, yf: float = 0.0, window: float = 
     t_end : float
         End of the move [s] (the design's ``tf``).
     model : FlexibleArm, ArmParameters, TransferFunctionPlant or ModalModel
-        Default: the IST arm.
+        Default: the IST arm (a SISO python-control system is taken as its TransferFunctionPlant).
     yf : float
         Target tip position [m].
     window : float

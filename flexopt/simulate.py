@@ -28,6 +28,7 @@ from scipy.interpolate import CubicHermiteSpline
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
+from flexopt.interop import time_response
 from flexopt.status import Status
 
 __all__ = [
@@ -212,6 +213,17 @@ class SimulationResult:
         cols.update({name: self.x[i] for i, name in enumerate(self.arm.state_names)})
         cols.update(tau=self.tau, tip=self.tip)
         return cols
+
+    def to_control(self):
+        """The run as a python-control ``TimeResponseData`` (time along the last axis).
+
+        Outputs ``tip``, ``theta``, ``eta1``; states ``x`` named by the arm's ``state_names``; input
+        ``tau`` (the total torque). ``success`` is whether the integration reached the end.
+        """
+        return time_response(self.t, {"tip": self.tip, "theta": self.theta, "eta1": self.eta1},
+                             states=dict(zip(self.arm.state_names, self.x)), inputs={"tau": self.tau},
+                             title=f"flexopt simulation ({self.model} model)", success=self.status == Status.OPTIMAL,
+                             message=f"status {self.status}")
 
 
 def _as_torque(torque) -> Callable[[float], float]:

@@ -23,6 +23,7 @@ from flexopt.engine.search import SearchFailed, search_minimum_time
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.limits import rigid_time_bound
 from flexopt.modal import modal_model
+from flexopt.plant import as_plant
 from flexopt.signals import SmoothTorque
 from flexopt.status import Status
 
@@ -33,6 +34,7 @@ def tip_system(model):
     """``(A, B, C)`` of the torque-to-tip model: a FlexibleArm or a TransferFunctionPlant (C of shape (1, n))."""
     import control
 
+    model = as_plant(model, "model")
     if hasattr(model, "A") and hasattr(model, "C"):
         return np.asarray(model.A), np.asarray(model.B), np.asarray(model.C[:1])
     if hasattr(model, "num") and hasattr(model, "den"):

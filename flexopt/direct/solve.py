@@ -176,7 +176,8 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
     Parameters
     ----------
     plant : FlexibleArm, ArmParameters, TransferFunctionPlant or ModalModel
-        Design model (its modal realisation is discretised exactly).
+        Design model (its modal realisation is discretised exactly); a SISO python-control
+        ``TransferFunction`` or ``StateSpace`` is taken as its TransferFunctionPlant.
     spec : DirectSpec
     method : {"cvxpy", "casadi", "ipopt"}
         ``ipopt`` does not detect infeasibility reliably, so it is refused for ``objective = "time"``.

@@ -91,6 +91,21 @@ class Evaluation:
         """The ``evaluation.csv`` columns (:data:`COLUMNS`)."""
         return {k: getattr(self, k) for k in COLUMNS}
 
+    def to_control(self):
+        """The run as a python-control ``TimeResponseData`` (time along the last axis, the control rate).
+
+        Outputs ``y``, ``y_ref``, ``tip_deflection``, ``theta_meas``, ``y_meas``; states ``x[0]``,
+        ``x[1]``, ... (the evaluation arm's state, its residual modes included); inputs ``tau_cmd``
+        and ``tau``. ``success``: the run did not diverge; ``message`` gives :attr:`status`.
+        """
+        # deferred: only to_control() needs the python-control bridge
+        from flexopt.interop import time_response
+
+        outs = {k: getattr(self, k) for k in ("y", "y_ref", "tip_deflection", "theta_meas", "y_meas")}
+        return time_response(self.t, outs, states={f"x[{i}]": row for i, row in enumerate(self.x)},
+                             inputs={"tau_cmd": self.tau_cmd, "tau": self.tau}, title="flexopt evaluation run",
+                             success=self.status != Status.DIVERGED, message=f"status {self.status}")
+
 
 def _foh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact step of ``x' = A x + B u`` over ``h`` with ``u`` linear from ``u0`` to ``u1``:

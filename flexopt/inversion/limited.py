@@ -42,7 +42,7 @@ from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
 from flexopt.limits import LIMIT_TOLERANCE, OBJECTIVES, Limits, rigid_time_bound
 from flexopt.modal import modal_model
-from flexopt.plant import TransferFunctionPlant
+from flexopt.plant import TransferFunctionPlant, as_plant
 from flexopt.status import Status
 
 __all__ = ["LimitedDesign", "design_with_limits", "minimum_time", "LIMITED_METHODS"]
@@ -336,6 +336,7 @@ def _design(prog, limits, arm, objective, method, options, n_points, max_rounds)
 
 
 def _check(plant, plan, limits, objective, method):
+    plant = as_plant(plant)
     if isinstance(plant, FlexibleArm):
         plant = TransferFunctionPlant.from_arm(plant)
     validate.instance("limits", limits, Limits)

@@ -12,7 +12,7 @@ from flexopt.inversion.program import InversionProgram
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
-from flexopt.plant import TransferFunctionPlant
+from flexopt.plant import TransferFunctionPlant, as_plant
 from flexopt.status import Status
 
 __all__ = ["stable_inversion", "peak_abs", "make_result", "MAX_EVALUATION_LOSS"]
@@ -41,8 +41,9 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
 
     Parameters
     ----------
-    plant : TransferFunctionPlant or FlexibleArm
-        The plant ``N(s)/D(s)`` (an arm is converted with its torque-to-tip transfer function).
+    plant : TransferFunctionPlant, FlexibleArm, control.TransferFunction or control.StateSpace
+        The plant ``N(s)/D(s)`` (an arm is converted with its torque-to-tip transfer function, a SISO
+        python-control system with :meth:`TransferFunctionPlant.from_control`).
     plan : OutputPlan
         Final time and value, boundary conditions, number of coefficients, cancellation form.
     method : {"analytic", "casadi", "cvxpy"}
@@ -66,6 +67,7 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
         with ``status = inaccurate``. :class:`~flexopt.errors.SingularConditionsError` (a
         ``SolverError``) when the conditions are numerically singular, whichever the method.
     """
+    plant = as_plant(plant)
     if isinstance(plant, FlexibleArm):
         plant = TransferFunctionPlant.from_arm(plant)
     if not isinstance(plan, OutputPlan):

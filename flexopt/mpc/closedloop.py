@@ -145,6 +145,22 @@ class MPCRun:
     def step_times(self) -> np.ndarray:
         return np.array([s.time_s for s in self.steps])
 
+    def to_control(self):
+        """The run as a python-control ``TimeResponseData`` (time along the last axis, inner-loop rate).
+
+        Outputs ``y``, ``y_d``, ``error``, ``gamma``, ``gamma_dot``, ``accel``, ``eta1``; states ``x``
+        (the arm's ``state_names``); input ``tau``. The loop always runs to its end (``success``);
+        ``message`` gives :attr:`status`, the worst MPC step status.
+        """
+        # deferred: only to_control() needs the python-control bridge
+        from flexopt.interop import time_response
+
+        outs = {k: getattr(self, k) for k in ("y", "y_d", "error", "gamma", "gamma_dot", "accel", "eta1")}
+        arm = self.design.arm if self.arm is None else self.arm
+        return time_response(self.t, outs, states=dict(zip(state_names(self.x.shape[0], arm), self.x)),
+                             inputs={"tau": self.tau}, title=f"flexopt MPC closed loop ({self.model} model)",
+                             message=f"status {self.status}")
+
     def metrics(self) -> dict:
         """Scalar figures (JSON-able); step timings exclude the first (cold) step."""
         spec = self.design.spec

@@ -412,6 +412,21 @@ class PathFollowingResult:
             worst = m if worst is None else min(worst, m)
         return worst
 
+    def to_control(self):
+        """The run as a python-control ``TimeResponseData`` (time along the last axis).
+
+        Outputs ``y``, ``y_d``, ``error``, ``gamma``, ``gamma_dot``, ``tip``, ``theta``, ``eta1``;
+        states ``x`` (the arm's ``state_names``); input ``tau``. ``success``: the integration
+        reached the end.
+        """
+        # deferred: only to_control() needs the python-control bridge
+        from flexopt.interop import time_response
+
+        outs = {k: getattr(self, k) for k in ("y", "y_d", "error", "gamma", "gamma_dot", "tip", "theta", "eta1")}
+        return time_response(self.t, outs, states=dict(zip(state_names(self.x.shape[0], self.arm), self.x)),
+                             inputs={"tau": self.tau}, title=f"flexopt path following ({self.model} model)",
+                             success=self.status == Status.OPTIMAL, message=f"status {self.status}")
+
     def assess(self, y_final: float | None = None, tol: float = CONVERGENCE_TOL) -> dict:
         """Judge the run: converged to the path's end, and clear of the singular speeds?
 
