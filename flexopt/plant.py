@@ -1,4 +1,5 @@
-"""SISO transfer-function plants ``N(s)/D(s)`` and the classification of their zeros."""
+"""SISO transfer-function plants ``N(s)/D(s)``, the classification of their zeros, and python-control
+systems taken as plants (:func:`as_plant`)."""
 
 from __future__ import annotations
 

@@ -141,11 +141,11 @@ def test_direct_design_takes_tf_and_ss():
     tf_run = direct_design(arm.transfer_function("tip"), spec)
     np.testing.assert_array_equal(tf_run.values, ref.values)
     ss_run = direct_design(ct.ss(arm.statespace())[0, 0], spec)
-    # the modal realisation of coefficients off by delta; the QP's solution moves by ~cond * delta,
-    # and the solver stops at its own tolerance (Clarabel's default 1e-8 relative)
+    # both solves stop at the solver's relative tolerance (Clarabel's default 1e-8; x10 here); the
+    # conversion's own data error is far below it
     conv = as_plant(ct.ss(arm.statespace())[0, 0])
-    delta = max(_ss_error(conv, arm) + arm.tf_accuracy("tip"), EPS)
-    assert np.max(np.abs(ss_run.values - ref.values)) <= np.max(np.abs(ref.values)) * (1e-6 + 1e6 * delta)
+    assert _ss_error(conv, arm) + arm.tf_accuracy("tip") < 1e-10
+    assert np.max(np.abs(ss_run.values - ref.values)) <= 1e-7 * np.max(np.abs(ref.values))
 
 
 def test_residual_vibration_check_takes_ss():
@@ -160,7 +160,8 @@ def test_residual_vibration_check_takes_ss():
     conv = as_plant(ct.ss(arm.statespace())[0, 0])
     tol = 0.35 * (1e3 * EPS + 1e3 * (_ss_error(conv, arm) + arm.tf_accuracy("tip")))
     assert abs(b.vibration - a.vibration) <= tol and abs(b.offset - a.offset) <= tol
-    assert modal_model(arm.transfer_function("tip")).rigid_gain == modal_model(TransferFunctionPlant.from_arm(arm)).rigid_gain
+    own_gain = modal_model(TransferFunctionPlant.from_arm(arm)).rigid_gain
+    assert modal_model(arm.transfer_function("tip")).rigid_gain == own_gain
 
 
 def test_flatness_tip_system_takes_a_tf():
