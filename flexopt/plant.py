@@ -73,6 +73,23 @@ def _tidy(roots: np.ndarray) -> np.ndarray:
     return np.where(np.abs(z.imag) <= 1e-12 * np.abs(z), z.real + 0j, z)
 
 
+def _invariant_zeros(A, B, C, D) -> np.ndarray:
+    """Finite generalised eigenvalues of ``[[A, B], [C, D]] - s [[I, 0], [0, 0]]`` (SISO): the invariant zeros.
+
+    An eigenvalue ``alpha / beta`` counts as finite when ``|beta| > 1e-12 |alpha|``, as in
+    :meth:`flexopt.arm.FlexibleArm.zeros`.
+    """
+    from scipy.linalg import eig
+
+    n = A.shape[0]
+    L = np.block([[A, B], [C, D]])
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = np.eye(n)
+    al, be = eig(L, M, right=False, homogeneous_eigvals=True)
+    finite = np.abs(be) > 1e-12 * np.abs(al)
+    return np.asarray(al[finite] / be[finite], dtype=complex)
+
+
 def is_control_system(value) -> bool:
     """Whether ``value`` is a python-control LTI system (``TransferFunction``, ``StateSpace``, ...).
 
@@ -184,8 +201,8 @@ class TransferFunctionPlant:
         A ``TransferFunction`` keeps its coefficients as given (so ``control.tf(num, den)`` gives
         the same plant as ``TransferFunctionPlant(num, den)``). A ``StateSpace`` is converted as
         :meth:`~flexopt.arm.FlexibleArm.tf_coefficients` does, never by expanding determinants:
-        ``D(s)`` from the eigenvalues of ``A``, ``N(s)`` from the invariant zeros (``sys.zeros()``)
-        and the leading coefficient, the feedthrough ``D`` or the Markov parameter ``C A^(r-1) B``
+        ``D(s)`` from the eigenvalues of ``A``, ``N(s)`` from the invariant zeros (the finite generalised
+        eigenvalues of the Rosenbrock pencil, as for the arm) and the leading coefficient, the feedthrough ``D`` or the Markov parameter ``C A^(r-1) B``
         (``r`` the relative degree). Poles and zeros with ``|Re p| <= IMAG_AXIS_TOL |p|`` are put on
         the imaginary axis, poles with ``|p| <= ORIGIN_TOL max|p|`` at the origin.
 
@@ -230,8 +247,7 @@ class TransferFunctionPlant:
         poles = _tidy(np.linalg.eigvals(A))
         big = np.max(np.abs(poles))
         poles = np.where(np.abs(poles) <= ORIGIN_TOL * big, 0.0, poles)
-        zeros = _tidy(np.asarray(sys.zeros(), dtype=complex))
-        zeros = zeros[np.isfinite(zeros)]
+        zeros = _tidy(_invariant_zeros(A, B, C, D))
         r = poles.size - zeros.size
         if r == 0:
             lead = float(D[0, 0])

@@ -186,6 +186,12 @@ def test_mimo_and_discrete_systems_are_refused():
         stable_inversion(disc, PLAN)
     with pytest.raises(InvalidInputError, match=r"^plant\.num: N\(0\) = 0"):  # the plant's own checks still apply
         stable_inversion(ct.tf([1.0, 0.0], [1.0, 2.0, 1.0]), PLAN)
+    # a non-minimal realisation: an uncontrollable mode at -3 is a pole and an invariant zero
+    tip = arm.statespace()[0, 0]
+    A2 = np.block([[tip.A, np.zeros((arm.n_x, 1))], [np.zeros((1, arm.n_x)), -3.0 * np.ones((1, 1))]])
+    extra = ct.ss(A2, np.vstack([tip.B, [[0.0]]]), np.hstack([tip.C, [[1.0]]]), tip.D)
+    with pytest.raises(InvalidInputError, match=r"^plant\.num: N and D share the root -3"):
+        stable_inversion(extra, PLAN)
     with pytest.raises(InvalidInputError, match=r"^plant: must be a control.TransferFunction"):
         TransferFunctionPlant.from_control(object())
 
