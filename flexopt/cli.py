@@ -15,16 +15,14 @@ import json
 import os
 import sys
 import textwrap
-import time
 import warnings
 from importlib import metadata
 from pathlib import Path
 
 from flexopt.arm import FlexibleArm, preset
 from flexopt.errors import FlexoptError, InvalidInputError
-from flexopt.io import write_results
 from flexopt.io.problem import TableReader, load_problem, read_arm_model
-from flexopt.registry import PROBLEM_KINDS, runner_for
+from flexopt.registry import PROBLEM_KINDS, solve_file
 from flexopt.report import format_model_report, model_report
 from flexopt.reproduce import reproduce
 
@@ -116,25 +114,8 @@ def _quiet():
 
 
 def _solve_one(path: Path, out_dir, log) -> tuple[Path, dict, int]:
-    """Solve one file into ``out_dir`` (default ``results/<stem>``), reporting each stage to ``log``.
-
-    The stages of :func:`flexopt.registry.solve_file`: read, dispatch, solve, write.
-    """
-    t0 = time.perf_counter()
-    log(f"reading {path}")
-    doc = load_problem(path)
-    kind, run = runner_for(doc)
-    log(f"problem kind [{kind}]: {KIND_WORDS.get(kind, PROBLEM_KINDS[kind])}")
-    log("solving (the design, then the simulations and evaluations the file asks for)")
-    t1 = time.perf_counter()
-    output = run(doc, path)
-    log(f"solved in {time.perf_counter() - t1:.3g} s: status {output.summary.get('status', '?')}")
-    out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
-    log(f"writing {out}/ (summary.json" + (", trajectory.csv" if output.columns is not None else "")
-        + (", figures" if output.figures is not None else "") + ")")
-    write_results(out, output)
-    log(f"done with {path} in {time.perf_counter() - t0:.3g} s: {len(list(out.iterdir()))} files in {out}/")
-    return out, output.summary, output.exit_code
+    """Solve one file into ``out_dir`` (default ``results/<stem>``), reporting each stage to ``log``."""
+    return solve_file(path, out_dir, log=log, describe=lambda kind: KIND_WORDS.get(kind, PROBLEM_KINDS[kind]))
 
 
 def _out_dirs(files: list[Path], out) -> list[Path | None]:

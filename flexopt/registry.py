@@ -8,6 +8,7 @@ the function validates the document (raising ``InvalidInputError`` naming the ke
 from __future__ import annotations
 
 import importlib
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -46,15 +47,45 @@ def runner_for(doc: dict) -> tuple[str, Callable]:
                             + ", ".join(f"[{t}]" for t in PROBLEM_KINDS))
 
 
-def solve_file(path, out_dir=None) -> tuple[Path, dict, int]:
+def solve_file(path, out_dir=None, log: Callable[[str], None] | None = None,
+               describe: Callable[[str], str] | None = None) -> tuple[Path, dict, int]:
     """Solve one problem file into ``out_dir`` (default ``results/<stem>``).
 
-    Returns the directory, the summary and the exit code (0; 3 no solution; 4 solver failure).
+    Parameters
+    ----------
+    path : path-like
+        The problem file (TOML).
+    out_dir : path-like, optional
+        Where ``summary.json`` and the other outputs go; default ``results/<stem>``.
+    log : callable, optional
+        Called with one line of text at each stage (read, dispatch, solve, write), with times;
+        ``flexopt solve --verbose`` passes a writer to stderr.
+    describe : callable, optional
+        Words for a problem kind in the log (default: its runner's ``module:function``).
+
+    Returns
+    -------
+    out : Path
+        The output directory.
+    summary : dict
+        The run's ``summary.json`` content.
+    exit_code : int
+        0; 3 no solution; 4 solver failure.
     """
+    say = log if log is not None else (lambda msg: None)
     path = Path(path)
+    t0 = time.perf_counter()
+    say(f"reading {path}")
     doc = load_problem(path)
-    _, run = runner_for(doc)
+    kind, run = runner_for(doc)
+    say(f"problem kind [{kind}]: {describe(kind) if describe is not None else PROBLEM_KINDS[kind]}")
+    say("solving (the design, then the simulations and evaluations the file asks for)")
+    t1 = time.perf_counter()
     output = run(doc, path)
+    say(f"solved in {time.perf_counter() - t1:.3g} s: status {output.summary.get('status', '?')}")
     out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
+    say(f"writing {out}/ (summary.json" + (", trajectory.csv" if output.columns is not None else "")
+        + (", figures" if output.figures is not None else "") + ")")
     write_results(out, output)
+    say(f"done with {path} in {time.perf_counter() - t0:.3g} s: {len(list(out.iterdir()))} files in {out}/")
     return out, output.summary, output.exit_code
