@@ -14,6 +14,7 @@ from typing import Callable
 
 from flexopt.errors import InvalidInputError
 from flexopt.io import load_problem, write_results
+from flexopt.io.results import check_output_dir
 
 __all__ = ["PROBLEM_KINDS", "register", "runner_for", "solve_file"]
 
@@ -75,6 +76,8 @@ def solve_file(path, out_dir=None, log: Callable[[str], None] | None = None,
     say = log if log is not None else (lambda msg: None)
     path = Path(path)
     t0 = time.perf_counter()
+    out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
+    check_output_dir(out)  # before the solve, which may take minutes
     say(f"reading {path}")
     doc = load_problem(path)
     kind, run = runner_for(doc)
@@ -83,7 +86,6 @@ def solve_file(path, out_dir=None, log: Callable[[str], None] | None = None,
     t1 = time.perf_counter()
     output = run(doc, path)
     say(f"solved in {time.perf_counter() - t1:.3g} s: status {output.summary.get('status', '?')}")
-    out = Path(out_dir) if out_dir is not None else Path("results") / path.stem
     say(f"writing {out}/ (summary.json" + (", trajectory.csv" if output.columns is not None else "")
         + (", figures" if output.figures is not None else "") + ")")
     write_results(out, output)

@@ -15,7 +15,7 @@ import numpy as np
 
 from flexopt.errors import FlexoptError, InvalidInputError
 
-__all__ = ["SolveOutput", "write_results", "to_jsonable", "diverged_output"]
+__all__ = ["SolveOutput", "write_results", "check_output_dir", "to_jsonable", "diverged_output"]
 
 
 @dataclass
@@ -91,6 +91,33 @@ def _write_csv(path: Path, columns: dict) -> None:
         bad = [n for n, d in zip(names, data) if not np.all(np.isfinite(d))]
         raise FlexoptError(f"refusing to write non-finite values into {path.name} (columns {bad})")
     np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+
+
+def check_output_dir(out_dir) -> None:
+    """Refuse, before any work, an output directory that :func:`write_results` could not create.
+
+    Nothing is created: the nearest existing ancestor must be a writable directory, and ``out_dir``
+    itself, if it exists, a directory.
+
+    Raises
+    ------
+    InvalidInputError
+        Field ``--out``: ``out_dir`` is an existing file, or lies under a file or an unwritable
+        directory.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InvalidInputError("--out", f"{str(out_dir)!r} is an existing file, not a directory; "
+                                         "give a directory path")
+    ancestor = out_dir.absolute()
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise InvalidInputError("--out", f"cannot create output directory {str(out_dir)!r}: {str(ancestor)!r} "
+                                         "is a file, not a directory; give a directory path")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise InvalidInputError("--out", f"cannot create output directory {str(out_dir)!r}: {str(ancestor)!r} "
+                                         "is not writable; give a directory you can write to")
 
 
 def write_results(out_dir, output: SolveOutput) -> Path:
