@@ -6,9 +6,21 @@ from flexopt.studies.claims import CLAIMS_COLUMNS, claims, write_claims
 from flexopt.studies.tables import write_rows
 
 RT, PF = "reference tracking (inversion + joint PD)", "path following (internal model + LQR)"
+MPC = "MPC on gamma_ddot (same path and inner law)"
+CONTINUOUS = "nonlinear design model, continuous inner law on the true state"
+LIMIT = 6.1411e-3  # the task's limit (the exact plan's peak)
 
 
-def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", "", ""), status="optimal"):
+def test_labels_are_the_producers():
+    """The labels these tables are written with are the study's (a renamed label would turn a
+    verdict into "not measured" without an error)."""
+    from flexopt.studies import paper_claims as pc
+
+    assert (pc.RT, pc.PF, pc.MPC, pc.MPC_CONTINUOUS) == (RT, PF, MPC, CONTINUOUS)
+
+
+def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", "", ""), status="optimal",
+            mpc_peaks=(29.1e-3, 29.7e-3, 33.6), mpc_status="infeasible", mpc=True, mpc_limit=LIMIT):
     t = tmp_path / "tables"
     t.mkdir(parents=True)
     task, fig = "study task (tf = 2.7 s, yf = -0.35 m, 5 s)", "Fig. 2 (problems/paper_stable_inversion.toml, 4 s)"
@@ -31,12 +43,22 @@ def _tables(tmp_path, *, nl=4e-7, rnd=4e-6, rt_decay="1.8", pf_decays=("1.2", ""
              "final_offset_m": 3e-7},
             {"section": "stability", "case": "evaluation arm, lag + viscous friction", "controller": PF,
              "spectral_radius": 1.00188}]
+    if mpc:
+        rows += [{"section": "motion", "case": c, "controller": MPC, "plant": p, "status": mpc_status,
+                  "peak_command": u, "time_over_limit_s": 0.3 if u > LIMIT else 0.0, "mpc_softened_steps": 36,
+                  "torque_limit": mpc_limit}
+                 for (c, p), u in zip((("design model, continuous law", CONTINUOUS),
+                                       ("design model", "nonlinear design model, ideal actuator, full state"),
+                                       ("evaluation plant", "evaluation plant")), mpc_peaks)]
+        rows.append({"section": "stability", "case": "evaluation arm, lag + viscous friction", "controller": MPC,
+                     "spectral_radius": 1.00188})
     rows += [{"section": "after arrival", "controller": RT, "plant": p, "decay_time_s": rt_decay,
               "status": status} for p in plants]
     rows += [{"section": "after arrival", "controller": PF, "plant": p, "decay_time_s": d, "status": status}
              for p, d in zip(plants, pf_decays)]
     write_rows(rows, t / "paper_claims.csv", ["section", "case", "controller", "plant", "status", "residual_vibration_m",
-                                               "final_offset_m", "spectral_radius", "decay_time_s"])
+                                               "final_offset_m", "spectral_radius", "decay_time_s", "peak_command",
+                                               "time_over_limit_s", "mpc_softened_steps", "torque_limit"])
     gains = [{"quantity": f"gain (30), x{i} entry", "rel_diff": d} for i, d in enumerate((0.0073, -0.0098))]
     moduli = [{"quantity": f"closed-loop pole modulus {i + 1} [rad/s]", "paper": p, "flexopt": q,
                "rel_diff": (q - p) / p} for i, (p, q) in enumerate(((415.7, 273.5), (230.4, 250.8)))]
@@ -63,6 +85,25 @@ def test_verdicts_follow_the_rules(tmp_path):
                             "nonlinear design model, ideal actuator, full state")
     assert v["robust"] == "does not hold"  # path 3 cm median against 3 µm
     assert v["lqr"] == "holds only under stated conditions: the entries only"
+    assert v["mpc_limit"] == "does not hold"  # 29 mN m > 6.14 mN m even with the continuous law
+
+
+def test_mpc_limit_rule(tmp_path):
+    """Every run at or under the limit: holds (the limit itself counts as kept: the rule has no
+    tolerance); only the continuous law under it: conditional, naming it; a diverged run or no MPC
+    rows (a table from before the MPC row): not measured, and the other claims unaffected."""
+    v = _verdicts(_tables(tmp_path / "a", mpc_peaks=(LIMIT, 6.0e-3, 5.9e-3), mpc_status="optimal"))
+    assert v["mpc_limit"] == "holds"
+    v = _verdicts(_tables(tmp_path / "b", mpc_peaks=(6.0e-3, 1.001 * LIMIT, 0.34)))
+    assert v["mpc_limit"] == "holds only under stated conditions: only continuous law, design model"
+    v = _verdicts(_tables(tmp_path / "c", mpc_status="diverged"))
+    assert v["mpc_limit"] == "not measured"
+    v = _verdicts(_tables(tmp_path / "f", mpc_limit=""))  # no limit to judge against
+    assert v["mpc_limit"] == "not measured"
+    v = _verdicts(_tables(tmp_path / "d", mpc=False))
+    assert v["mpc_limit"] == "not measured" and v["removes"] != "not measured"
+    row = next(r for r in claims(_tables(tmp_path / "e")) if r["claim"] == "mpc_limit")
+    assert "29.1 mN m" in row["number"] and "36 steps softened" in row["number"] and "1.001880" in row["number"]
 
 
 def test_the_other_side_of_each_rule(tmp_path):
@@ -83,13 +124,14 @@ def test_a_decay_at_the_end_of_the_run_is_not_a_decay_and_a_failed_run_is_not_me
 def test_missing_tables_are_not_measured_and_the_files_are_written(tmp_path):
     (tmp_path / "paper_claims.csv").write_text("| a table of something else |\n")  # lacks the columns read
     rows = claims(tmp_path)
-    assert {r["verdict"] for r in rows} == {"not measured"} and len(rows) == 8
+    assert {r["verdict"] for r in rows} == {"not measured"} and len(rows) == 9
     csv_path, md = write_claims(rows, tmp_path / "out")
     assert csv_path.read_text().splitlines()[0] == ",".join(CLAIMS_COLUMNS)
     assert md.read_text().count("\n") == len(rows) + 2
 
 
-@pytest.mark.parametrize("claim", ["fig2", "permanent", "removes", "lqr"])
+@pytest.mark.parametrize("claim", ["fig2", "permanent", "removes", "lqr", "mpc_limit"])
 def test_each_row_carries_its_rule(tmp_path, claim):
     row = next(r for r in claims(_tables(tmp_path)) if r["claim"] == claim)
-    assert row["rule"] and row["paper"].startswith('"') and row["number"] != "–"
+    assert row["rule"] and row["number"] != "–"
+    assert row["paper"].startswith('"') or (claim == "mpc_limit" and row["paper"].startswith("flexopt: "))

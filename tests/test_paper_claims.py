@@ -167,3 +167,84 @@ def test_fastest_speed_refuses_a_bracket_without_the_limit():
     with pytest.raises(InvalidInputError, match="does not bracket") as info:
         fastest_speed(1e-6, lo=0.3, hi=0.31, iterations=1)  # 1 µN m: far below any path's peak
     assert info.value.field == "speed"
+
+
+@pytest.fixture(scope="module")
+def task_mpc_design():
+    from flexopt.studies.paper_claims import task_mpc, torque_limit
+
+    limit = torque_limit()
+    design, plan = task_mpc(limit)
+    return limit, design, plan
+
+
+def test_mpc_is_posed_on_path_followings_path_gain_and_limit(task_mpc_design):
+    """The MPC row's inner law is path following's (the same exosystem and the same LQR gain), its
+    umax the task's limit, vmax and v_d inside the clearance band of the first singular speed. That
+    speed, independently: the regulator equations (27) are singular when an eigenvalue of v S,
+    {0, -omega_d v}, is a transmission zero of the tip output; the zeros are the finite generalised
+    eigenvalues of the Rosenbrock pencil (precision ~1e-10 relative, far inside the 1e-6 used)."""
+    import scipy.linalg
+
+    from flexopt.pathfollow import design_path_controller
+    from flexopt.studies.paper_claims import MPC_SPEED, MPC_VMAX, path_spec
+
+    limit, design, plan = task_mpc_design
+    arm = FlexibleArm()
+    pf = design_path_controller(path_spec(0.5), arm)
+    np.testing.assert_array_equal(design.K, pf.K)
+    np.testing.assert_array_equal(design.path_spec.exosystem.S, pf.spec.exosystem.S)
+    np.testing.assert_array_equal(design.path_spec.exosystem.Q, pf.spec.exosystem.Q)
+    assert design.spec.umax == limit and design.path_spec.output == "tip" and design.speed == MPC_SPEED
+    n = arm.n_x
+    c_tip = arm.output_matrix("tip").reshape(1, n)
+    pencil = np.block([[arm.A, arm.B], [c_tip, np.zeros((1, 1))]])
+    e = np.zeros((n + 1, n + 1))
+    e[:n, :n] = np.eye(n)
+    z = scipy.linalg.eigvals(pencil, e)
+    z = z[np.isfinite(z)]
+    neg = z[(np.abs(z.imag) < 1e-6 * np.abs(z)) & (z.real < 0)].real
+    v1 = float(np.min(np.abs(neg))) / 20.0  # omega_d = 20
+    assert design.first_singular_speed == pytest.approx(v1, rel=1e-6)
+    assert MPC_SPEED <= MPC_VMAX <= (1.0 - design.spec.singular_margin) * v1
+    assert plan.shape == (design.spec.n_steps,)
+
+
+def test_mpc_law_at_the_path_end_is_path_followings_state_feedback(task_mpc_design):
+    """Once omega(gamma) has decayed (gamma = 2.5: (1 + 50) e^-50 ~ 1e-20 relative) the MPC's inner
+    law is u = K (x - x_f) whatever its speed: the constant mode's Pi(v) e1 is the rest point at yf,
+    for every v (A Pi e1 + B Gamma e1 = v Pi S e1 = 0). So gamma_ddot no longer moves the torque, its
+    after-arrival law and its linearised loop are path following's. Tolerance: the schedule's fit
+    (1e-10 relative) on terms of |K x_f|, with margin."""
+    from flexopt.mpc.closedloop import MPCLaw
+
+    limit, design, plan = task_mpc_design
+    arm = design.arm
+    x_f = np.zeros(arm.n_x)
+    x_f[arm.state_names.index("theta")] = -0.35 / arm.C[0, arm.state_names.index("theta")]
+    dx = tip_deflected(arm, 1e-3)
+    kx = abs(float(design.K[0] @ x_f))
+    assert kx > 1.0
+    for v in (0.0, 0.5, 1.0, 2.0, 2.2):
+        law = MPCLaw(design, np.array([2.5, v]), 0.0)
+        assert abs(law.torque(0.0, x_f, np.array([2.5, v]))) < 1e-8 * kx
+        u = law.torque(0.0, x_f + dx, np.array([2.5, v]))
+        assert u == pytest.approx(float(design.K[0] @ dx), rel=1e-6, abs=1e-8 * kx)
+
+
+def test_writer_lays_out_the_mpc_rows(tmp_path):
+    from flexopt.studies.paper_claims import COLUMNS, MPC, MPC_CONTINUOUS, write_paper_claims
+
+    rows = [{"section": "motion", "case": "design model, continuous law", "controller": MPC, "plant": MPC_CONTINUOUS,
+             "status": "infeasible", "peak_command": 0.0291, "time_over_limit_s": 0.295, "path_end_time_s": 1.348,
+             "mpc_softened_steps": 36, "note": "bound"},
+            {"section": "motion", "case": "design model", "controller": MPC, "plant": "design", "status": "infeasible",
+             "peak_command": 0.0297, "mpc_softened_steps": 36, "note": "v_d = 2, vmax = 2.2"}]
+    csv_path, md = write_paper_claims(rows, tmp_path)
+    with open(csv_path) as fh:
+        read = list(csv.DictReader(fh))
+    assert tuple(read[0]) == COLUMNS and read[0]["mpc_softened_steps"] == "36"
+    text = md.read_text()
+    assert "| design model, continuous law | " + MPC + " | infeasible |" in text
+    assert "| – | 0.295 | – | 29.1 | 1.348 | 36 |" in text  # saturated, over, peak torque, command, end, steps
+    assert "MPC: v_d = 2, vmax = 2.2." in text

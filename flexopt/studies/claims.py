@@ -3,7 +3,9 @@
 Built from the tables the other studies of the same ``flexopt reproduce`` run wrote (``tables/``):
 ``tracking_causes.csv`` (reference tracking's error, cause by cause), ``paper_claims.csv`` (the same
 task, actuator and sensing for both controllers, after arrival, loop stability),
-``montecarlo_evaluation.csv`` (mismatch on the evaluation plant) and ``paper_vs_flexopt.csv``.
+``montecarlo_evaluation.csv`` (mismatch on the evaluation plant) and ``paper_vs_flexopt.csv``. One row
+is flexopt's own claim, not the paper's: that its MPC on the path speed keeps the torque limit
+(``paper_claims.csv``'s MPC rows, the same task and limit).
 Nothing is measured here: a claim whose table is missing is "not measured".
 
 Verdicts follow stated rules (:data:`RULES`), never tuning: "holds", "does not hold", or "holds only
@@ -15,7 +17,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from flexopt.studies.paper_claims import AFTER_ARRIVAL_S
+from flexopt.studies.paper_claims import AFTER_ARRIVAL_S, MPC, MPC_CONTINUOUS
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["CLAIMS_COLUMNS", "RULES", "claims", "write_claims"]
@@ -44,6 +46,9 @@ RULES = {
               "the evaluation plant is below reference tracking's",
     "lqr": "holds if every entry and every closed-loop pole modulus is within 1 %; conditional if only the "
            "entries are",
+    "mpc_limit": "holds if the MPC's peak command is at most the task's limit in every motion run (its continuous "
+                 "law on the design model, sampled on the design model, sampled on the evaluation plant); "
+                 "conditional if only in some (named); a run that did not complete is not measured",
 }
 
 
@@ -83,6 +88,13 @@ DECAY_DWELL_S = 1.0
 def _complete(r) -> bool:
     """A run that completed (a diverged or failed one has no metrics to judge)."""
     return r.get("status") == "optimal"
+
+
+def _complete_mpc(r) -> bool:
+    """An MPC run that completed: its status is its worst step's, and a step that could not keep
+    the torque bound (``infeasible``: softened) or solved inaccurately still moved the arm; only a
+    plant simulation that diverged (or no status) leaves nothing to judge."""
+    return r.get("status") not in (None, "", "diverged")
 
 
 def _decayed(r) -> bool:
@@ -255,6 +267,32 @@ def claims(tables: Path) -> list[dict]:
                                                               else FAILS))
     else:
         add("lqr", "5.2", quote, "tables/paper_vs_flexopt.csv", "–", UNMEASURED)
+
+    # flexopt's own: the MPC on the path speed keeps the torque limit
+    quote = ("flexopt: the MPC decides gamma_ddot so that \"|u| <= umax\" holds over a receding horizon; it \"keeps "
+             "its torque limit in its prediction (the continuous law on the true state)\" (README, [mpc], [evaluate])")
+    runs = [("continuous law, design model", _find(pc, section="motion", controller=MPC, plant=MPC_CONTINUOUS)),
+            ("sampled, design model", _find(pc, section="motion", controller=MPC, case="design model")),
+            ("sampled, evaluation plant", _find(pc, section="motion", controller=MPC, case="evaluation plant"))]
+    limits = {_num(r.get("torque_limit")) for _, r in runs if r is not None}
+    limit = limits.pop() if len(limits) == 1 else None  # the task's limit, one for every run
+    mpc_loop = _find(pc, section="stability", case="evaluation arm, lag + viscous friction", controller=MPC)
+    if limit and all(r is not None and _complete_mpc(r) and _num(r.get("peak_command")) is not None
+                     for _, r in runs):
+        held = [name for name, r in runs if _num(r["peak_command"]) <= limit]
+        parts = [f"{name}: peak {_num(r['peak_command']) * 1e3:.4g} mN m"
+                 + (f", {_num(r.get('time_over_limit_s')):.3g} s over" if _num(r.get("time_over_limit_s")) else "")
+                 + (f", {int(_num(r['mpc_softened_steps']))} steps softened" if _num(r.get("mpc_softened_steps"))
+                    else "")
+                 for name, r in runs]
+        rho = _num(mpc_loop["spectral_radius"]) if mpc_loop else None
+        add("mpc_limit", "flexopt", quote, "the MPC's peak command against the task's limit "
+            f"({limit * 1e3:.4g} mN m, the exact plan's peak) on the same task and path as path following",
+            "; ".join(parts) + (f"; its inner law's sampled loop on the evaluation arm: spectral radius {rho:.6f}"
+                                if rho else ""),
+            HOLDS if len(held) == len(runs) else (CONDITIONAL + ": only " + "; ".join(held) if held else FAILS))
+    else:
+        add("mpc_limit", "flexopt", quote, "tables/paper_claims.csv (MPC rows)", "–", UNMEASURED)
     return rows
 
 

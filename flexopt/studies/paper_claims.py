@@ -15,6 +15,14 @@ sensing for both controllers, on the design model and on a plant that is not the
   ``gamma_ddot = -k (gamma_dot - v_d)`` with ``k = TIMING_K`` and the largest ``v_d`` whose
   sampled command stays under the limit on the noise-free nonlinear design model
   (:func:`fastest_speed`, bisection on ``v_d``); then run unchanged on the evaluation plant.
+* MPC: the same path (29), the same LQR gain and internal-model law, with the MPC on
+  ``gamma_ddot`` of :mod:`flexopt.mpc` on top (:func:`task_mpc`): ``umax`` the task's limit,
+  ``v_d = 2``, ``vmax = 2.2`` (the first singular speed is 2.489; the clearance band allows 2.364),
+  ``amax = 50``, the default horizon 0.16 s, 10 ms samples and weights; sampled on each plant
+  (:class:`~flexopt.mpc.MPCSampled`: the MPC every 10 ms on the true or the Kalman filter's state,
+  the inner law at 1 kHz) and, for the limit the MPC keeps in its own prediction, its continuous
+  form on the nonlinear design model (:func:`~flexopt.mpc.run_mpc`). The choices are the MPC
+  showcase's (``problems/mpc_path_following.toml``), not tuned to this task.
 * Evaluation plant: the IST arm with the 16-element beam's next 4 modes, 0.5 % damping on every
   mode; saturation at the limit, a 200 Hz amplifier lag, viscous 2e-5 N m s/rad and Coulomb
   5e-5 N m hub friction; 1 kHz sampling, a 2^20-count encoder, 10 µm tip noise (seed 0); the
@@ -28,8 +36,11 @@ sensing for both controllers, on the design model and on a plant that is not the
 
 Definitions (every metric on the true tip): ``motion_time_s`` the time after which
 ``|y - yf| <= 1 % |yf|`` (3.5 mm) for good; ``settle_time_s`` the same with the runner's
-0.1 mm band; the others are :data:`flexopt.evaluate.runner.METRICS` (final offset and residual
-vibration over the last 1 s). After arrival: ``decay_time_s`` the time after which
+0.1 mm band; ``time_over_limit_s`` the time the command spends above the task's limit (on the
+design model, which does not saturate, too), ``torque_limit`` that limit; ``path_end_time_s`` and ``mpc_softened_steps`` for the
+MPC (its path end, and the steps whose torque bound it could not meet, status ``infeasible``);
+the others are :data:`flexopt.evaluate.runner.METRICS` (final offset and residual vibration over
+the last 1 s). After arrival: ``decay_time_s`` the time after which
 ``|y - yf| <= 10 µm`` (1 % of the deflection) for good, ``residual_after_1s_m`` the largest
 ``|y - yf|`` after 1 s.
 """
@@ -45,10 +56,11 @@ from flexopt.arm import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.evaluate import (Actuator, EvaluationPlant, JointPDTracking, LabSetup, Sensing, StateFeedback, evaluate,
                               run_design)
-from flexopt.evaluate.metrics import settle_time
+from flexopt.evaluate.metrics import outcome_metrics, settle_time, time_above
 from flexopt.evaluate.observer import joint_pd_loop_matrix, least_stable_mode, state_feedback_loop_matrix
-from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S
+from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, DEFAULT_SETTLE_BAND_M
 from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc, run_mpc
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 from flexopt.plant import TransferFunctionPlant
 from flexopt.studies.tables import markdown_table, write_rows
@@ -56,7 +68,8 @@ from flexopt.studies.tracking_vs_path import tip_deflected
 
 __all__ = ["paper_claims", "write_paper_claims", "torque_limit", "exact_plan", "fastest_speed", "evaluation_plant",
            "design_plant", "path_spec",
-           "after_arrival_controllers", "COLUMNS", "YF", "DURATION", "TIMING_K", "DEFLECTION_M"]
+           "after_arrival_controllers", "task_mpc", "MPC_SPEED", "MPC_VMAX", "MPC_AMAX", "COLUMNS",
+           "YF", "DURATION", "TIMING_K", "DEFLECTION_M"]
 
 YF = -0.35
 #: every run's length [s] (the plan ends at 2.7 s plus its 0.8 s stable tails; the path at ~3 s)
@@ -72,12 +85,19 @@ DEFLECTION_M = 1e-3
 MOTION_BAND = 0.01  # of |yf|
 DECAY_BAND = 0.01   # of the deflection
 AFTER_ARRIVAL_S = 5.0
+#: the MPC's requested speed, speed bound and path-acceleration bound (the MPC showcase's,
+#: ``problems/mpc_path_following.toml``; vmax below the clearance band 0.95 x 2.489 of the first
+#: singular speed); horizon, sample time, weights and margin are :class:`~flexopt.mpc.MPCSpec`'s defaults
+MPC_SPEED, MPC_VMAX, MPC_AMAX = 2.0, 2.2, 50.0
 
 COLUMNS = ("section", "case", "controller", "plant", "status", "motion_time_s", "settle_time_s", "final_offset_m",
            "residual_vibration_m", "saturated_time_s", "peak_torque", "peak_command", "decay_time_s",
-           "residual_after_1s_m", "spectral_radius", "frequency_rad_s", "damping_ratio", "note")
+           "residual_after_1s_m", "spectral_radius", "frequency_rad_s", "damping_ratio", "note", "time_over_limit_s", "path_end_time_s", "mpc_softened_steps", "torque_limit")
 
 RT, PF = "reference tracking (inversion + joint PD)", "path following (internal model + LQR)"
+MPC = "MPC on gamma_ddot (same path and inner law)"
+#: the plant name of the MPC's continuous-law row (its prediction's assumption)
+MPC_CONTINUOUS = "nonlinear design model, continuous inner law on the true state"
 
 
 def exact_plan(arm: FlexibleArm | None = None, yf: float = YF):
@@ -116,6 +136,19 @@ def path_spec(speed: float, k: float = TIMING_K, yf: float = YF) -> PathSpec:
                     duration=DURATION, output="tip")
 
 
+def task_mpc(limit: float, arm: FlexibleArm | None = None):
+    """The MPC on the path speed for the task: path following's path, gain and inner law
+    (:func:`path_spec` at ``v_d = MPC_SPEED``), ``umax = limit``, ``vmax = MPC_VMAX``,
+    ``amax = MPC_AMAX``, the rest :class:`~flexopt.mpc.MPCSpec`'s defaults; ``(design, first plan)``,
+    the first plan the IPOPT reference form's at rest (as the problem files do)."""
+    arm = FlexibleArm() if arm is None else arm
+    ps = path_spec(MPC_SPEED)
+    design = design_mpc(ps, MPCSpec(umax=limit, vmax=MPC_VMAX, amax=MPC_AMAX), arm)
+    ref = ReferenceMPC(design)
+    ref.reset()
+    return design, ref.step(np.zeros(arm.n_x), ps.exosystem.gamma0, 0.0).plan
+
+
 def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TIMING_K, lo: float = 0.3,
                   hi: float = 0.7, iterations: int = 8) -> tuple[float, float]:
     """The largest ``v_d`` in ``[lo, hi]`` (to ``(hi - lo) 2^-iterations``) whose sampled command
@@ -149,7 +182,7 @@ def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TI
     return lo, p_lo
 
 
-def _run(section, case, controller, plant_name, fn, note=""):
+def _run(section, case, controller, plant_name, fn, note="", limit=None):
     row = {"section": section, "case": case, "controller": controller, "plant": plant_name, "note": note}
     try:
         ev = fn()
@@ -160,7 +193,33 @@ def _run(section, case, controller, plant_name, fn, note=""):
     row.update(status=m["status"], **{k: m[k] for k in ("settle_time_s", "final_offset_m", "residual_vibration_m",
                                                          "saturated_time_s", "peak_torque", "peak_command")})
     row["motion_time_s"] = settle_time(ev.t, ev.y, ev.yf, MOTION_BAND * abs(ev.yf)) if ev.yf else None
+    if limit is not None:  # the held command against the task's limit
+        row.update(time_over_limit_s=time_above(ev.t, ev.tau_cmd, limit, held=True), torque_limit=limit)
+    if "mpc_n_softened" in m:
+        row.update(path_end_time_s=m["path_end_time_s"], mpc_softened_steps=m["mpc_n_softened"])
     return row, ev
+
+
+def _mpc_continuous_row(design, plan, limit, arm):
+    """The MPC's continuous form (:func:`~flexopt.mpc.run_mpc`, the inner law on the true state, as
+    in its prediction) on the nonlinear design model, in the motion section's columns."""
+    row = {"section": "motion", "case": "design model, continuous law", "controller": MPC, "plant": MPC_CONTINUOUS,
+           "note": f"the MPC's own torque bound {design.spec.torque_bound * 1e3:.4f} mN m"}
+    try:
+        run = run_mpc(design, DURATION, "nonlinear", fast=FastMPC(design), initial_plan=plan)
+    except SimulationDivergedError as exc:
+        row.update(status=exc.status.value, note=row["note"] + f"; diverged at t = {exc.t:.3f} s")
+        return row
+    tip = arm.output_matrix("tip") @ run.x
+    m, _ = outcome_metrics(run.t, tip, YF, tau=run.tau, tau_cmd=run.tau, tip_deflection=run.eta1,
+                           link_length=arm.params.link_length, window_s=1.0, settle_band_m=DEFAULT_SETTLE_BAND_M,
+                           torque_limit=limit, held=False)
+    row.update(status=str(run.status), **{k: m[k] for k in ("settle_time_s", "final_offset_m", "residual_vibration_m",
+                                                             "peak_torque", "peak_command")},
+               saturated_time_s=0.0, time_over_limit_s=m["saturated_time_s"], torque_limit=limit,
+               motion_time_s=settle_time(run.t, tip, YF, MOTION_BAND * abs(YF)),
+               path_end_time_s=run.path_end_time, mpc_softened_steps=run.metrics()["n_softened"])
+    return row
 
 
 def after_arrival_controllers(pf_K: np.ndarray, kp: float = 4.0, kv: float = 0.33):
@@ -197,11 +256,17 @@ def paper_claims(progress=None, *, fast: bool = False, seed: int = 0, runs: dict
     law = (f"v_d = {speed:.4f}, k = {TIMING_K:g} (bisection on v_d: peak command {speed_peak * 1e3:.4f} mN m "
            f"<= limit {limit * 1e3:.4f} mN m on the design model; {time.perf_counter() - t0:.0f} s)")
 
-    # (name, run on a plant). MPC: another engineer adds its row here, e.g.
-    # ("MPC on gamma_ddot", lambda plant: run_mpc(...)) -- same task, limit and plants.
+    say("MPC design")
+    t0 = time.perf_counter()
+    mpc, mpc_plan = task_mpc(limit, nominal)
+    mpc_note = (f"v_d = {MPC_SPEED:g}, vmax = {MPC_VMAX:g}, amax = {MPC_AMAX:g}, horizon {mpc.spec.horizon:g} s, "
+                f"Ts = {mpc.spec.sample_time:g} s, umax = the limit ({time.perf_counter() - t0:.0f} s to design)")
+
+    # (name, run on a plant): the same task, limit and plants; a fresh MPC solver per run
     controllers = [
         (RT, lambda p: run_design(plan, p, DURATION, planning_arm=nominal)),
         (PF, lambda p: run_design(pf, p, DURATION, planning_arm=nominal)),
+        (MPC, lambda p: run_design(MPCSampled(mpc, FastMPC(mpc), mpc_plan), p, DURATION, planning_arm=nominal)),
     ]
     rows = []
     runs = {} if runs is None else runs
@@ -218,9 +283,12 @@ def paper_claims(progress=None, *, fast: bool = False, seed: int = 0, runs: dict
         for name, run in controllers:
             say(f"{case}: {name}")
             row, ev = _run("motion" if case in ("design model", "evaluation plant") else "sensitivity", case, name,
-                           plant_name, lambda: run(plant), note=law if name == PF else "")
+                           plant_name, lambda: run(plant), note={PF: law, MPC: mpc_note}.get(name, ""), limit=limit)
             rows.append(row)
             runs[(case, name)] = ev
+        if case == "design model":
+            say("design model: MPC, continuous law")
+            rows.append(_mpc_continuous_row(mpc, mpc_plan, limit, nominal))
 
     # after arrival: the 1 mm tip deflection at the rest point, each controller at the end of its move
     rt_end, pf_end = after_arrival_controllers(pf.K)
@@ -253,7 +321,8 @@ def paper_claims(progress=None, *, fast: bool = False, seed: int = 0, runs: dict
                           ("evaluation arm, lag + viscous friction", ev_plant.arm, act),
                           ("evaluation arm, lag + viscous + Coulomb slope at rest", ev_plant.arm, at_rest)):
         for name, M in ((RT, joint_pd_loop_matrix(arm, sen, 4.0, 0.33, 200.0, a)),
-                        (PF, state_feedback_loop_matrix(arm, nominal, pf.K, sen, a))):
+                        (PF, state_feedback_loop_matrix(arm, nominal, pf.K, sen, a)),
+                        (MPC, state_feedback_loop_matrix(arm, nominal, mpc.K, sen, a))):
             mode = least_stable_mode(M, sen.dt)
             rows.append({"section": "stability", "case": label, "controller": name, "plant": "linearised sampled loop",
                          "status": "stable" if mode["spectral_radius"] < 1.0 else "unstable",
@@ -261,15 +330,18 @@ def paper_claims(progress=None, *, fast: bool = False, seed: int = 0, runs: dict
                          "damping_ratio": mode["damping_ratio"],
                          "decay_time_s": (np.log(1.0 / DECAY_BAND) / mode["decay_rate_per_s"]
                                           if mode["decay_rate_per_s"] > 0 else None),
-                         "note": "PD on the exact encoder" if name == RT else "LQR + Kalman (tip, encoder)"})
-    loop = next(r for r in rows if r["section"] == "stability" and r["controller"] == PF
-                and r["case"] == "evaluation arm, lag + viscous friction")
-    if loop["spectral_radius"] >= 1.0:
-        for r in rows:
-            if r["controller"] == PF and r["plant"] == "evaluation plant":
-                r["note"] = (f"sampled loop unstable on this plant (spectral radius {loop['spectral_radius']:.5f}, "
-                             f"{loop['frequency_rad_s']:.0f} rad/s): the run completed, its vibration grows"
-                             + ("; " + r["note"] if r["note"] else ""))
+                         "note": {RT: "PD on the exact encoder", PF: "LQR + Kalman (tip, encoder)",
+                                  MPC: "its inner law at the path's end, u = K (x - x_f): LQR + Kalman; the MPC's "
+                                       "gamma_ddot no longer moves the torque once omega(gamma) has decayed"}[name]})
+    for ctl in (PF, MPC):
+        loop = next(r for r in rows if r["section"] == "stability" and r["controller"] == ctl
+                    and r["case"] == "evaluation arm, lag + viscous friction")
+        if loop["spectral_radius"] >= 1.0:
+            for r in rows:
+                if r["controller"] == ctl and r["plant"] == "evaluation plant" and r["status"] != "diverged":
+                    r["note"] = (f"sampled loop unstable on this plant (spectral radius "
+                                 f"{loop['spectral_radius']:.5f}, {loop['frequency_rad_s']:.0f} rad/s): the run "
+                                 "completed, its vibration grows" + ("; " + r["note"] if r["note"] else ""))
     return rows
 
 
@@ -292,15 +364,22 @@ def write_paper_claims(rows: list[dict], directory, runs: dict | None = None, na
     stab = [r for r in rows if r["section"] == "stability"]
     parts = [
         "Motion: tip from rest to yf = -0.35 m, 5 s. Motion time: |y - yf| <= 3.5 mm (1 % of yf) for good; "
-        "settle: <= 0.1 mm for good; offset and residual vibration (offset removed) over the last 1 s.", "",
+        "settle: <= 0.1 mm for good; offset and residual vibration (offset removed) over the last 1 s; over "
+        "limit: the command above the task's limit (also where nothing saturates); MPC: its path end and the "
+        "steps it could not keep its torque bound (infeasible, softened).", "",
         markdown_table(["case", "controller", "status", "motion [s]", "settle [s]", "final offset [µm]",
-                        "residual vib. [µm]", "saturated [s]", "peak torque [mN m]", "peak command [mN m]"],
+                        "residual vib. [µm]", "saturated [s]", "over limit [s]", "peak torque [mN m]",
+                        "peak command [mN m]", "path end [s]", "MPC steps softened"],
                        ([r["case"], r["controller"], r["status"], _fmt(r.get("motion_time_s"), digits=4),
                          _fmt(r.get("settle_time_s"), digits=4), _fmt(r.get("final_offset_m"), 1e6),
                          _fmt(r.get("residual_vibration_m"), 1e6), _fmt(r.get("saturated_time_s")),
-                         _fmt(r.get("peak_torque"), 1e3, 4), _fmt(r.get("peak_command"), 1e3, 4)] for r in motion)),
+                         _fmt(r.get("time_over_limit_s")), _fmt(r.get("peak_torque"), 1e3, 4),
+                         _fmt(r.get("peak_command"), 1e3, 4), _fmt(r.get("path_end_time_s"), digits=4),
+                         _fmt(r.get("mpc_softened_steps"))] for r in motion)),
         "", "After arrival: at rest at yf, tip deflected by 1 mm, each controller in its end-of-move state, 5 s. "
-            "Decay: |y - yf| <= 10 µm for good.", "",
+            "Decay: |y - yf| <= 10 µm for good. The MPC has no row here: at its path's end its law is path "
+            "following's, u = K (x - x_f) (omega(gamma) has decayed, so gamma_ddot no longer moves the torque), "
+            "and so is its response.", "",
         markdown_table(["plant", "controller", "status", "decay to 1 % [s]", "max |y - yf| after 1 s [µm]",
                         "peak torque [mN m]"],
                        ([r["plant"], r["controller"], r["status"], _fmt(r.get("decay_time_s"), digits=4),
@@ -314,7 +393,11 @@ def write_paper_claims(rows: list[dict], directory, runs: dict | None = None, na
                         for r in stab)),
     ]
     law = next((r["note"] for r in rows if r["controller"] == PF and r["section"] == "motion"), "")
+    mpc_note = next((r["note"] for r in rows if r["controller"] == MPC and r["section"] == "motion"
+                     and r.get("plant") != MPC_CONTINUOUS), "")
     parts += ["", f"Path following timing law: {law}."]
+    if mpc_note:
+        parts += ["", f"MPC: {mpc_note}."]
     md = directory / f"{name}.md"
     md.write_text("\n".join(parts) + "\n")
     out = [csv, md]
