@@ -18,6 +18,24 @@ is ``optimal`` with ``info["softened"]``; beyond the margin it is ``infeasible``
 least-violating move is applied. A step the QP solver does not solve reports the solver's status
 and applies the shifted previous plan.
 
+Robust option (``spec.robust = "disturbance"``): an offset-free estimate of the model mismatch as a
+constant forcing ``f`` of the error state, ``xt' = (A + B K) xt - Pi' omega gamma_ddot + f``. Each step
+keeps the error state it predicts one sample ahead for the move it applies (with the current ``f``);
+at the next step the measured state gives the innovation ``delta = xt_k - xt_pred`` and ``f`` is
+updated so that it explains it (``f += Psi_M^-1 delta``, ``Psi_M = int_0^Ts expm((A + B K) s) ds``).
+Its torque over the horizon, ``du_j = K Psi_j f`` (plan-independent, :attr:`PredictionModel.Uf`),
+and a margin ``m_j`` growing linearly over the horizon (``robust_margin`` at the first point to
+``robust_margin + robust_growth`` at the last, fractions of ``umax``) shift the torque rows:
+``-(ub - m_j) <= u_j + du_j <= ub - m_j``; and the first move may change by at most ``robust_rate``
+from the last one applied (the coming sample's prediction error grows with that change). Only the
+bounds change (the QP is built once). A
+step is ``infeasible`` when its plan, predicted with ``du``, breaks ``umax`` somewhere in the horizon
+(the slack rule of the nominal form would call the tightening itself a failure). Why a state
+forcing and not a torque offset: on the +-10 % mismatch draws the nominal prediction misses the
+torque by up to ~0.4 umax within 2-4 ms of each sample (the loop's fast poles move the measured
+error state towards the nominal model's equilibrium, which the real arm does not have), so a
+torque offset from the last sample lags behind it; the measurements are in ``benchmarks/README.md``.
+
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
 :meth:`FastMPC.step` does not, so a caller running its own loop should hold it the same way.
@@ -84,7 +102,9 @@ class StepResult:
     info : dict
         ``torque_slack`` (largest slack used [N m]) and ``softened`` (a slack above
         :data:`SLACK_REPORT` ``* umax``), ``linearise_time_s`` (time in the prediction's linearisation
-        [s]); with ``sqp_iterations > 1`` also ``sqp_converged``.
+        [s]); with ``sqp_iterations > 1`` also ``sqp_converged``; with ``spec.robust = "disturbance"``
+        also ``disturbance`` (smallest and largest ``du_j`` [N m], the disturbance's torque the bounds were
+        shifted by) and ``predicted_max_torque_with_disturbance`` (``max |u_j + du_j|`` of the plan [N m]).
     """
 
     accel: float
@@ -215,6 +235,16 @@ class FastMPC:
         self.backend = name
         self.settings = self._backend.settings
         self.n_setups = 1
+        #: the robust option's state: the forcing estimate and the error state predicted for the next step
+        self.robust = spec.robust
+        self._f = np.zeros(m.n)
+        self._xt_next = None
+        self._a_prev = None  # the last move applied (the first move's change is bounded by robust_rate)
+        self._rate = spec.robust_rate
+        self._Psi_inv = np.linalg.inv(m.Psi[M])
+        self._rm = spec.robust_margin  # [umax]
+        # [N m] per torque row: robust_margin, growing linearly to robust_margin + robust_growth at the horizon's end
+        self._mvec = spec.umax * (spec.robust_margin + spec.robust_growth * m.t[1:] / m.t[-1])
 
     def _pattern(self) -> tuple[np.ndarray, np.ndarray]:
         """Boolean masks of the QP entries that can be nonzero (:class:`~flexopt.mpc.qp.QPBackend`): the
@@ -242,6 +272,9 @@ class FastMPC:
         self._backend.drop_warm_start()
         self._slack = np.zeros(2)
         self._fresh = True
+        self._f = np.zeros(self.model.n)
+        self._xt_next = None
+        self._a_prev = None
 
     @property
     def plan(self) -> np.ndarray:
@@ -303,6 +336,25 @@ class FastMPC:
         out[-1] = 0.0
         return out
 
+    def _disturbance(self, x, gamma_dot: float, omega) -> np.ndarray:
+        """Update the forcing estimate ``f`` (shape (n,)) from the measured state (module docstring) and return it."""
+        m = self.model
+        if self._xt_next is None:
+            return self._f
+        xt = m.error_state(x, gamma_dot, omega)
+        self._f = self._f + self._Psi_inv @ (xt - self._xt_next)
+        return self._f
+
+    def _robust_bounds(self, l, u, du) -> None:
+        """Shift the torque rows' bounds by the disturbance's torque ``du`` (shape (nf,), [N m]) and the margin;
+        bound the first move's change from the last one applied (``robust_rate``)."""
+        g, nf, um = self._g, self.model.nf, self._um
+        u[g:g + nf] -= (du + self._mvec) / um
+        l[g + nf:g + 2 * nf] += (self._mvec - du) / um
+        if self._a_prev is not None:
+            l[0] = max(-1.0, (self._a_prev - self._rate) / self._am)
+            u[0] = min(1.0, (self._a_prev + self._rate) / self._am)
+
     def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
         """Solve the MPC at state ``x`` (shape (n,)), path variable ``gamma`` and speed ``gamma_dot``.
 
@@ -325,8 +377,13 @@ class FastMPC:
         backend = self._backend
         n_it = max(1, self.sqp_iterations)
         done = False
+        robust = self.robust != "none"
+        if robust:
+            du = self.model.Uf @ self._disturbance(x, gamma_dot, omega)
         for it in range(n_it):
             P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
+            if robust:
+                self._robust_bounds(l, u, du)
             if not finite:
                 status, backend_status = Status.SOLVER_ERROR, "non-finite QP data"
                 break
@@ -363,6 +420,8 @@ class FastMPC:
         info = {"torque_slack": 0.0, "softened": False, "linearise_time_s": self._t_lin}
         if n_it > 1:  # full-step SQP (no globalisation): it may stop before converging (or oscillate)
             info["sqp_converged"] = bool(sol is not None and done)
+        if robust:  # the disturbance's torque over the horizon [N m]
+            info["disturbance"] = (float(du.min()), float(du.max()))
         if fallback:
             plan = shifted  # the shifted previous plan
             if not getattr(self._backend, "resumes_after_failure", False):
@@ -374,10 +433,24 @@ class FastMPC:
             if not self.fused:
                 lin = self._lin
                 pred = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin)).max())
-            status, backend_status = judge_slack(self.spec, slack, status, backend_status, info)
+            if robust:  # the limit against the prediction corrected by the disturbance, at every point
+                lin = self._lin
+                peak = float(np.abs(lin.u + lin.du_da @ (plan - self._abar_lin) + du).max())
+                info.update(torque_slack=slack, softened=slack > SLACK_REPORT * self._um,
+                            predicted_max_torque_with_disturbance=peak)
+                if peak > self._um * (1.0 + 1e-9):
+                    status, backend_status = (Status.INFEASIBLE, backend_status + " (the prediction with the "
+                                              "disturbance estimate breaks the torque limit)")
+            else:
+                status, backend_status = judge_slack(self.spec, slack, status, backend_status, info)
         res = finish_step(self.spec, plan, gamma_dot, status, backend_status, fallback, t_start, solver_time, iters,
                           pred, info)
         self._plan = res.plan
+        if robust:  # the error state predicted one sample ahead for the move applied, with the disturbance
+            m = self.model
+            xn = m.error_state_after_sample(x, gamma, gamma_dot, omega, res.accel) + m.Psi[m.M] @ self._f
+            self._xt_next = xn if np.all(np.isfinite(xn)) else None
+            self._a_prev = res.accel
         return res
 
 

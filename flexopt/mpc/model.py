@@ -186,6 +186,18 @@ class PredictionModel:
         Fp[0] = np.eye(n)
         for p in range(nf):
             Fp[p + 1] = Phi @ Fp[p]
+        # a constant forcing f of the error state (the robust option's disturbance): its effect after tau_j
+        # is Psi_j f, Psi_j = int_0^tau_j expm(Acl s) ds (Psi_{j+1} = Psi_j + Phi^j Psi_1)
+        aug = np.zeros((2 * n, 2 * n))
+        aug[:n, :n], aug[:n, n:] = self.Acl * dt, np.eye(n) * dt
+        Psi1 = expm(aug)[:n, n:]
+        Psi = np.empty((nf + 1, n, n))
+        Psi[0] = 0.0
+        for p in range(nf):
+            Psi[p + 1] = Psi[p] + Fp[p] @ Psi1
+        self.Psi = Psi
+        #: torque after tau_j (j = 1 .. nf) per unit of a constant forcing f: rows K Psi_j, shape (nf, n)
+        self.Uf = np.einsum("n,pnm->pm", self.K[0], Psi[1:])
         Fu = np.einsum("n,pnm->pm", self.K[0], Fp)  # (nf+1, n): K Phi^p
         Fe = np.einsum("n,pnm->pm", self.Ce[0], Fp)
         self.Ux, self.Yx = Fu[1:], Fe[1:]  # rows j = 1..nf acting on xt0
@@ -263,10 +275,14 @@ class PredictionModel:
         """``gamma_j - gamma_k`` and ``gamma_dot_j`` at the prediction points for the plan ``a``."""
         return gamma_dot_k * self.t + self.Gg @ a, gamma_dot_k + self.Gv @ a
 
-    def path_terms(self, gamma_dot_k: float, omega_k, a, derivatives: bool = True) -> PathTerms:
-        """:class:`PathTerms` along the plan ``a`` (shape (N,)) from ``(gamma_dot_k, omega(gamma_k))``."""
+    def path_terms(self, gamma_dot_k: float, omega_k, a, derivatives: bool = True, points: int | None = None
+                   ) -> PathTerms:
+        """:class:`PathTerms` along the plan ``a`` (shape (N,)) from ``(gamma_dot_k, omega(gamma_k))``, at the
+        prediction points ``j = 0 .. n_f`` (or the first ``points`` of them)."""
         n = self.n
         dg, v = self.path_grid(gamma_dot_k, np.asarray(a, float))
+        if points is not None:
+            dg, v = dg[:points], v[:points]
         om = self.omega_many(np.asarray(omega_k, float), dg)
         som = om @ self.S.T
         X = self.rational.derivatives(v, order=3 if derivatives else 2)  # (order+1, P, n+1, q)
@@ -355,6 +371,20 @@ class PredictionModel:
         e = self.Yx @ xt0 - out[nf:, 0]
         return Linearisation(u=u, du_da=du, e=e, de_da=-out[nf:, 1:], u0=float(self.U0 @ xt0 + pt.h[0]),
                              gamma=gamma_k + pt.dgamma, gamma_dot=pt.gamma_dot, xt0=xt0)
+
+    def error_state_after_sample(self, x, gamma_k: float, gamma_dot_k: float, omega_k, accel: float) -> np.ndarray:
+        """The predicted error state ``xt`` one MPC sample ahead (point ``M``) under ``gamma_ddot = accel``
+        held over the sample (no disturbance), shape (n,): the recursion ``xt_{j+1} = Phi xt_j - alpha_j r_j``."""
+        M = self.M
+        a = np.zeros(self.N)
+        a[0] = accel
+        pt = self.path_terms(gamma_dot_k, omega_k, a, derivatives=False, points=M + 1)
+        alpha = np.full(M, float(accel))
+        r = self._forcing(pt, alpha)  # (M, n)
+        xt = self.error_state(x, gamma_dot_k, omega_k)
+        for j in range(M):
+            xt = self.Phi @ xt - alpha[j] * r[j]
+        return xt
 
     def predict(self, x, gamma_k: float, gamma_dot_k: float, omega_k, a) -> Prediction:
         """Nonlinear prediction of torque and output for the plan ``a`` (shape (N,))."""

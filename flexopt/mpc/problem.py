@@ -18,6 +18,10 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     reference = true        # also solve the IPOPT form on every state (timing, first-move difference)
     both_models = true      # also run the other plant model than [path].model
     qp_solver = "daqp"      # fast form's QP solver: "daqp" (dual active set, DAQP) or "osqp"
+    robust = "none"         # or "disturbance": the fast form holds umax against a mismatch estimate
+    robust_margin = 0.04    # with robust: margin at the first prediction point [fraction of umax]
+    robust_growth = 0.5     # with robust: what the margin grows by up to the horizon's end [umax]
+    robust_rate = 5.0       # with robust: largest change of the first move from the last [1/s^2]
     baselines = false       # also the fastest smooth law within umax and the offline optimum
                             # (flexopt.mpc.baselines; summary key "baselines"; ~50 s more)
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
@@ -65,7 +69,8 @@ from flexopt.mpc.fast import FastMPC
 from flexopt.mpc.plots import write_figures
 from flexopt.mpc.reference import ReferenceMPC
 from flexopt.mpc.sampled import MPCSampled
-from flexopt.mpc.spec import QP_SOLVER_NAMES, MPCSpec, MPCWeights
+from flexopt.mpc.spec import (QP_SOLVER_NAMES, ROBUST_GROWTH, ROBUST_MARGIN, ROBUST_NAMES, ROBUST_RATE, MPCSpec,
+                              MPCWeights)
 from flexopt.pathfollow.problem import read_path_problem
 from flexopt.pathfollow.simulation import simulate_path_following
 from flexopt.status import Status
@@ -78,7 +83,8 @@ __all__ = ["run", "read_mpc_problem", "baselines_summary"]
 OFFLINE_PLAN_MARGIN_S = 0.09
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
-                "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp"}
+                "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp", "robust", "robust_margin",
+                "robust_growth", "robust_rate"}
 
 
 def _prefixed(exc: InvalidInputError) -> InvalidInputError:
@@ -140,6 +146,10 @@ def read_mpc_problem(doc: dict):
             ipopt=_passthrough(t.table("ipopt", None), raw.get("ipopt", {})),
             qp_solver=t.string("qp_solver", "daqp", choices=QP_SOLVER_NAMES),
             daqp=_passthrough(t.table("daqp", None), raw.get("daqp", {})),
+            robust=t.string("robust", "none", choices=ROBUST_NAMES),
+            robust_margin=t.number("robust_margin", ROBUST_MARGIN, nonnegative=True, maximum=0.5),
+            robust_growth=t.number("robust_growth", ROBUST_GROWTH, nonnegative=True, maximum=0.5),
+            robust_rate=t.number("robust_rate", ROBUST_RATE, positive=True),
         )
         opts = {"output_rate": t.number("output_rate", 2000.0, minimum=1000.0),
                 "path_end_tol": t.number("path_end_tol", 1e-3, positive=True, maximum=0.5),
@@ -280,6 +290,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "qp_solver": fast.backend,
         "qp_time_p99_s": pm["qp_time_p99_s"],
         "torque_margin": spec.torque_margin,
+        "robust": spec.robust,
         "schedule": {"interval": list(design.schedule.interval), "degree": design.schedule.degree,
                      "accuracy": design.schedule.accuracy},
         "prediction_schedule": {"form": "rational P(v)/d(v)", "degree": list(design.model.rational.degree),

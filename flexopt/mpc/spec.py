@@ -18,10 +18,19 @@ from dataclasses import dataclass, field
 from flexopt.errors import InvalidInputError
 from flexopt.validate import instance, integer, number, string
 
-__all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES"]
+__all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES", "ROBUST_NAMES", "ROBUST_MARGIN", "ROBUST_GROWTH", "ROBUST_RATE"]
 
 #: QP solvers of the fast form (see :data:`flexopt.mpc.qp.QP_SOLVERS`)
 QP_SOLVER_NAMES = ("daqp", "osqp")
+#: robust options of the fast form (:class:`MPCSpec` ``robust``)
+ROBUST_NAMES = ("none", "disturbance")
+#: default ``robust_margin`` (fraction of ``umax`` at the first prediction point; the nominal
+#: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (benchmarks/README.md)
+ROBUST_MARGIN = 0.04
+#: default ``robust_growth`` (fraction of ``umax`` added linearly up to the horizon's end), measured likewise
+ROBUST_GROWTH = 0.5
+#: default ``robust_rate`` [1/s^2 per sample]: the first move's largest change, measured likewise
+ROBUST_RATE = 5.0
 #: keys of ``daqp.Model.settings`` (DAQP 0.11)
 DAQP_SETTING_NAMES = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol", "iter_limit",
                       "fval_bound", "eps_prox", "eta_prox", "rho_soft", "w_soft", "rel_subopt", "abs_subopt",
@@ -94,6 +103,23 @@ class MPCSpec:
         :data:`flexopt.mpc.qp.DAQP_DEFAULTS`).
     ipopt : dict
         IPOPT options for the reference form (``"ipopt."`` prefix added; merged over defaults).
+    robust : str
+        ``"none"`` (default: the torque bound holds in the nominal prediction) or ``"disturbance"``:
+        the fast form estimates the model mismatch as a constant forcing of the error state from the
+        measured state (offset-free) and keeps ``|u_pred + du| <= ub - m`` at every prediction point,
+        ``du`` the forcing's torque and ``m`` a margin growing over the horizon (see
+        :mod:`flexopt.mpc.fast`). The reference (IPOPT) form ignores it.
+    robust_margin : float
+        With ``robust = "disturbance"``: the margin ``m`` at the first prediction point, a fraction of
+        ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_MARGIN`).
+    robust_growth : float
+        With ``robust = "disturbance"``: what the margin grows by, linearly, up to the horizon's end, a
+        fraction of ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_GROWTH`: the error of the corrected
+        prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, benchmarks/README.md).
+    robust_rate : float
+        With ``robust = "disturbance"``: the largest change of the first move from the last one
+        applied [1/s^2 per sample], > 0 (default :data:`ROBUST_RATE`): the prediction error of the
+        coming sample grows with that change (~0.008 umax per 1/s^2 on the +-10 % draws).
     """
 
     umax: float
@@ -109,6 +135,10 @@ class MPCSpec:
     ipopt: dict = field(default_factory=dict)
     qp_solver: str = "daqp"
     daqp: dict = field(default_factory=dict)
+    robust: str = "none"
+    robust_margin: float = ROBUST_MARGIN
+    robust_growth: float = ROBUST_GROWTH
+    robust_rate: float = ROBUST_RATE
 
     def __post_init__(self):
         for name in ("umax", "vmax", "amax", "horizon", "sample_time"):
@@ -126,6 +156,10 @@ class MPCSpec:
             if not isinstance(getattr(self, name), dict):
                 raise InvalidInputError(name, "must be a dict of solver options")
         string("qp_solver", self.qp_solver, QP_SOLVER_NAMES)
+        string("robust", self.robust, ROBUST_NAMES)
+        for name in ("robust_margin", "robust_growth"):
+            object.__setattr__(self, name, number(name, getattr(self, name), nonnegative=True, maximum=0.5))
+        object.__setattr__(self, "robust_rate", number("robust_rate", self.robust_rate, positive=True))
         unknown = set(self.daqp) - set(DAQP_SETTING_NAMES)
         if unknown:
             raise InvalidInputError(f"daqp.{sorted(unknown)[0]}",
