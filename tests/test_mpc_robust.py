@@ -25,7 +25,7 @@ UMAX = MPC_SHOWCASE["umax"]
 #: the limit on the inner-loop output grid (2 kHz): 0.1 % above umax, the tolerance the task states
 LIMIT_TOL = 1.001
 #: the worst draws of the nominal MPC in the measured sweep (seed 0, 1 s runs; peak / umax 1.27-1.31,
-#: benchmarks/README.md): sample indices of draw_samples(64, 0), row 0 being the nominal arm
+#: README "[mpc]"): sample indices of draw_samples(64, 0), row 0 being the nominal arm
 WORST_DRAWS = (18, 33, 2)
 DURATION = 1.0  # s: the path ends near 0.33 s; the Monte Carlo's fast configuration runs the MPC 1 s
 
@@ -55,8 +55,11 @@ def _arm(index):
     return FlexibleArm(IST_ARM.scaled(**{p: float(f) for p, f in zip(PARAMETERS, factors)}))
 
 
-def test_default_is_nominal_and_inputs_checked():
-    assert _spec().robust == "none"
+def test_default_is_nominal_and_inputs_checked(designs):
+    assert _spec().robust == "none" and FastMPC(designs[0]).robust == "none"
+    with pytest.raises(InvalidInputError) as exc:
+        FastMPC(designs[0], robust="tube")
+    assert exc.value.field == "robust"
     for kw, field in (({"robust": "tube"}, "robust"), ({"robust_margin": -0.1}, "robust_margin"),
                       ({"robust_growth": 0.6}, "robust_growth"), ({"robust_rate": 0.0}, "robust_rate")):
         with pytest.raises(InvalidInputError) as exc:
@@ -113,8 +116,11 @@ def test_estimate_vanishes_on_the_design_model(designs):
 
 @pytest.mark.parametrize("index", WORST_DRAWS)
 def test_robust_holds_the_limit_on_the_worst_draws(designs, index):
-    _, robust, plan0 = designs
-    run = run_mpc(robust, DURATION, "nonlinear", arm=_arm(index), fast=FastMPC(robust), initial_plan=plan0)
+    nominal, robust, plan0 = designs
+    # the last draw through the option of FastMPC on the nominal design (what a study running both uses)
+    design, fast = (nominal, FastMPC(nominal, robust="disturbance")) if index == WORST_DRAWS[-1] else \
+        (robust, FastMPC(robust))
+    run = run_mpc(design, DURATION, "nonlinear", arm=_arm(index), fast=fast, initial_plan=plan0)
     assert np.median(np.diff(run.t)) <= 0.5e-3 + 1e-12  # checked on the 2 kHz output grid
     assert run.max_torque <= LIMIT_TOL * UMAX, (index, run.max_torque / UMAX)
     assert all(s.status == Status.OPTIMAL for s in run.steps), [(k, s.backend_status) for k, s in

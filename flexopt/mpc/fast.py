@@ -34,7 +34,7 @@ step is ``infeasible`` when its plan, predicted with ``du``, breaks ``umax`` som
 forcing and not a torque offset: on the +-10 % mismatch draws the nominal prediction misses the
 torque by up to ~0.4 umax within 2-4 ms of each sample (the loop's fast poles move the measured
 error state towards the nominal model's equilibrium, which the real arm does not have), so a
-torque offset from the last sample lags behind it; the measurements are in ``benchmarks/README.md``.
+torque offset from the last sample lags behind it; the measurements are in the README (``[mpc]``, robust option).
 
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
@@ -52,7 +52,9 @@ from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.kernels import post_solve_kernel, qp_data_kernel
 from flexopt.mpc.qp import QP_SOLVERS
+from flexopt.mpc.spec import ROBUST_NAMES
 from flexopt.status import Status
+from flexopt.validate import string
 
 __all__ = ["FastMPC", "ReplayPlan", "StepResult", "SLACK_PENALTY", "SLACK_SCALE", "SLACK_REPORT", "QP_SOLVERS", "slack_quadratic"]
 
@@ -161,9 +163,14 @@ class FastMPC:
     qp_solver : str
         A key of :data:`QP_SOLVERS` (default ``design.spec.qp_solver``); its settings come from
         ``spec.osqp`` for ``"osqp"`` and ``spec.daqp`` for ``"daqp"``.
+    robust : str, optional
+        One of :data:`~flexopt.mpc.spec.ROBUST_NAMES` (default ``design.spec.robust``; the margins and
+        the rate bound always come from the spec): the same design run with or without the robust
+        option.
     """
 
-    def __init__(self, design: MPCDesign, sqp_iterations: int = 1, qp_solver: str | None = None):
+    def __init__(self, design: MPCDesign, sqp_iterations: int = 1, qp_solver: str | None = None,
+                 robust: str | None = None):
         self.design = design
         self.spec = spec = design.spec
         m = self.model = design.model
@@ -236,7 +243,7 @@ class FastMPC:
         self.settings = self._backend.settings
         self.n_setups = 1
         #: the robust option's state: the forcing estimate and the error state predicted for the next step
-        self.robust = spec.robust
+        self.robust = spec.robust if robust is None else string("robust", robust, ROBUST_NAMES)
         self._f = np.zeros(m.n)
         self._xt_next = None
         self._a_prev = None  # the last move applied (the first move's change is bounded by robust_rate)

@@ -25,7 +25,7 @@ QP_SOLVER_NAMES = ("daqp", "osqp")
 #: robust options of the fast form (:class:`MPCSpec` ``robust``)
 ROBUST_NAMES = ("none", "disturbance")
 #: default ``robust_margin`` (fraction of ``umax`` at the first prediction point; the nominal
-#: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (benchmarks/README.md)
+#: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (README, "[mpc]", robust option)
 ROBUST_MARGIN = 0.04
 #: default ``robust_growth`` (fraction of ``umax`` added linearly up to the horizon's end), measured likewise
 ROBUST_GROWTH = 0.5
@@ -115,7 +115,7 @@ class MPCSpec:
     robust_growth : float
         With ``robust = "disturbance"``: what the margin grows by, linearly, up to the horizon's end, a
         fraction of ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_GROWTH`: the error of the corrected
-        prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, benchmarks/README.md).
+        prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, README, "[mpc]").
     robust_rate : float
         With ``robust = "disturbance"``: the largest change of the first move from the last one
         applied [1/s^2 per sample], > 0 (default :data:`ROBUST_RATE`): the prediction error of the
