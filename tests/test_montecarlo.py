@@ -210,3 +210,35 @@ def test_evaluation_plant_rows_are_what_run_design_gives():
         assert row[k] == ev.metrics[k], k
     assert row["status"] == "optimal" and row["peak_torque"] == ev.metrics["peak_torque"]
     assert "evaluation plant: 4 appended modes" in res.summary_markdown()
+
+
+def test_joint_reference_is_the_spline_bit_for_bit(designs):
+    """The study's joint reference (planned once, evaluated in scalar arithmetic) gives the values of
+    flexopt.simulate.joint_reference's spline exactly, at the knots, between them, at random times and
+    after the end, and survives pickling (it is shipped to the workers)."""
+    import pickle
+
+    from flexopt import FlexibleArm
+    from flexopt.simulate import joint_reference
+
+    ref = designs.joint_reference
+    t = np.linspace(0.0, CONFIG.tracking_duration, int(round(CONFIG.tracking_duration * 1000)) + 1)
+    np.testing.assert_array_equal(ref.t, t)
+    theirs, _ = joint_reference(designs.plan, FlexibleArm(), t)
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([t, t[:-1] + 0.37e-3, rng.uniform(0.0, t[-1], 5000), [t[-1] + 0.1, designs.plan.tf]])
+    again = pickle.loads(pickle.dumps(ref))
+    for x in pts:
+        assert ref(float(x)) == theirs(float(x)) == again(float(x)), x
+
+
+def test_per_draw_cost_reported(serial):
+    """Every controller's rows have a positive per-draw cost; one draw of all is their sum; the summary says it."""
+    cost = serial.per_draw_s()
+    assert set(cost) == set(mc.CONTROLLERS) | {"draw"}
+    for c in mc.CONTROLLERS:
+        assert cost[c]["n"] == 2  # the nominal arm and the draw
+        assert 0 < cost[c]["median"] <= cost[c]["max"] and cost[c]["cpu_mean"] > 0
+    assert cost["draw"]["cpu_mean"] == pytest.approx(sum(cost[c]["cpu_mean"] for c in mc.CONTROLLERS), rel=1e-12)
+    assert "per-draw cost in the worker" in serial.summary_markdown()
+    assert _synthetic([0.19], ["optimal"]).per_draw_s() == {}  # no timings, no claim

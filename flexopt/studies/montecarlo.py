@@ -57,6 +57,7 @@ Example
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import time
@@ -68,15 +69,15 @@ import numpy as np
 from flexopt.arm import IST_ARM, FlexibleArm
 from flexopt import validate
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.evaluate import DEFAULT_SETTLE_BAND_M, LabSetup, outcome_metrics, run_design
+from flexopt.evaluate import (DEFAULT_SETTLE_BAND_M, DEFAULT_VELOCITY_FILTER_HZ, JointPDTracking, LabSetup, evaluate,
+                              outcome_metrics, run_design)
 from flexopt.inversion import OutputPlan, stable_inversion
-from flexopt.inversion.tracking import reference_tracking
 from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc, run_mpc
 from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
                                 simulate_path_following)
 from flexopt.plant import TransferFunctionPlant
 from flexopt.plotting import figure, save
-from flexopt.simulate import MODELS
+from flexopt.simulate import MODELS, JointPD, joint_reference, simulate
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = [
@@ -281,6 +282,9 @@ class Designs:
     mpc_initial_plan : ndarray, shape (N,), or None
         The IPOPT reference form's plan at rest (the RTI's first linearisation point).
     design_time_s : float
+    joint_reference : JointReference or None
+        Reference tracking's joint trajectory, planned once on the nominal linear model over
+        ``config.tracking_duration`` (it does not depend on the draw).
     """
 
     config: StudyConfig
@@ -290,6 +294,71 @@ class Designs:
     mpc_design: object = None
     mpc_initial_plan: np.ndarray | None = None
     design_time_s: float = 0.0
+    joint_reference: object = None
+
+
+#: reference tracking's joint PD (22) gains and integrator tolerances, as in
+#: :func:`flexopt.inversion.tracking.reference_tracking` (the study runs its steps with the joint
+#: reference planned once; ``tests/test_montecarlo.py`` checks the rows against that function)
+TRACKING_PD = {"kp": 4.0, "kv": 0.33}
+TRACKING_TOLERANCES = {"rtol": 1e-10, "atol": 1e-13}
+#: rate of the joint reference's samples and of the design-plant tracking run's output [Hz]
+TRACKING_RATE_HZ = 1000.0
+
+
+class JointReference:
+    """``t -> (theta_d, theta_dot_d)`` of :func:`flexopt.simulate.joint_reference`, evaluated faster.
+
+    The same cubic Hermite spline through the linear model's joint response (``t``, ``theta``,
+    ``theta_dot``), held at the last value from ``t[-1]`` on, evaluated in scalar arithmetic in the
+    order of scipy's piecewise-polynomial evaluation (power sum, the interval ``[t_i, t_i+1)`` by
+    bisection, the last one closed): the same values bit for bit (``tests/test_montecarlo.py``),
+    at about a twentieth of the cost of the two ``PPoly`` calls per evaluation (it is called at every
+    right-hand side of the tracking run). Picklable (it carries the three sample arrays only).
+
+    Parameters
+    ----------
+    t, theta, theta_dot : array_like, shape (N,)
+        The planning simulation's times, joint angle and joint rate.
+    """
+
+    def __init__(self, t, theta, theta_dot):
+        from scipy.interpolate import CubicHermiteSpline  # deferred: scipy.interpolate only with a reference
+
+        self._data = tuple(np.asarray(a, dtype=float) for a in (t, theta, theta_dot))
+        t, theta, theta_dot = self._data
+        spline = CubicHermiteSpline(t, theta, theta_dot)
+        self._knots = spline.x.tolist()
+        self._c = spline.c.T.tolist()  # per interval: [c3, c2, c1, c0] (highest power first)
+        self._dc = spline.derivative().c.T.tolist()
+        self._t_end, self._th_end = float(t[-1]), float(theta[-1])
+        self._last = len(self._knots) - 2
+
+    def __reduce__(self):
+        return (type(self), self._data)
+
+    @property
+    def t(self) -> np.ndarray:
+        """The sample times [s] (the tracking run's output times on the design plant)."""
+        return self._data[0]
+
+    def __call__(self, tt: float) -> tuple[float, float]:
+        if tt >= self._t_end:
+            return self._th_end, 0.0
+        i = min(max(bisect.bisect_right(self._knots, tt) - 1, 0), self._last)
+        s = tt - self._knots[i]
+        a, b = self._c[i], self._dc[i]
+        s2 = s * s
+        # scipy's sum c_k z_k with z_0 = 1, z_k = z_(k-1) s, from the constant term up
+        return (((0.0 + a[3]) + a[2] * s) + a[1] * s2) + a[0] * (s2 * s), ((0.0 + b[2]) + b[1] * s) + b[0] * s2
+
+
+def tracking_reference(plan, duration: float) -> JointReference:
+    """The plan's joint reference on the nominal linear model over ``[0, duration]`` at
+    :data:`TRACKING_RATE_HZ` (the samples of :func:`flexopt.simulate.joint_reference`)."""
+    t = np.linspace(0.0, duration, int(round(duration * TRACKING_RATE_HZ)) + 1)
+    _, sim = joint_reference(plan, FlexibleArm(), t)
+    return JointReference(sim.t, sim.theta, sim.x[0])
 
 
 def design_controllers(config: StudyConfig = FULL) -> Designs:
@@ -302,6 +371,7 @@ def design_controllers(config: StudyConfig = FULL) -> Designs:
         out["plan"] = stable_inversion(TransferFunctionPlant.from_arm(nominal),
                                        OutputPlan(tf=2.7, yf=config.yf, cancellation=cancellation,
                                                   initial_conditions=ics))
+        out["joint_reference"] = tracking_reference(out["plan"], config.tracking_duration)
     if "path" in config.controllers:
         spec = PathSpec(exosystem=decaying_step_path(config.yf, 20.0), timing=SmoothTiming(speed=0.2, k=10.0),
                         lqr="eq30", duration=config.path_duration, output="tip")
@@ -371,11 +441,22 @@ def _metrics(t, y, ref, tau, y_final, window, deflection, link_length, torque_li
     return row
 
 
+def _joint_reference(d: Designs) -> JointReference:
+    """The study's joint reference (planned here if ``d`` came without one)."""
+    return d.joint_reference if d.joint_reference is not None else tracking_reference(d.plan, d.config.tracking_duration)
+
+
 def _run_tracking(d: Designs, arm: FlexibleArm) -> dict:
-    c = d.config
-    rt = reference_tracking(d.plan, arm, model=c.model, duration=c.tracking_duration, planning_arm=FlexibleArm())
-    return {**_metrics(rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, c.yf, c.window, rt.sim.eta1, arm.params.link_length),
-            "status": str(rt.sim.status), "fallbacks": 0}
+    # reference_tracking(plan, arm, model, duration, planning_arm=nominal) step by step, the joint
+    # reference planned once for the study instead of once per draw
+    c, plan = d.config, d.plan
+    ref = _joint_reference(d)
+    t = ref.t
+    f = plan.torque_function()
+    sim = simulate(arm, t, f.scalar, JointPD(TRACKING_PD["kp"], TRACKING_PD["kv"], ref), model=c.model,
+                   breakpoints=[plan.tf], **TRACKING_TOLERANCES)
+    return {**_metrics(sim.t, sim.tip, plan.output(t), sim.tau, c.yf, c.window, sim.eta1, arm.params.link_length),
+            "status": str(sim.status), "fallbacks": 0}
 
 
 def _run_path(d: Designs, arm: FlexibleArm) -> dict:
@@ -413,7 +494,13 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
         design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design), d.mpc_initial_plan, y_final=MPC_SHOWCASE["yf"])
         duration, y_final = c.mpc_duration, (p.hub_radius + p.link_length) * MPC_SHOWCASE["yf"]
     try:
-        ev = run_design(design, plant, duration, planning_arm=nominal, window_s=c.window)
+        if controller == "tracking":  # run_design's reference tracking, the joint reference planned once
+            f = d.plan.torque_function()
+            ctl = JointPDTracking(f.scalar, d.plan.yf, d.plan.output, _joint_reference(d), **TRACKING_PD,
+                                  velocity_filter_hz=DEFAULT_VELOCITY_FILTER_HZ, torque_array=f)
+            ev = evaluate(ctl, plant, duration, window_s=c.window, settle_band_m=DEFAULT_SETTLE_BAND_M)
+        else:
+            ev = run_design(design, plant, duration, planning_arm=nominal, window_s=c.window)
     except SimulationDivergedError as exc:
         return {**dict.fromkeys(("residual_vibration", "final_error", "peak_torque", *OUTCOME_COLUMNS), math.inf),
                 "status": str(exc.status), "fallbacks": 0}
@@ -540,6 +627,30 @@ class MonteCarloResult:
                 out[c][m] = d
         return out
 
+    def per_draw_s(self) -> dict:
+        """What one draw costs in its worker, to size a cluster: ``{controller: {"n", "median", "mean",
+        "max", "cpu_median", "cpu_mean"}, "draw": {"cpu_mean", "wall_mean"}}`` [s].
+
+        Per controller over all its rows (the nominal included): the wall time of the simulation in
+        the worker (``median``, ``mean``, ``max``) and its CPU (process) time. ``"draw"``: the sum over
+        the controllers of the means, one draw of every controller; a study of ``n`` draws on ``w``
+        workers of the same speed takes about ``n * draw["cpu_mean"] / w`` seconds plus the designs
+        (:attr:`design_time_s`, made once in the calling process).
+        """
+        out = {}
+        wall, cpu = np.asarray(self.task_times_s, float), np.asarray(self.task_cpu_s, float)
+        for c in self.config.controllers:
+            m = self.table["controller"] == c
+            if wall.shape != m.shape or not m.any():  # a table made without timings
+                continue
+            w, u = wall[m], cpu[m]
+            out[c] = {"n": int(m.sum()), "median": float(np.median(w)), "mean": float(np.mean(w)),
+                      "max": float(np.max(w)), "cpu_median": float(np.median(u)), "cpu_mean": float(np.mean(u))}
+        if out:
+            out["draw"] = {"cpu_mean": float(sum(v["cpu_mean"] for v in out.values())),
+                           "wall_mean": float(sum(v["mean"] for v in out.values()))}
+        return out
+
     def outcomes(self) -> dict:
         """Per controller, over the random draws: limit breaches and statuses other than optimal.
 
@@ -607,8 +718,14 @@ class MonteCarloResult:
             f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m)",
             f"- run: {self.backend}, designs {self.design_time_s:.1f} s, simulations {self.run_time_s:.1f} s wall "
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
-            "",
         ]
+        cost = self.per_draw_s()
+        if cost:
+            lines.append("- per-draw cost in the worker (CPU s, mean; wall median): " + ", ".join(
+                f"{LABELS[k].split(' (')[0]} {v['cpu_mean']:.2f} s ({v['median']:.2f} s)" for k, v in cost.items()
+                if k != "draw") + f"; one draw of every controller {cost['draw']['cpu_mean']:.2f} s CPU: n draws on "
+                f"w workers take about n x {cost['draw']['cpu_mean']:.2f} / w s")
+        lines.append("")
         units = {"residual_vibration": (1e6, "µm"), "final_error": (1e6, "µm"), "peak_torque": (1e3, "mN m"),
                  "residual_vibration_m": (1e6, "µm"), "peak_command": (1e3, "mN m"), "settle_time_s": (1.0, "s"),
                  "saturated_time_s": (1e3, "ms")}
@@ -757,7 +874,7 @@ def run_study(n_samples: int | None = None, seed: int = 0, n_jobs: int = -1, sch
 
     ``n_samples`` defaults to 48 (``fast``: 3, with :data:`FAST` durations); ``plant`` and
     ``tracking_plan`` as :class:`StudyConfig`. Returns ``{"result": MonteCarloResult, "csv": Path,
-    "summary": Path, "figure": Path}``.
+    "summary": Path, "figure": Path, "per_draw_s": MonteCarloResult.per_draw_s()}``.
     """
     out_dir = Path(out_dir)
     n = (3 if fast else 48) if n_samples is None else n_samples
@@ -767,4 +884,4 @@ def run_study(n_samples: int | None = None, seed: int = 0, n_jobs: int = -1, sch
     paths = {"csv": res.write_csv(out_dir / f"{stem}.csv"), "summary": out_dir / f"{stem}_summary.md",
              "figure": res.plot(out_dir / f"{stem}.png")}
     paths["summary"].write_text(res.summary_markdown())
-    return {"result": res, **paths}
+    return {"result": res, **paths, "per_draw_s": res.per_draw_s()}
