@@ -39,14 +39,21 @@ a row with status ``diverged`` and infinite metrics.
 
 Determinism: all factors are drawn up front in the calling process from
 ``numpy.random.default_rng(seed)`` (one ``(n, 3)`` draw, so the first rows of a larger study are
-the samples of a smaller one); the controllers are designed once there and shipped to the workers;
-every task builds its own solver objects (no warm-start state crosses tasks). The table is
-therefore identical serially, with joblib processes and on a Dask cluster (checked in
-``tests/test_montecarlo.py``). Wall times are kept out of the table.
+the samples of a smaller one); the controllers are designed once there and shipped to the workers,
+with what does not depend on the draw (reference tracking's joint reference, planned on the nominal
+linear model: :class:`JointReference`); every task builds its own solver objects (no warm-start
+state crosses tasks). The table is therefore identical serially, with joblib processes and on a
+Dask cluster (checked in ``tests/test_montecarlo.py``). Wall times are kept out of the table.
 
 Parallelism: :func:`joblib.Parallel` with a tqdm progress bar (``return_as="generator"``),
 ``backend="loky"`` processes with ``n_jobs`` workers; with ``scheduler="tcp://host:port"`` (or a
 ``distributed.Client``) the same call runs under ``joblib.parallel_config(backend="dask")``.
+
+Cost: :meth:`MonteCarloResult.per_draw_s` (also a line of the summary and ``run_study``'s
+``per_draw_s``) gives each controller's seconds per draw in its worker, to size a cluster. On the
+design plant the nonlinear simulations take nearly all of it: scipy's DOP853 calling the Python
+right-hand side ~65 000-80 000 times per 5 s run (``benchmarks/bench_montecarlo.py`` and
+``benchmarks/README.md``).
 
 Example
 -------
