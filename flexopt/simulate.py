@@ -186,6 +186,9 @@ class SimulationResult:
         Right-hand-side evaluations.
     wall_time_s : float
         Wall time of the integration.
+    backend : str
+        The integrator: ``"scipy.solve_ivp[<method>]"``, or ``"casadi.cvodes"`` for the compiled
+        route of :mod:`flexopt.simcore`.
     """
 
     t: np.ndarray
@@ -200,6 +203,7 @@ class SimulationResult:
     nfev: int
     wall_time_s: float
     arm: FlexibleArm = field(repr=False)
+    backend: str = "scipy.solve_ivp[DOP853]"
 
     @property
     def y(self) -> np.ndarray:
@@ -396,7 +400,8 @@ def simulate(
     tau = np.array([total_torque(t, x[:, i], z[:, i]) for i, t in enumerate(t_eval)])
     outputs = arm.C @ x + arm.D @ tau[None, :]  # the feedthrough of appended (residual) modes
     return SimulationResult(t=t_eval, x=x, tau=tau, tip=outputs[0], theta=outputs[1], eta1=outputs[2], z=z,
-                            model=model, status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall, arm=arm)
+                            model=model, status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall, arm=arm,
+                            backend=backend)
 
 
 def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):

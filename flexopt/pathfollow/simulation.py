@@ -336,6 +336,8 @@ class PathFollowingResult:
     controller : PathController
     arm : FlexibleArm or None
         The simulated plant (its link length scales ``deflection_ratio``).
+    backend : str
+        The integrator (``"scipy.solve_ivp[DOP853]"``; ``"casadi.cvodes"`` from :mod:`flexopt.simcore`).
     """
 
     spec: PathSpec
@@ -356,6 +358,7 @@ class PathFollowingResult:
     wall_time_s: float
     controller: PathController = field(repr=False)
     arm: FlexibleArm | None = field(default=None, repr=False)
+    backend: str = "scipy.solve_ivp[DOP853]"
 
     @property
     def peak_torque(self) -> float:
@@ -563,4 +566,5 @@ def simulate_path_following(spec: PathSpec, arm: FlexibleArm, model: str = "line
     y_d = exo.y_d(gamma)[0]
     return PathFollowingResult(spec=spec, model=model, t=sim.t, x=sim.x, tau=sim.tau, y=y, y_d=y_d, error=y - y_d,
                                gamma=gamma, gamma_dot=gamma_dot, tip=sim.tip, theta=sim.theta, eta1=sim.eta1,
-                               status=sim.status, nfev=sim.nfev, wall_time_s=wall, controller=ctrl, arm=arm)
+                               status=sim.status, nfev=sim.nfev, wall_time_s=wall, controller=ctrl, arm=arm,
+                               backend=sim.backend)
