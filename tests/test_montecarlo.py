@@ -59,7 +59,15 @@ def test_table_layout_and_finite_metrics(serial):
     assert abs(peak - plans["exact"].peak_torque) < abs(peak - plans["paper"].peak_torque)
 
 
-def test_nominal_sample_reproduces_tracking_vs_path(serial):
+@pytest.fixture(scope="module")
+def nominal_scipy():
+    """The nominal sample's tracking and path-following rows on the scipy route (solve_ivp, Python RHS)."""
+    cfg = dataclasses.replace(CONFIG, controllers=("tracking", "path"), simulator="scipy")
+    return {r["controller"]: r for r in mc.run_montecarlo(0, SEED, config=cfg, n_jobs=1, progress=False).rows()}
+
+
+def test_nominal_sample_reproduces_tracking_vs_path(nominal_scipy):
+    """On the scipy route the study's nominal rows are tracking_vs_path's to round-off (same integrator)."""
     from flexopt.studies.tracking_vs_path import compare_tracking_and_path
 
     from flexopt.studies.tracking_vs_path import EXACT, PATH, TRACKING
@@ -67,10 +75,27 @@ def test_nominal_sample_reproduces_tracking_vs_path(serial):
     rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0)
     theirs = {"tracking": next(r for r in rows if r["method"] == TRACKING and r["plan"] == EXACT),  # the default plan
               "path": next(r for r in rows if r["method"] == PATH)}
-    ours = {r["controller"]: r for r in serial.rows() if r["nominal"]}
     for key, row in theirs.items():
         for m in mc.METRICS + ("final_offset_m", "residual_vibration_m", "max_deflection_m"):
-            assert ours[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
+            assert nominal_scipy[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
+
+
+def test_compiled_rows_match_the_scipy_route(serial, nominal_scipy, designs):
+    """The default (compiled, CVODES) nominal rows against the scipy route's. Each route controls its local
+    error to rtol |x| + atol; the global error of a stable closed loop is taken as <= 100 x that and the two
+    routes' errors add: tip metrics within 2 * 100 * (rtol * 0.35 m + atol); the torque K dx within
+    sum|gains| times the same bound on states of size <= 10 (SI units: |theta|, |x| < 1, rates < 10)."""
+    assert serial.config.simulator == "compiled"
+    ours = {r["controller"]: r for r in serial.rows() if r["nominal"]}
+    gains = {"tracking": (mc.TRACKING_PD["kp"] + mc.TRACKING_PD["kv"], mc.TRACKING_TOLERANCES["rtol"],
+                          mc.TRACKING_TOLERANCES["atol"]),
+             "path": (float(np.sum(np.abs(designs.path_controller.K))), 1e-9, 1e-12)}
+    for key, (g, rtol, atol) in gains.items():
+        tip = 2 * 100 * (rtol * 0.35 + atol)
+        assert ours[key]["status"] == nominal_scipy[key]["status"]
+        for m in ("residual_vibration", "final_error", "final_offset_m", "residual_vibration_m", "max_deflection_m"):
+            assert abs(ours[key][m] - nominal_scipy[key][m]) <= tip, (key, m)
+        assert abs(ours[key]["peak_torque"] - nominal_scipy[key]["peak_torque"]) <= g * 2 * 100 * (rtol * 10 + atol)
 
 
 def test_same_seed_same_table_with_processes(designs, serial):
@@ -131,6 +156,7 @@ def test_invalid_inputs(designs, kwargs, field):
     (lambda: mc.StudyConfig(controllers=("lqr",)), "controllers"),
     (lambda: mc.StudyConfig(tracking_duration=2.0), "tracking_duration"),
     (lambda: mc.StudyConfig(window=3.0, mpc_duration=2.0), "window"),
+    (lambda: mc.StudyConfig(simulator="ode45"), "simulator"),
 ])
 def test_invalid_settings(make, field):
     with pytest.raises(InvalidInputError, match=field):

@@ -51,9 +51,10 @@ Parallelism: :func:`joblib.Parallel` with a tqdm progress bar (``return_as="gene
 
 Cost: :meth:`MonteCarloResult.per_draw_s` (also a line of the summary and ``run_study``'s
 ``per_draw_s``) gives each controller's seconds per draw in its worker, to size a cluster. On the
-design plant the nonlinear simulations take nearly all of it: scipy's DOP853 calling the Python
-right-hand side ~65 000-80 000 times per 5 s run (``benchmarks/bench_montecarlo.py`` and
-``benchmarks/README.md``).
+design plant the tracking and path-following runs are compiled by default
+(``StudyConfig.simulator = "compiled"``, :mod:`flexopt.simcore`): with ``"scipy"`` their nonlinear
+simulations take nearly all of a draw, scipy's DOP853 calling the Python right-hand side
+~65 000-80 000 times per 5 s run (``benchmarks/bench_montecarlo.py`` and ``benchmarks/README.md``).
 
 Example
 -------
@@ -84,6 +85,7 @@ from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, desi
                                 simulate_path_following)
 from flexopt.plant import TransferFunctionPlant
 from flexopt.plotting import figure, save
+from flexopt import simcore
 from flexopt.simulate import MODELS, JointPD, joint_reference, simulate
 from flexopt.studies.tables import markdown_table, write_rows
 
@@ -117,6 +119,8 @@ OUTCOME_COLUMNS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "p
                    "max_deflection_m")
 #: the plants a study runs on (:class:`StudyConfig`)
 PLANTS = ("design", "evaluation")
+#: the design plant's simulators of tracking and path following (:class:`StudyConfig`)
+SIMULATORS = ("compiled", "scipy")
 #: reference tracking's plan forms (:class:`StudyConfig`): (cancellation, initial_conditions)
 TRACKING_PLANS = {"paper": ("laplace", "torque"), "exact": ("finite", "rest")}
 #: table labels of the shared metrics (the study's own metrics are labelled by their names)
@@ -233,6 +237,12 @@ class StudyConfig:
         its design model, so what remains is the mismatch's; the default) or the paper's form
         (``cancellation = "laplace"``, torque initial conditions: it leaves ~1 µm of its own residual
         on the design model, whatever the mismatch).
+    simulator : {"compiled", "scipy"}
+        The design plant's tracking and path-following runs: the closed loop compiled into one
+        CasADi expression and integrated by CVODES (:mod:`flexopt.simcore`, the default; the same
+        tolerances, 100-300 times faster, the tip within ~1e-10 m of the other route), or scipy's
+        ``solve_ivp`` on the Python right-hand side (:func:`flexopt.simulate.simulate`). The MPC
+        and the evaluation plant always run their own sampled loops.
     """
 
     yf: float = -0.35
@@ -245,6 +255,7 @@ class StudyConfig:
     plant: str = "design"
     lab: LabSetup = LabSetup()
     tracking_plan: str = "exact"
+    simulator: str = "compiled"
 
     def __post_init__(self):
         for name in ("tracking_duration", "path_duration", "mpc_duration", "window"):
@@ -258,6 +269,7 @@ class StudyConfig:
         validate.string("plant", self.plant, PLANTS)
         validate.instance("lab", self.lab, LabSetup)
         validate.string("tracking_plan", self.tracking_plan, TRACKING_PLANS)
+        validate.string("simulator", self.simulator, SIMULATORS)
         ctrl = tuple(self.controllers)
         bad = [c for c in ctrl if c not in CONTROLLERS]
         if bad or not ctrl or len(set(ctrl)) != len(ctrl):
@@ -459,16 +471,21 @@ def _run_tracking(d: Designs, arm: FlexibleArm) -> dict:
     c, plan = d.config, d.plan
     ref = _joint_reference(d)
     t = ref.t
-    f = plan.torque_function()
-    sim = simulate(arm, t, f.scalar, JointPD(TRACKING_PD["kp"], TRACKING_PD["kv"], ref), model=c.model,
-                   breakpoints=[plan.tf], **TRACKING_TOLERANCES)
+    if c.simulator == "compiled":  # the same closed loop in CVODES; the reference as the planning model's states
+        sim = simcore.simulate_tracking(arm, plan, t, **TRACKING_PD, model=c.model, reference_arm=FlexibleArm(),
+                                        **TRACKING_TOLERANCES)
+    else:
+        f = plan.torque_function()
+        sim = simulate(arm, t, f.scalar, JointPD(TRACKING_PD["kp"], TRACKING_PD["kv"], ref), model=c.model,
+                       breakpoints=[plan.tf], **TRACKING_TOLERANCES)
     return {**_metrics(sim.t, sim.tip, plan.output(t), sim.tau, c.yf, c.window, sim.eta1, arm.params.link_length),
             "status": str(sim.status), "fallbacks": 0}
 
 
 def _run_path(d: Designs, arm: FlexibleArm) -> dict:
     c = d.config
-    pf = simulate_path_following(d.path_spec, arm, c.model, controller=d.path_controller)
+    run = simcore.simulate_path_following if c.simulator == "compiled" else simulate_path_following
+    pf = run(d.path_spec, arm, c.model, controller=d.path_controller)
     return {**_metrics(pf.t, pf.tip, pf.y_d, pf.tau, c.yf, c.window, pf.eta1, arm.params.link_length),
             "status": str(pf.status), "fallbacks": 0}
 
@@ -716,7 +733,9 @@ class MonteCarloResult:
             f"- mismatch: {getattr(self.distribution, 'describe', lambda: repr(self.distribution))()}",
             f"- plant: {c.model} model; controllers designed on the nominal IST arm" + (
                 "; each draw's arm as the design model, the laws continuous on the true state" if c.plant == "design"
-                else f"; each draw's arm as an evaluation plant: {_describe_lab(c.lab)}"),
+                else f"; each draw's arm as an evaluation plant: {_describe_lab(c.lab)}") + (
+                "; tracking and path following integrated compiled (CasADi CVODES)" if c.plant == "design"
+                and c.simulator == "compiled" else ""),
             f"- reference tracking's plan: {c.tracking_plan} (cancellation, initial conditions = "
             f"{', '.join(TRACKING_PLANS[c.tracking_plan])})",
             f"- durations: tracking {c.tracking_duration:g} s, path following {c.path_duration:g} s, "
