@@ -1,5 +1,6 @@
-"""Benchmark: the Monte Carlo study's cost per draw, per controller and plant; reference tracking
-before/after planning its joint reference once per study.
+"""Benchmark: the Monte Carlo study's cost per draw, per controller and plant; the design plant's
+compiled simulator against the scipy route; reference tracking before/after planning its joint
+reference once per study.
 
 Run: ``python benchmarks/bench_montecarlo.py [--draws N] [--plant design|evaluation|both] [--fast]``.
 For each draw and plant (the study's draws, seed 0) it runs every controller's task as the study does
@@ -7,8 +8,12 @@ For each draw and plant (the study's draws, seed 0) it runs every controller's t
 reference tracking, the route it replaced, interleaved in the same run: the public functions
 :func:`flexopt.inversion.tracking.reference_tracking` (design plant) and
 :func:`flexopt.evaluate.run_design` (evaluation plant), which plan the joint reference on every draw
-and evaluate it through scipy's spline. Both routes' rows must be equal (it raises otherwise). Prints
-wall and CPU seconds and the ratios; nothing is asserted on time.
+and evaluate it through scipy's spline. Both routes' rows must be equal (it raises otherwise). On the
+design plant the tracking and path-following tasks also run with ``StudyConfig.simulator = "scipy"``
+(the study's default is ``"compiled"``, :mod:`flexopt.simcore`), interleaved: the replaced route's rows
+are then the scipy ones, and the compiled rows must agree with them to the bound of
+``tests/test_montecarlo.py`` (tip metrics within ``2 * 100 * (rtol * 0.35 m + atol)``). Prints wall
+and CPU seconds and the ratios; nothing is asserted on time.
 """
 
 from __future__ import annotations
@@ -45,6 +50,19 @@ def _timed(fn, *args):
     return out, time.perf_counter() - t0, time.process_time() - c0
 
 
+#: rtol, atol of the design plant's runs (tracking; path following) and the tip metrics compared
+_TOLERANCES = {"tracking": (mc.TRACKING_TOLERANCES["rtol"], mc.TRACKING_TOLERANCES["atol"]), "path": (1e-9, 1e-12)}
+_TIP_METRICS = ("residual_vibration", "final_error", "final_offset_m", "residual_vibration_m", "max_deflection_m")
+
+
+def _check_close(c: str, compiled: dict, scipy_row: dict, where: str) -> None:
+    rtol, atol = _TOLERANCES[c]
+    bound = 2 * 100 * (rtol * 0.35 + atol)
+    bad = [m for m in _TIP_METRICS if not abs(compiled[m] - scipy_row[m]) <= bound]
+    if bad or compiled["status"] != scipy_row["status"]:
+        raise AssertionError(f"{where} {c}: compiled and scipy rows differ beyond {bound:.1e} m in {bad}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--draws", type=int, default=1, help="random draws per plant (the nominal arm is added)")
@@ -56,29 +74,49 @@ def main() -> None:
     for plant in plants:
         config = dataclasses.replace(mc.FAST if args.fast else mc.FULL, plant=plant)
         designs, t_design, _ = _timed(mc.design_controllers, config)
+        scipy_designs = dataclasses.replace(designs, config=dataclasses.replace(config, simulator="scipy"))
         cost = {c: [] for c in mc.CONTROLLERS}
+        scipy_cost = {c: [] for c in ("tracking", "path")} if plant == "design" else {}
         old = []
         for i, f in enumerate(factors):
             for c in mc.CONTROLLERS:
                 row, wall, cpu = _timed(mc._task, designs, i, c, tuple(f))
                 cost[c].append((wall, cpu))
+                replaced = row
+                if c in scipy_cost:
+                    replaced, w_s, c_s = _timed(mc._task, scipy_designs, i, c, tuple(f))
+                    scipy_cost[c].append((w_s, c_s))
+                    _check_close(c, row, replaced, f"{plant} draw {i}")
                 if c == "tracking":
                     ref, w_old, c_old = _timed(_old_tracking, designs, mc._arm(f), plant)
                     old.append((w_old, c_old))
-                    diff = [k for k in ref if ref[k] != row[k]]
+                    diff = [k for k in ref if ref[k] != replaced[k]]
                     if diff:
                         raise AssertionError(f"{plant} draw {i}: the rows differ in {diff}")
+        med = {c: tuple(statistics.median(x[k] for x in v) for k in (0, 1)) for c, v in cost.items()}
         print(f"{plant} plant ({'FAST' if args.fast else 'FULL'} durations), {len(factors)} arms "
               f"(nominal + {args.draws}), designs {t_design:.1f} s:")
         print(f"  {'controller':<10} {'wall median [s]':>16} {'CPU median [s]':>15}")
-        for c, v in cost.items():
-            print(f"  {c:<10} {statistics.median(w for w, _ in v):16.2f} {statistics.median(u for _, u in v):15.2f}")
+        for c, (w, u) in med.items():
+            print(f"  {c:<10} {w:16.2f} {u:15.2f}")
+        if scipy_cost:
+            print("  design-plant simulator, median per draw, compiled (CVODES) vs scipy (solve_ivp), rows within "
+                  "the integrators' bound:")
+            for c, v in scipy_cost.items():
+                ws, us = (statistics.median(x[k] for x in v) for k in (0, 1))
+                print(f"    {c:<8} scipy wall {ws:.2f} s, CPU {us:.2f} s; compiled wall {med[c][0]:.3f} s, CPU "
+                      f"{med[c][1]:.3f} s; ratio scipy/compiled: wall {ws / med[c][0]:.0f}, CPU {us / med[c][1]:.0f}")
         wo, co = statistics.median(w for w, _ in old), statistics.median(u for _, u in old)
-        wn, cn = (statistics.median(x[k] for x in cost["tracking"]) for k in (0, 1))
+        ref_cost = scipy_cost.get("tracking", cost["tracking"])
+        wn, cn = (statistics.median(x[k] for x in ref_cost) for k in (0, 1))
         print(f"  tracking before (joint reference per draw, scipy spline): wall {wo:.2f} s, CPU {co:.2f} s; "
-              f"ratio before/after: wall {wo / wn:.2f}, CPU {co / cn:.2f} (rows equal)")
-        total = sum(statistics.median(u for _, u in v) for v in cost.values())
-        print(f"  one draw of every controller: {total:.2f} s CPU")
+              f"ratio before/after (both on the scipy route): wall {wo / wn:.2f}, CPU {co / cn:.2f} (rows equal)")
+        total = sum(u for _, u in med.values())
+        line = f"  one draw of every controller: {total:.2f} s CPU"
+        if scipy_cost:
+            before = total + sum(statistics.median(u for _, u in v) - med[c][1] for c, v in scipy_cost.items())
+            line += f" (with simulator = 'scipy': {before:.2f} s CPU, ratio {before / total:.1f})"
+        print(line)
 
 
 if __name__ == "__main__":

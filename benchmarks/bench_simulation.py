@@ -1,7 +1,15 @@
-"""Benchmark: 5 s of the nonlinear model under the paper's joint PD vs the same run of the linear one.
+"""Benchmark: 5 s of the nonlinear model under the paper's joint PD vs the same run of the linear one;
+the compiled closed loop (:mod:`flexopt.simcore`, CVODES) vs the scipy route.
 
 Run: ``python benchmarks/bench_simulation.py [--repeat N]``. Prints absolute wall times on this
-machine and the ratio nonlinear / linear measured in the same run (no timed assertions).
+machine and the ratios measured in the same run (no timed assertions):
+
+* nonlinear / linear, scipy route, a quintic joint move under the joint PD;
+* scipy / compiled for 5 s of reference tracking on the nonlinear arm (the exact stable-inversion
+  plan, tf = 2.7 s, yf = -0.35 m, feedforward + joint PD (22) on its joint reference; the Monte
+  Carlo study's run), the compiled time including building the expression and the integrators;
+  it raises if the two tips differ by more than ``2 * 100 * (rtol * 0.35 m + atol)``
+  (``tests/test_simcore.py``).
 """
 
 from __future__ import annotations
@@ -13,6 +21,10 @@ import time
 import numpy as np
 
 from flexopt import FlexibleArm, JointPD, simulate
+from flexopt import simcore
+from flexopt.inversion import OutputPlan, stable_inversion
+from flexopt.plant import TransferFunctionPlant
+from flexopt.simulate import joint_reference
 
 
 def _reference(t):
@@ -39,6 +51,31 @@ def main() -> None:
     print(f"  linear    {lin * 1e3:8.1f} ms")
     print(f"  nonlinear {nl * 1e3:8.1f} ms")
     print(f"  ratio nonlinear/linear = {nl / lin:.2f}")
+
+    # the compiled closed loop against the scipy route: 5 s of nonlinear reference tracking
+    plan = stable_inversion(TransferFunctionPlant.from_arm(arm),
+                            OutputPlan(tf=2.7, yf=-0.35, cancellation="finite", initial_conditions="rest"))
+    t = np.linspace(0.0, 5.0, 5001)
+    ref, _ = joint_reference(plan, arm, t)
+    f = plan.torque_function()
+    rtol, atol = 1e-10, 1e-13
+    routes = {"scipy": [], "compiled": []}
+    for _ in range(max(1, args.repeat // 2)):
+        t0 = time.perf_counter()
+        a = simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="nonlinear", breakpoints=[plan.tf],
+                     rtol=rtol, atol=atol)
+        routes["scipy"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        b = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="nonlinear", rtol=rtol, atol=atol)
+        routes["compiled"].append(time.perf_counter() - t0)
+        diff = float(np.max(np.abs(a.tip - b.tip)))
+        if not diff <= 2 * 100 * (rtol * 0.35 + atol):
+            raise AssertionError(f"compiled and scipy tips differ by {diff:.3g} m")
+    sc, co = (statistics.median(routes[k]) for k in ("scipy", "compiled"))
+    print(f"5 s nonlinear reference tracking (plan + joint PD), median of {len(routes['scipy'])}:")
+    print(f"  scipy solve_ivp[DOP853], Python RHS ({a.nfev} evaluations) {sc * 1e3:8.1f} ms")
+    print(f"  compiled, {b.backend} (build included)       {co * 1e3:8.1f} ms; max tip difference {diff:.2g} m")
+    print(f"  ratio scipy/compiled = {sc / co:.0f}")
 
 
 if __name__ == "__main__":
