@@ -69,7 +69,7 @@ class _Diverged(Exception):
 def casadi_torque(torque_function, t):
     """A plan's feedforward torque as a CasADi expression in the symbol ``t``.
 
-    ``torque_function`` is a :class:`~flexopt.inversion.program.TorqueFunction` (a plan's
+    ``torque_function`` (field ``plan`` in errors) is a :class:`~flexopt.inversion.program.TorqueFunction` (a plan's
     ``torque_function()``): ``tau(t)`` on ``[0, tf)`` is the Legendre series in ``2 t / tf - 1``
     (Clenshaw's recurrence, as its ``scalar``) plus the modes ``Re(a e^{z (t - t0)})``; from ``tf``
     on the constant plus the tail modes of the finite form, or 0.
@@ -79,7 +79,7 @@ def casadi_torque(torque_function, t):
     f = torque_function
     for name in ("tf", "poly", "inside", "after", "finite", "const_after"):
         if not hasattr(f, name):
-            raise InvalidInputError("torque", f"the compiled route needs a plan's torque_function() (a Legendre "
+            raise InvalidInputError("plan", f"the compiled route needs a plan's torque_function() (a Legendre "
                                               f"series plus modes); got {type(f).__name__} without {name!r}")
     tf = float(f.tf)
     poly = [float(v) for v in np.asarray(f.poly, dtype=float)]
@@ -111,7 +111,8 @@ def _segments(t_eval, breakpoints):
 
 
 def _integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=None, margin_sym=None):
-    """States on ``t_eval`` (time along the last axis); raises :class:`_Diverged`."""
+    """States on ``t_eval`` (time along the last axis) and CVODES' right-hand-side evaluations; raises
+    :class:`_Diverged`."""
     import casadi as ca  # deferred: casadi only on the compiled route
 
     if margin_sym is not None:  # frozen outside the domain: CVODES does not stall at the singularity
@@ -119,7 +120,7 @@ def _integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=No
     dae = {"x": s_sym, "t": t_sym, "ode": ode}
     opts = {"abstol": float(atol), "reltol": float(rtol), "max_num_steps": MAX_NUM_STEPS}
     states = np.empty((s0.size, t_eval.size))
-    s, filled = np.asarray(s0, dtype=float), 0
+    s, filled, nfev = np.asarray(s0, dtype=float), 0, 0
     for a, b, mask in _segments(t_eval, breakpoints):
         grid = np.union1d(t_eval[mask], [b])
         integ = ca.integrator("closed_loop", "cvodes", dae, a, grid.tolist(), opts)
@@ -128,6 +129,7 @@ def _integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=No
         except RuntimeError as exc:
             raise _Diverged(f"the integrator stopped ({str(exc).splitlines()[-1][:200]}; the solution blows up or is "
                             "too stiff)", a, s, "cvodes_failed") from None
+        nfev += int(integ.stats().get("nfevals", 0))
         k = int(mask.sum())
         block = out[:, :k]
         bad = np.nonzero(~np.all(np.isfinite(block), axis=0))[0]
@@ -135,7 +137,8 @@ def _integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=No
             j = max(int(bad[0]) - 1, 0)
             raise _Diverged("non-finite state", t_eval[filled + j], block[:, j], "nan")
         if margin is not None:
-            low = np.nonzero(~(margin(block) > DOMAIN_MARGIN))[0]
+            # the frozen state's margin is DOMAIN_MARGIN to the polarised margin's round-off (<= 1e-12)
+            low = np.nonzero(~(margin(block) > DOMAIN_MARGIN * (1.0 + 1e-3)))[0]
             if low.size:
                 j = int(low[0])
                 raise _Diverged(f"it left the model's domain, its mass matrix is singular (margin {DOMAIN_MARGIN:g} "
@@ -144,7 +147,7 @@ def _integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=No
         states[:, filled:filled + k] = block
         filled += k
         s = out[:, -1]
-    return states
+    return states, nfev
 
 
 def _check_common(arm, model, x0):
@@ -272,7 +275,7 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
     s = ca.vertcat(x, xr)
     start = time.perf_counter()
     try:
-        states = _integrate(t, s, ode, np.concatenate([x0, np.zeros(ref_arm.n_x)]), t_eval, [plan.tf], rtol, atol,
+        states, nfev = _integrate(t, s, ode, np.concatenate([x0, np.zeros(ref_arm.n_x)]), t_eval, [plan.tf], rtol, atol,
                             _margin_fn(arm, model), _symbolic_margin(arm, x) if model == "nonlinear" else None)
     except _Diverged as d:
         if not fallback:
@@ -285,7 +288,7 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
     tau = np.asarray(ca.Function("tau", [t, s], [u]).map(t_eval.size)(t_eval[None, :], states), dtype=float).ravel()
     outputs = arm.C @ xs + arm.D @ tau[None, :]
     return SimulationResult(t=t_eval, x=xs, tau=tau, tip=outputs[0], theta=outputs[1], eta1=outputs[2],
-                            z=np.zeros((0, t_eval.size)), model=model, status=Status.OPTIMAL, nfev=0,
+                            z=np.zeros((0, t_eval.size)), model=model, status=Status.OPTIMAL, nfev=nfev,
                             wall_time_s=wall, arm=arm, backend=BACKEND)
 
 
@@ -295,7 +298,7 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
 
     Same parameters, defaults and result (:class:`~flexopt.pathfollow.PathFollowingResult`, on
     the same output times), ``backend = "casadi.cvodes"``; ``fallback`` as in
-    :func:`simulate_tracking`. ``nfev`` is 0 (CVODES' evaluations are not counted).
+    :func:`simulate_tracking`. ``nfev`` counts CVODES' right-hand-side evaluations.
 
     Raises
     ------
@@ -342,7 +345,7 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
     s0 = np.concatenate([x0, z0, exo.omega(exo.gamma0)])
     start = time.perf_counter()
     try:
-        states = _integrate(t, s, ode, s0, t_eval, [], rtol, atol, _margin_fn(arm, model),
+        states, nfev = _integrate(t, s, ode, s0, t_eval, [], rtol, atol, _margin_fn(arm, model),
                             _symbolic_margin(arm, x) if model == "nonlinear" else None)
     except _Diverged as d:
         if not fallback:
@@ -358,5 +361,5 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
     y_d = exo.y_d(gamma)[0]
     return pfs.PathFollowingResult(spec=spec, model=model, t=t_eval, x=xs, tau=tau, y=y, y_d=y_d, error=y - y_d,
                                    gamma=gamma, gamma_dot=gamma_dot, tip=outputs[0], theta=outputs[1],
-                                   eta1=outputs[2], status=Status.OPTIMAL, nfev=0, wall_time_s=wall,
+                                   eta1=outputs[2], status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall,
                                    controller=ctrl, arm=arm, backend=BACKEND)

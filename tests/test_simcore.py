@@ -129,3 +129,21 @@ def test_leaving_the_domain_raises(violent_plan):
     with pytest.raises(SimulationDivergedError) as fallback:  # the scipy route's exact event
         simcore.simulate_tracking(arm, violent_plan, t, model="nonlinear")
     assert fallback.value.t == o.t and fallback.value.backend == o.backend
+
+
+def test_counts_evaluations_and_refuses_a_plan_without_a_closed_form(designs):
+    from flexopt.errors import InvalidInputError
+
+    arm = FlexibleArm()
+    b = simcore.simulate_tracking(arm, designs.plan, np.linspace(0.0, 0.5, 501), model="linear")
+    assert b.nfev > 0 and b.wall_time_s > 0
+
+    class NoClosedForm:
+        tf = 2.7
+
+        def torque_function(self):
+            return lambda t: 0.0
+
+    with pytest.raises(InvalidInputError) as err:
+        simcore.simulate_tracking(arm, NoClosedForm(), 1.0)
+    assert err.value.field == "plan"
