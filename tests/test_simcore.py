@@ -147,3 +147,26 @@ def test_counts_evaluations_and_refuses_a_plan_without_a_closed_form(designs):
     with pytest.raises(InvalidInputError) as err:
         simcore.simulate_tracking(arm, NoClosedForm(), 1.0)
     assert err.value.field == "plan"
+
+
+def test_path_following_leaving_the_domain_raises():
+    from flexopt.pathfollow import PathSpec, SpeedAssigned, decaying_step_path
+    from flexopt.pathfollow.simulation import sample_times
+
+    arm = FlexibleArm()
+    # an 8 m step at once: the deflection leaves the nonlinear model's domain within ~6 ms
+    spec = PathSpec(exosystem=decaying_step_path(-8.0, 20.0), timing=SpeedAssigned(speed=0.5), lqr="eq30",
+                    duration=0.5, output="tip")
+    ctrl = design_path_controller(spec, arm)
+    with pytest.raises(SimulationDivergedError) as oracle:
+        simulate_path_following(spec, arm, "nonlinear", controller=ctrl)
+    with pytest.raises(SimulationDivergedError) as compiled:
+        simcore.simulate_path_following(spec, arm, "nonlinear", controller=ctrl, fallback=False)
+    e, o = compiled.value, oracle.value
+    assert e.backend == simcore.BACKEND and e.backend_status == o.backend_status == "left_domain"
+    t = sample_times(spec.duration, spec.sample_rate)
+    # the first output time after the event (the two integrators locate the crossing to their tolerances)
+    assert o.t - 1e-6 <= e.t <= t[t > o.t][0] + 1e-12
+    with pytest.raises(SimulationDivergedError) as fallback:
+        simcore.simulate_path_following(spec, arm, "nonlinear", controller=ctrl)
+    assert fallback.value.t == o.t and fallback.value.backend == o.backend
