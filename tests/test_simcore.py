@@ -7,7 +7,8 @@ two routes' errors add: ``2 * 100 * (rtol * max|tip| + atol)``. Tracking (rtol 1
 |tip| <= 0.35 m): 7e-9 m; path following (rtol 1e-9, atol 1e-12): 7e-8 m. The compiled route's
 joint reference is the planning model's response itself, the scipy route's its cubic Hermite
 interpolant at 1 ms (error h^4/384 max|theta''''|, ~1e-15 rad here), far below both.
-A wrong law (a gain, a sign, the reference's arm) moves the tip by millimetres.
+The bound sees a wrong law: kp off by 1% moves the tracking tip by ~6e-7 m, the reference planned
+on a 1% softer arm by ~1e-5 m (perturbed arm, nonlinear).
 """
 
 import numpy as np
