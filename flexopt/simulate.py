@@ -18,6 +18,7 @@ state where it happened; numpy's floating-point warnings never reach the caller:
 from __future__ import annotations
 
 import time
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, runtime_checkable
 
@@ -413,10 +414,24 @@ def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
     spline = CubicHermiteSpline(sim.t, sim.theta, sim.x[0])
     dspline = spline.derivative()
     t_end, th_end = sim.t[-1], sim.theta[-1]
+    # the splines evaluated in plain Python floats (an ODE right-hand side calls this ~1e5 times; a
+    # PPoly call costs ~30 µs of array overhead): scipy's own algorithm (interval with
+    # x[i] <= t < x[i+1], clipped to the first/last; the terms summed lowest power first with the
+    # powers of s built by repeated products), so the values are the PPoly's to the bit
+    knots = [float(v) for v in spline.x]
+    last = len(knots) - 2
+    c = [tuple(float(v) for v in col) for col in spline.c.T]  # per interval, highest power first
+    dc = [tuple(float(v) for v in col) for col in dspline.c.T]
 
     def ref(tt: float) -> tuple[float, float]:
         if tt >= t_end:
             return th_end, 0.0
-        return float(spline(tt)), float(dspline(tt))
+        i = bisect_right(knots, tt) - 1
+        i = 0 if i < 0 else (last if i > last else i)
+        s = tt - knots[i]
+        s2 = s * s
+        c3, c2, c1, c0 = c[i]
+        d2, d1, d0 = dc[i]
+        return ((0.0 + c0) + c1 * s + c2 * s2) + c3 * (s2 * s), (0.0 + d0) + d1 * s + d2 * s2
 
     return ref, sim

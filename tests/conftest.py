@@ -21,3 +21,18 @@ def arm():
     from flexopt import FlexibleArm
 
     return FlexibleArm()
+
+
+@pytest.fixture(scope="session")
+def paper_stable_inversion_run(tmp_path_factory):
+    """``flexopt solve problems/paper_stable_inversion.toml`` once per session (its two 4 s closed
+    loops are the slow part): the output directory, to be read only. The CLI tests of the file and
+    the determinism test (its first run) share it."""
+    from pathlib import Path
+
+    from flexopt.cli import main
+
+    problem = Path(__file__).resolve().parents[1] / "problems" / "paper_stable_inversion.toml"
+    out = tmp_path_factory.mktemp("paper_stable_inversion") / "run"
+    assert main(["solve", str(problem), "--out", str(out)]) == 0
+    return out

@@ -52,16 +52,21 @@ def _summary(problem: Path, out: Path) -> dict:
 
 
 @pytest.mark.parametrize("problem", ["paper_stable_inversion", "direct_min_time", "path_following_short"])
-def test_same_problem_file_gives_same_summary(tmp_path, problem):
+def test_same_problem_file_gives_same_summary(tmp_path, problem, request):
     if problem == "path_following_short":
         f = tmp_path / "path.toml"
         f.write_text(PATH_SHORT)
     else:
         f = ROOT / "problems" / f"{problem}.toml"
-    a = _summary(f, tmp_path / "a")
+    if problem == "paper_stable_inversion":  # the first run: the session's (conftest.py), same command
+        run_a = request.getfixturevalue("paper_stable_inversion_run")
+        a = json.loads((run_a / "summary.json").read_text())
+    else:
+        run_a = tmp_path / "a"
+        a = _summary(f, run_a)
     b = _summary(f, tmp_path / "b")
     assert _keys(a) & WALL_CLOCK_KEYS  # the list names the keys these summaries carry
     if problem == "paper_stable_inversion":
         assert a["peak_time_s"] == pytest.approx(0.915, abs=1e-3)  # a result, compared below
     assert _strip_times(a) == _strip_times(b)
-    assert (tmp_path / "a" / "trajectory.csv").read_text() == (tmp_path / "b" / "trajectory.csv").read_text()
+    assert (run_a / "trajectory.csv").read_text() == (tmp_path / "b" / "trajectory.csv").read_text()

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,9 +23,6 @@ from flexopt.limits import Limits
 from flexopt.plant import TransferFunctionPlant
 
 from _problem_texts import PATH_SHORT, PLANT_EQ17
-
-ROOT = Path(__file__).resolve().parents[1]
-PAPER_FILE = ROOT / "problems" / "paper_stable_inversion.toml"
 
 INV = PLANT_EQ17 + "[inversion]\ntf = 2.7\nyf = -0.35\n"
 DIRECT = PLANT_EQ17 + "[limits]\ntorque = 6.139e-3\n[direct]\nyf = -0.35\ntf = 2.0\n"
@@ -153,11 +149,14 @@ def test_problem_path_is_a_directory_exit_2(tmp_path, capsys):
 
 
 def test_unwritable_output_directory_exit_2(tmp_path, capsys):
-    """--out under a regular file (works as root too, unlike chmod)."""
+    """--out under a regular file (works as root too, unlike chmod). The problem: the paper's
+    inversion without its closed-loop simulations (what is written is what fails, not the solve)."""
+    f = tmp_path / "p.toml"
+    f.write_text(INV)
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory\n")
     out = blocker / "results"
-    assert main(["solve", str(PAPER_FILE), "--out", str(out)]) == 2
+    assert main(["solve", str(f), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert "--out" in err and "a_file" in err

@@ -19,10 +19,9 @@ SUMMARY_KEYS = {"status", "method", "tf", "yf", "coefficients", "peak_torque", "
 
 
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("psi") / "run"
-    assert main(["solve", str(PAPER_FILE), "--out", str(out)]) == 0
-    return out
+def paper_run(paper_stable_inversion_run):
+    """``flexopt solve`` on :data:`PAPER_FILE` (the session's run, conftest.py)."""
+    return paper_stable_inversion_run
 
 
 def test_paper_problem_summary(paper_run):
