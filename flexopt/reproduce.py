@@ -276,8 +276,10 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         # deferred: the study's design stack stays off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.tracking_vs_path import MISMATCH_10, run_study as run_tracking
 
-        cases = {"nominal": {}, "EI-10%": {"ei": 0.9}, "perturbed": "perturbed"} if fast else None
-        paths = run_tracking(tables, cases=cases)["paths"]
+        # fast: the nominal arm only, over 4 s (the move, 1.3 s after it and Fig. 2's own 4 s: every
+        # file and column, the mismatch rows left out); the study's numbers are tested on their own
+        fast_args = {"cases": {"nominal": {}}, "duration": 4.0} if fast else {}
+        paths = run_tracking(tables, **fast_args)["paths"]
         texts = ["Reference tracking (inversion + joint PD; the exact plan and the paper's form) vs path following "
                  f"(internal model + LQR), same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and "
                  "a 1 mm tip perturbation. The causes table separates reference tracking's tip error into the "
@@ -310,7 +312,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         # deferred: numba (MPC kernels) off the CLI start-up; an unimportable study fails alone (module docstring)
         from flexopt.studies.montecarlo import run_study
 
-        written = run_study(n_samples=8 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
+        written = run_study(n_samples=2 if fast else 64, seed=0, n_jobs=1 if fast else -1, scheduler=None,
                             out_dir=tables, fast=fast)
         entry.update({"section": "Robustness", "title": "Monte Carlo over model mismatch",
                       "text": "EI, rhoA, hub inertia +-10% and the nonlinear model: residual vibration, final "
@@ -335,7 +337,7 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         # deferred: scipy.optimize and the fit stay off the CLI start-up; an unimportable study fails alone
         from flexopt.studies.beam_fit import run_study as run_beam_fit
 
-        written = run_beam_fit(fast=fast, out_dir=out / STUDY_DIRS[name])
+        written = run_beam_fit(fast=fast, n_starts=2 if fast else None, out_dir=out / STUDY_DIRS[name])
         entry.update({"section": "The arm as a continuum beam", "title": "Eq. (17) against a uniform beam",
                       "text": "Multi-start least squares of EI, rhoA, hub inertia and tip mass of the 16-element "
                               "beam model to eq. (17)'s poles, zeros and rigid gain, and to its poles and gain "
