@@ -157,3 +157,24 @@ def test_initial_state_outside_the_nonlinear_domain_is_refused():
     with pytest.raises(InvalidInputError, match="x0"):
         simulate(arm, 0.1, model="nonlinear", x0=x0)
     simulate(arm, 0.01, model="linear", x0=x0)  # the linear model has no such domain
+
+
+def test_joint_reference_is_the_cubic_hermite_spline_to_the_bit(arm):
+    """The reference evaluates the spline through the linear run's samples in plain floats; it must
+    give scipy's CubicHermiteSpline values exactly (same algorithm), at the knots, just after them
+    and between them, and hold the last sample after the end."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from flexopt.inversion import OutputPlan, stable_inversion
+    from flexopt.plant import TransferFunctionPlant
+    from flexopt.simulate import joint_reference
+
+    plan = stable_inversion(TransferFunctionPlant.from_arm(arm), OutputPlan(tf=2.7, yf=-0.35))
+    t = np.linspace(0.0, 3.2, 3201)
+    ref, sim = joint_reference(plan, arm, t)
+    spline = CubicHermiteSpline(sim.t, sim.theta, sim.x[0])
+    dspline = spline.derivative()
+    pts = np.concatenate([t[:-1], np.nextafter(t[:-1], np.inf), np.random.default_rng(0).uniform(0.0, 3.2, 2000)])
+    got = np.array([ref(float(p)) for p in pts])
+    assert np.array_equal(got[:, 0], spline(pts)) and np.array_equal(got[:, 1], dspline(pts))
+    assert ref(3.2) == (sim.theta[-1], 0.0) and ref(4.0) == (sim.theta[-1], 0.0)
