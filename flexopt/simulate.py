@@ -36,6 +36,7 @@ __all__ = [
     "simulate",
     "SimulationResult",
     "joint_reference",
+    "JointReference",
     "SampledTorque",
     "FeedbackLaw",
     "JointPD",
@@ -417,38 +418,60 @@ def simulate(
                             backend=backend)
 
 
+class JointReference:
+    """``t -> (theta_d, theta_dot_d)``: the joint reference of :func:`joint_reference`.
+
+    The cubic Hermite spline through the linear model's joint response (``t``, ``theta``,
+    ``theta_dot``), held at the last value from ``t[-1]`` on, evaluated in scalar arithmetic in the
+    order of scipy's piecewise-polynomial evaluation (power sum, the interval ``[t_i, t_i+1)`` by
+    bisection, the last one closed): the same values bit for bit as ``CubicHermiteSpline``, at
+    about a twentieth of the cost of the two ``PPoly`` calls per evaluation (it is called at every
+    right-hand side of a tracking run). Picklable (it carries the three sample arrays only).
+
+    Parameters
+    ----------
+    t, theta, theta_dot : array_like, shape (N,)
+        The planning simulation's times, joint angle and joint rate.
+    """
+
+    def __init__(self, t, theta, theta_dot):
+        self._data = tuple(np.asarray(a, dtype=float) for a in (t, theta, theta_dot))
+        t, theta, theta_dot = self._data
+        spline = CubicHermiteSpline(t, theta, theta_dot)
+        self._knots = spline.x.tolist()
+        self._c = spline.c.T.tolist()  # per interval: [c3, c2, c1, c0] (highest power first)
+        self._dc = spline.derivative().c.T.tolist()
+        self._t_end, self._th_end = float(t[-1]), float(theta[-1])
+        self._last = len(self._knots) - 2
+
+    def __reduce__(self):
+        return (type(self), self._data)
+
+    @property
+    def t(self) -> np.ndarray:
+        """The sample times [s]."""
+        return self._data[0]
+
+    def __call__(self, tt: float) -> tuple[float, float]:
+        if tt >= self._t_end:
+            return self._th_end, 0.0
+        i = min(max(bisect_right(self._knots, tt) - 1, 0), self._last)
+        s = tt - self._knots[i]
+        a, b = self._c[i], self._dc[i]
+        s2 = s * s
+        # scipy's sum c_k z_k with z_0 = 1, z_k = z_(k-1) s, from the constant term up
+        return (((0.0 + a[3]) + a[2] * s) + a[1] * s2) + a[0] * (s2 * s), ((0.0 + b[2]) + b[1] * s) + b[0] * s2
+
+
 def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
     """The planned joint trajectory: the linear model's joint response to the planned torque.
 
     ``plan`` is any design with a ``torque_function()`` (vectorised, with ``.scalar``) and a
     final time ``tf`` (a stable-inversion plan).
 
-    Returns a callable ``t -> (theta_d, theta_dot_d)`` (cubic Hermite through the simulated
-    samples, held at the last value after ``t[-1]``) and the simulation it came from.
+    Returns a :class:`JointReference` ``t -> (theta_d, theta_dot_d)`` (cubic Hermite through the
+    simulated samples, held at the last value after ``t[-1]``) and the simulation it came from.
     """
     f = plan.torque_function()
     sim = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
-    spline = CubicHermiteSpline(sim.t, sim.theta, sim.x[0])
-    dspline = spline.derivative()
-    t_end, th_end = sim.t[-1], sim.theta[-1]
-    # the splines evaluated in plain Python floats (an ODE right-hand side calls this ~1e5 times; a
-    # PPoly call costs ~30 µs of array overhead): scipy's own algorithm (interval with
-    # x[i] <= t < x[i+1], clipped to the first/last; the terms summed lowest power first with the
-    # powers of s built by repeated products), so the values are the PPoly's to the bit
-    knots = [float(v) for v in spline.x]
-    last = len(knots) - 2
-    c = [tuple(float(v) for v in col) for col in spline.c.T]  # per interval, highest power first
-    dc = [tuple(float(v) for v in col) for col in dspline.c.T]
-
-    def ref(tt: float) -> tuple[float, float]:
-        if tt >= t_end:
-            return th_end, 0.0
-        i = bisect_right(knots, tt) - 1
-        i = 0 if i < 0 else (last if i > last else i)
-        s = tt - knots[i]
-        s2 = s * s
-        c3, c2, c1, c0 = c[i]
-        d2, d1, d0 = dc[i]
-        return ((0.0 + c0) + c1 * s + c2 * s2) + c3 * (s2 * s), (0.0 + d0) + d1 * s + d2 * s2
-
-    return ref, sim
+    return JointReference(sim.t, sim.theta, sim.x[0]), sim

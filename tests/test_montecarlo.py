@@ -38,15 +38,16 @@ def assert_same_rows(serial_table: np.ndarray, other: np.ndarray):
 
 def test_table_layout_and_finite_metrics(serial):
     t = serial.table
-    assert t.shape == (6,)
-    assert list(t["sample"]) == [0, 0, 0, 1, 1, 1]
+    n = len(mc.CONTROLLERS)
+    assert t.shape == (2 * n,)
+    assert list(t["sample"]) == [0] * n + [1] * n
     assert list(t["controller"]) == list(mc.CONTROLLERS) * 2
-    assert list(t["nominal"]) == [True] * 3 + [False] * 3
-    np.testing.assert_array_equal(t[["ei", "rho_a", "hub_inertia"]][:3].tolist(), [(1.0, 1.0, 1.0)] * 3)
+    assert list(t["nominal"]) == [True] * n + [False] * n
+    np.testing.assert_array_equal(t[["ei", "rho_a", "hub_inertia"]][:n].tolist(), [(1.0, 1.0, 1.0)] * n)
     for m in mc.METRICS:
         assert np.all(np.isfinite(t[m])) and np.all(t[m] >= 0), m
     # the mismatched draw lies in the documented +-10% box
-    f = np.array(t[["ei", "rho_a", "hub_inertia"]][3].tolist())
+    f = np.array(t[["ei", "rho_a", "hub_inertia"]][n].tolist())
     assert np.all(np.abs(f - 1.0) <= 0.10) and np.all(f != 1.0)
     s = serial.summary()
     assert set(s) == set(mc.CONTROLLERS)
@@ -169,7 +170,8 @@ def test_outputs_written(serial, tmp_path):
     csv_path = serial.write_csv(tmp_path / "montecarlo.csv")
     with open(csv_path) as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 6 and rows[3]["controller"] == "tracking"
+    n = len(mc.CONTROLLERS)
+    assert len(rows) == 2 * n and rows[n]["controller"] == "tracking"
     assert float(rows[4]["residual_vibration"]) == serial.table["residual_vibration"][4]  # exact round trip
     md = serial.summary_markdown()
     assert "| path following (internal model + LQR) | residual vibration [µm] |" in md
@@ -203,6 +205,9 @@ def test_summary_states_limit_breaches_and_non_optimal_draws_per_controller():
     assert o["mpc"]["nominal_over_limit"] is False and o["mpc"]["nominal_status"] == "optimal"
     for c in ("tracking", "path"):
         assert o[c]["torque_limit"] is None and o[c]["n_over_limit"] == 0 and o[c]["n_not_optimal"] == 0
+    # the robust MPC's rows of the synthetic table hold 0.2 N m (6e-3) and are all optimal
+    assert o["mpc_robust"]["torque_limit"] == 0.2 and o["mpc_robust"]["n_over_limit"] == 0
+    assert o["mpc_robust"]["n_not_optimal"] == 0
     md = res.summary_markdown()
     assert "| MPC on gamma_ddot (showcase path) | abs(tau) <= 0.2 N m | 3 of 5 | 0.262 | 2 of 5 | 2 infeasible |" in md
     assert "| reference tracking (inversion + PD) | none | – | – | 0 of 5 | – |" in md
@@ -216,7 +221,7 @@ def test_shared_outcome_columns_on_the_design_plant(serial):
     t = serial.table
     assert set(mc.OUTCOME_COLUMNS) <= set(t.dtype.names)
     np.testing.assert_array_equal(t["peak_command"], t["peak_torque"])
-    assert np.all(t["saturated_time_s"][t["controller"] != "mpc"] == 0.0)
+    assert np.all(t["saturated_time_s"][~np.isin(t["controller"], list(mc.MPC_ROBUST))] == 0.0)
     assert np.all(np.isfinite(t["residual_vibration_m"])) and np.all(t["residual_vibration_m"] >= 0)
 
 
@@ -268,3 +273,16 @@ def test_per_draw_cost_reported(serial):
     assert cost["draw"]["cpu_mean"] == pytest.approx(sum(cost[c]["cpu_mean"] for c in mc.CONTROLLERS), rel=1e-12)
     assert "per-draw cost in the worker" in serial.summary_markdown()
     assert _synthetic([0.19], ["optimal"]).per_draw_s() == {}  # no timings, no claim
+
+
+def test_robust_mpc_row_runs_the_robust_option(serial):
+    """The "mpc_robust" rows are the same MPC design with the fast form's robust option: another run
+    than the "mpc" rows, keeping the limit (the issue's 1.001 umax on the output grid) with every
+    step optimal on the nominal arm and the draw (the option's own tests cover the worst draws)."""
+    t = serial.table
+    nom, rob = t[t["controller"] == "mpc"], t[t["controller"] == "mpc_robust"]
+    assert rob.size == nom.size == 2
+    np.testing.assert_array_equal(rob["ei"], nom["ei"])
+    assert np.all(rob["peak_command"] != nom["peak_command"])
+    assert np.all(rob["peak_command"] <= 1.001 * mc.TORQUE_LIMITS["mpc_robust"])
+    assert np.all(rob["status"] == "optimal")

@@ -18,6 +18,9 @@ and :class:`NormalMismatch`) and simulates, on the **nonlinear** model of that a
   N m, horizon 0.16 s, Ts = 10 ms; as ``problems/mpc_path_following.toml``). A *different task*:
   its numbers compare with the other two in kind, not one to one. Its first plan at rest comes
   from the IPOPT reference form, computed once on the nominal design.
+* ``"mpc_robust"``: the same MPC design with the fast form's robust option
+  (``robust = "disturbance"``: an offset-free estimate of the mismatch's effect on the torque and a
+  margin growing over the horizon, README ``[mpc]``); same task as ``"mpc"``.
 
 Metrics per (sample, controller), all in SI units (tip position in metres, also for the MPC):
 
@@ -41,7 +44,7 @@ Determinism: all factors are drawn up front in the calling process from
 ``numpy.random.default_rng(seed)`` (one ``(n, 3)`` draw, so the first rows of a larger study are
 the samples of a smaller one); the controllers are designed once there and shipped to the workers,
 with what does not depend on the draw (reference tracking's joint reference, planned on the nominal
-linear model: :class:`JointReference`); every task builds its own solver objects (no warm-start
+linear model: :class:`~flexopt.simulate.JointReference`); every task builds its own solver objects (no warm-start
 state crosses tasks). The table is therefore identical serially, with joblib processes and on a
 Dask cluster (checked in ``tests/test_montecarlo.py``). Wall times are kept out of the table.
 
@@ -65,8 +68,8 @@ Example
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -86,7 +89,7 @@ from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, desi
 from flexopt.plant import TransferFunctionPlant
 from flexopt.plotting import figure, save
 from flexopt import simcore
-from flexopt.simulate import MODELS, JointPD, joint_reference, simulate
+from flexopt.simulate import MODELS, JointPD, JointReference, joint_reference, simulate
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = [
@@ -108,9 +111,10 @@ __all__ = [
 ]
 
 #: controllers of the study, in table order
-CONTROLLERS = ("tracking", "path", "mpc")
+CONTROLLERS = ("tracking", "path", "mpc", "mpc_robust")
 LABELS = {"tracking": "reference tracking (inversion + PD)", "path": "path following (internal model + LQR)",
-          "mpc": "MPC on gamma_ddot (showcase path)"}
+          "mpc": "MPC on gamma_ddot (showcase path)",
+          "mpc_robust": "MPC on gamma_ddot, robust option (showcase path)"}
 #: per-row metrics [m, m, N m]
 METRICS = ("residual_vibration", "final_error", "peak_torque")
 #: the shared outcome metrics of every row (flexopt.evaluate.metrics; ``settle_time_s`` is inf when the
@@ -142,7 +146,7 @@ MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "um
 #: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
 #: and path following have none). A draw breaks it when its ``peak_torque`` exceeds it (the MPC's own
 #: ``torque_limit_held`` test, no tolerance).
-TORQUE_LIMITS = {"tracking": None, "path": None, "mpc": MPC_SHOWCASE["umax"]}
+TORQUE_LIMITS = {"tracking": None, "path": None, "mpc": MPC_SHOWCASE["umax"], "mpc_robust": MPC_SHOWCASE["umax"]}
 
 
 @dataclass(frozen=True)
@@ -325,59 +329,12 @@ TRACKING_TOLERANCES = {"rtol": 1e-10, "atol": 1e-13}
 TRACKING_RATE_HZ = 1000.0
 
 
-class JointReference:
-    """``t -> (theta_d, theta_dot_d)`` of :func:`flexopt.simulate.joint_reference`, evaluated faster.
-
-    The same cubic Hermite spline through the linear model's joint response (``t``, ``theta``,
-    ``theta_dot``), held at the last value from ``t[-1]`` on, evaluated in scalar arithmetic in the
-    order of scipy's piecewise-polynomial evaluation (power sum, the interval ``[t_i, t_i+1)`` by
-    bisection, the last one closed): the same values bit for bit (``tests/test_montecarlo.py``),
-    at about a twentieth of the cost of the two ``PPoly`` calls per evaluation (it is called at every
-    right-hand side of the tracking run). Picklable (it carries the three sample arrays only).
-
-    Parameters
-    ----------
-    t, theta, theta_dot : array_like, shape (N,)
-        The planning simulation's times, joint angle and joint rate.
-    """
-
-    def __init__(self, t, theta, theta_dot):
-        from scipy.interpolate import CubicHermiteSpline  # deferred: scipy.interpolate only with a reference
-
-        self._data = tuple(np.asarray(a, dtype=float) for a in (t, theta, theta_dot))
-        t, theta, theta_dot = self._data
-        spline = CubicHermiteSpline(t, theta, theta_dot)
-        self._knots = spline.x.tolist()
-        self._c = spline.c.T.tolist()  # per interval: [c3, c2, c1, c0] (highest power first)
-        self._dc = spline.derivative().c.T.tolist()
-        self._t_end, self._th_end = float(t[-1]), float(theta[-1])
-        self._last = len(self._knots) - 2
-
-    def __reduce__(self):
-        return (type(self), self._data)
-
-    @property
-    def t(self) -> np.ndarray:
-        """The sample times [s] (the tracking run's output times on the design plant)."""
-        return self._data[0]
-
-    def __call__(self, tt: float) -> tuple[float, float]:
-        if tt >= self._t_end:
-            return self._th_end, 0.0
-        i = min(max(bisect.bisect_right(self._knots, tt) - 1, 0), self._last)
-        s = tt - self._knots[i]
-        a, b = self._c[i], self._dc[i]
-        s2 = s * s
-        # scipy's sum c_k z_k with z_0 = 1, z_k = z_(k-1) s, from the constant term up
-        return (((0.0 + a[3]) + a[2] * s) + a[1] * s2) + a[0] * (s2 * s), ((0.0 + b[2]) + b[1] * s) + b[0] * s2
-
-
 def tracking_reference(plan, duration: float) -> JointReference:
     """The plan's joint reference on the nominal linear model over ``[0, duration]`` at
     :data:`TRACKING_RATE_HZ` (the samples of :func:`flexopt.simulate.joint_reference`)."""
     t = np.linspace(0.0, duration, int(round(duration * TRACKING_RATE_HZ)) + 1)
-    _, sim = joint_reference(plan, FlexibleArm(), t)
-    return JointReference(sim.t, sim.theta, sim.x[0])
+    ref, _ = joint_reference(plan, FlexibleArm(), t)
+    return ref
 
 
 def design_controllers(config: StudyConfig = FULL) -> Designs:
@@ -396,7 +353,7 @@ def design_controllers(config: StudyConfig = FULL) -> Designs:
                         lqr="eq30", duration=config.path_duration, output="tip")
         out["path_spec"] = spec
         out["path_controller"] = design_path_controller(spec, nominal)
-    if "mpc" in config.controllers:
+    if {"mpc", "mpc_robust"} & set(config.controllers):  # one design: the robust option is the fast form's
         s = MPC_SHOWCASE
         ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]),
                       timing=SmoothTiming(speed=s["speed"], k=s["k"]), lqr="eq30", duration=config.mpc_duration,
@@ -490,17 +447,17 @@ def _run_path(d: Designs, arm: FlexibleArm) -> dict:
             "status": str(pf.status), "fallbacks": 0}
 
 
-def _run_mpc(d: Designs, arm: FlexibleArm) -> dict:
+def _run_mpc(d: Designs, arm: FlexibleArm, robust: str = "none") -> dict:
     c = d.config
     # a fresh solver per task: no warm-start state crosses tasks, so results do not depend on scheduling
-    run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design),
+    run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design, robust=robust),
                   initial_plan=d.mpc_initial_plan)
     p = arm.params
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
     tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
     ref = scale * run.y_d
     return {**_metrics(run.t, tip, ref, run.tau, scale * MPC_SHOWCASE["yf"], c.window, run.eta1, p.link_length,
-                       torque_limit=TORQUE_LIMITS["mpc"]),
+                       torque_limit=MPC_SHOWCASE["umax"]),
             "status": str(run.status), "fallbacks": int(sum(bool(s.fallback) for s in run.steps))}
 
 
@@ -515,7 +472,9 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
         design, duration, y_final = d.path_controller, c.path_duration, c.yf
     else:  # a fresh solver per task, as on the design plant
         p = nominal.params
-        design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design), d.mpc_initial_plan, y_final=MPC_SHOWCASE["yf"])
+        robust = MPC_ROBUST[controller]
+        design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design, robust=robust), d.mpc_initial_plan,
+                            y_final=MPC_SHOWCASE["yf"])
         duration, y_final = c.mpc_duration, (p.hub_radius + p.link_length) * MPC_SHOWCASE["yf"]
     try:
         if controller == "tracking":  # run_design's reference tracking, the joint reference planned once
@@ -533,7 +492,11 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
     return {**row, "status": str(ev.status), "fallbacks": int(ev.metrics.get("mpc_n_fallback", 0))}
 
 
-_RUNNERS = {"tracking": _run_tracking, "path": _run_path, "mpc": _run_mpc}
+#: the fast form's robust option per MPC row (:class:`~flexopt.mpc.FastMPC`, README ``[mpc]``)
+MPC_ROBUST = {"mpc": "none", "mpc_robust": "disturbance"}
+
+_RUNNERS = {"tracking": _run_tracking, "path": _run_path, "mpc": _run_mpc,
+            "mpc_robust": functools.partial(_run_mpc, robust=MPC_ROBUST["mpc_robust"])}
 
 
 def _task(designs: Designs, index: int, controller: str, factors) -> dict:
@@ -579,7 +542,7 @@ def _parallel_map(tasks: list, n_jobs: int, scheduler, progress: bool, desc: str
 
 
 # ----------------------------------------------------------------------------------------- results
-_DTYPE = [("sample", "i4"), ("nominal", "?"), ("controller", "U8"), ("ei", "f8"), ("rho_a", "f8"),
+_DTYPE = [("sample", "i4"), ("nominal", "?"), ("controller", "U16"), ("ei", "f8"), ("rho_a", "f8"),
           ("hub_inertia", "f8"), ("residual_vibration", "f8"), ("final_error", "f8"), ("peak_torque", "f8"),
           ("status", "U16"), ("fallbacks", "i4"), *((k, "f8") for k in OUTCOME_COLUMNS)]
 
@@ -781,7 +744,7 @@ class MonteCarloResult:
                   "evaluation plant):", "",
                   markdown_table(["controller", "torque limit", "draws over the limit", "worst peak command [N m]",
                                   "draws not optimal", "their statuses", "nominal arm"], out_rows)]
-        fb = self.table["fallbacks"][self.table["controller"] == "mpc"]
+        fb = self.table["fallbacks"][np.isin(self.table["controller"], list(MPC_ROBUST))]
         if fb.size:
             lines += ["", f"MPC steps that fell back to the shifted plan: median {np.median(fb):g}, max {fb.max()} "
                           f"per run (of {int(math.ceil(c.mpc_duration / MPC_SHOWCASE['sample_time'] - 1e-9))})."]
