@@ -302,7 +302,8 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         paths = write_paper_claims(paper_claims(fast=fast, runs=runs), tables, runs=runs)
         entry.update({"section": "Comparison tables", "title": "The paper's claims on an evaluation plant",
                       "text": "Reference tracking (exact plan + joint PD on the encoder) vs path following (LQR + "
-                              "Kalman, fastest smooth timing law under the plan's peak torque), same task, "
+                              "Kalman, fastest smooth timing law under the plan's peak torque) vs flexopt's MPC on the "
+                              "path speed (same path, gain and limit), same task, "
                               "actuator and sensing, on the nonlinear design model and on the evaluation plant "
                               "(4 residual modes, 0.5 % damping, saturation, 200 Hz lag, friction, 2^20 encoder, "
                               "10 µm tip noise); sensitivity to friction, encoder and noise; a 1 mm tip deflection "
