@@ -134,3 +134,19 @@ def test_nominal_breaks_the_limit_on_a_worst_draw(designs):
     nominal, _, plan0 = designs
     run = run_mpc(nominal, 0.5, "nonlinear", arm=_arm(WORST_DRAWS[0]), fast=FastMPC(nominal), initial_plan=plan0)
     assert run.max_torque > 1.1 * UMAX
+
+
+def test_reset_restores_the_first_moves_own_bounds(designs):
+    """The rate bound on the first move is written into the QP's persistent bounds; after
+    ``reset()`` (no last move) a reused solver must plan as a fresh one does. The reused solver
+    first runs at speed 2.2 (the MPC brakes: its last move far from the first move at rest)."""
+    _, robust, _ = designs
+    x0 = np.zeros(robust.arm.n_x)
+    g0 = robust.path_spec.exosystem.gamma0
+    first = FastMPC(robust).step(x0, g0, 0.0).plan
+    reused = FastMPC(robust)
+    for _ in range(2):
+        last = reused.step(x0, g0, 2.2).plan[0]
+    assert abs(last - first[0]) > 2 * robust.spec.robust_rate  # else the test could not fail
+    reused.reset()
+    np.testing.assert_array_equal(reused.step(x0, g0, 0.0).plan, first)

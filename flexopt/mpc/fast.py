@@ -35,6 +35,10 @@ forcing and not a torque offset: on the +-10 % mismatch draws the nominal predic
 torque by up to ~0.4 umax within 2-4 ms of each sample (the loop's fast poles move the measured
 error state towards the nominal model's equilibrium, which the real arm does not have), so a
 torque offset from the last sample lags behind it; the measurements are in the README (``[mpc]``, robust option).
+The update is unfiltered: it amounts to ``f = Psi_M^-1 (xt_k - xt_nominal)``, the one-sample
+innovation scaled by ``Psi_M^-1`` (about ``1 / Ts``), so a noisy state estimate (a Kalman filter's
+on a noisy tip sensor) goes into ``f`` with that gain; the option was designed and measured without
+sensor noise. A non-finite estimate is reported as non-finite QP data and dropped.
 
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
@@ -349,8 +353,11 @@ class FastMPC:
         if self._xt_next is None:
             return self._f
         xt = m.error_state(x, gamma_dot, omega)
-        self._f = self._f + self._Psi_inv @ (xt - self._xt_next)
-        return self._f
+        f = self._f + self._Psi_inv @ (xt - self._xt_next)
+        # a non-finite measurement must not stick in the estimate: drop it (the step then reports the
+        # non-finite QP data through its torque rows and falls back)
+        self._f = f if np.all(np.isfinite(f)) else np.zeros(m.n)
+        return f
 
     def _robust_bounds(self, l, u, du) -> None:
         """Shift the torque rows' bounds by the disturbance's torque ``du`` (shape (nf,), [N m]) and the margin;
@@ -361,6 +368,8 @@ class FastMPC:
         if self._a_prev is not None:
             l[0] = max(-1.0, (self._a_prev - self._rate) / self._am)
             u[0] = min(1.0, (self._a_prev + self._rate) / self._am)
+        else:  # the first step after reset(): the first move's own bounds (they persist in the QP data)
+            l[0], u[0] = -1.0, 1.0
 
     def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
         """Solve the MPC at state ``x`` (shape (n,)), path variable ``gamma`` and speed ``gamma_dot``.
@@ -391,6 +400,7 @@ class FastMPC:
             P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
             if robust:
                 self._robust_bounds(l, u, du)
+                finite = finite and bool(np.all(np.isfinite(du)))
             if not finite:
                 status, backend_status = Status.SOLVER_ERROR, "non-finite QP data"
                 break
