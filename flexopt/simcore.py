@@ -264,6 +264,9 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
     ref_arm = FlexibleArm() if reference_arm is None else reference_arm
     if not isinstance(ref_arm, FlexibleArm):
         raise InvalidInputError("reference_arm", f"must be a FlexibleArm, got {type(ref_arm).__name__}")
+    if not (callable(getattr(plan, "torque_function", None)) and hasattr(plan, "tf")):
+        raise InvalidInputError("plan", f"must be a plan with torque_function() and tf (a stable-inversion plan), "
+                                        f"got {type(plan).__name__}")
     f = plan.torque_function()
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", arm.n_x)
@@ -296,8 +299,9 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
                             rtol: float = 1e-9, atol: float = 1e-12, fallback: bool = True):
     """Path following, compiled: :func:`flexopt.pathfollow.simulate_path_following` through CVODES.
 
-    Same parameters, defaults and result (:class:`~flexopt.pathfollow.PathFollowingResult`, on
-    the same output times), ``backend = "casadi.cvodes"``; ``fallback`` as in
+    The same parameters (except ``method``: CVODES chooses), defaults and result
+    (:class:`~flexopt.pathfollow.PathFollowingResult`, on the same output times),
+    ``backend = "casadi.cvodes"``; ``fallback`` as in
     :func:`simulate_tracking`. ``nfev`` counts CVODES' right-hand-side evaluations.
 
     Raises
@@ -315,7 +319,9 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
     ctrl = pfs.design_path_controller(spec, arm) if controller is None else controller
     pfs.check_gain_fits(ctrl.K, arm, "controller")
     x0 = _check_common(arm, model, x0)
-    exo, timing = spec.exosystem, spec.timing
+    # the law's own exosystem and timing law, as on the scipy route (PathFollowingLaw reads them from
+    # the controller's spec; ``spec`` gives the output grid and the desired output)
+    exo, timing = ctrl.spec.exosystem, ctrl.spec.timing
     q = exo.n_states
     x = ca.SX.sym("x", arm.n_x)
     z = ca.SX.sym("z", 2)  # gamma, gamma_dot
@@ -358,7 +364,7 @@ def simulate_path_following(spec, arm: FlexibleArm, model: str = "linear", *, co
     tau = np.asarray(torque(xs, states[arm.n_x:arm.n_x + 2], exo.omega_many(gamma)), dtype=float).ravel()
     outputs = arm.C @ xs + arm.D @ tau[None, :]
     y = ctrl.plant.output_of(xs)[0]
-    y_d = exo.y_d(gamma)[0]
+    y_d = spec.exosystem.y_d(gamma)[0]  # as the scipy route
     return pfs.PathFollowingResult(spec=spec, model=model, t=t_eval, x=xs, tau=tau, y=y, y_d=y_d, error=y - y_d,
                                    gamma=gamma, gamma_dot=gamma_dot, tip=outputs[0], theta=outputs[1],
                                    eta1=outputs[2], status=Status.OPTIMAL, nfev=nfev, wall_time_s=wall,

@@ -11,13 +11,16 @@ The bound sees a wrong law: kp off by 1% moves the tracking tip by ~6e-7 m, the 
 on a 1% softer arm by ~1e-5 m (perturbed arm, nonlinear).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from flexopt.arm import FlexibleArm
-from flexopt.errors import SimulationDivergedError
+from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.inversion import OutputPlan, stable_inversion
-from flexopt.pathfollow import design_path_controller, simulate_path_following
+from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
+                                simulate_path_following)
 from flexopt.plant import TransferFunctionPlant
 from flexopt.simulate import JointPD, joint_reference, simulate
 from flexopt import simcore
@@ -171,3 +174,21 @@ def test_path_following_leaving_the_domain_raises():
     with pytest.raises(SimulationDivergedError) as fallback:
         simcore.simulate_path_following(spec, arm, "nonlinear", controller=ctrl)
     assert fallback.value.t == o.t and fallback.value.backend == o.backend
+
+
+def test_compiled_path_following_runs_the_controllers_own_timing_law():
+    """As on the scipy route, the law's exosystem and timing law are the controller's: a spec that
+    differs only in its timing law (speed, gain) changes neither route's run."""
+    arm = FlexibleArm()
+    spec = PathSpec(exosystem=decaying_step_path(-0.35, 20.0), timing=SmoothTiming(speed=0.2, k=10.0), lqr="eq30",
+                    duration=1.0, output="tip")
+    ctrl = design_path_controller(spec, arm)
+    other = dataclasses.replace(spec, timing=SmoothTiming(speed=0.3, k=5.0))
+    a = simcore.simulate_path_following(other, arm, "linear", controller=ctrl)
+    b = simcore.simulate_path_following(spec, arm, "linear", controller=ctrl)
+    np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_a_plan_without_a_torque_function_is_refused_naming_the_field():
+    with pytest.raises(InvalidInputError, match="plan"):
+        simcore.simulate_tracking(FlexibleArm(), object(), np.linspace(0.0, 1.0, 11))
