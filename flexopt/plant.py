@@ -3,6 +3,8 @@ systems taken as plants (:func:`as_plant`)."""
 
 from __future__ import annotations
 
+import re
+
 import sys
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -235,7 +237,9 @@ class TransferFunctionPlant:
         if sys.isdtime(strict=True):
             raise InvalidInputError(field, f"a discrete-time system (dt = {sys.dt}) is not a continuous plant: pass "
                                            "the continuous-time model (dt = 0), e.g. before control.sample_system")
-        label = name if name is not None else (getattr(sys, "name", None) or "plant")
+        given = getattr(sys, "name", None) or ""
+        # python-control names unnamed systems "sys[<counter>]": a per-process label, not the user's
+        label = name if name is not None else ("plant" if re.fullmatch(r"sys\[\d+\]", given) or not given else given)
         if isinstance(sys, ct.TransferFunction):
             return cls(np.asarray(sys.num[0][0], dtype=float), np.asarray(sys.den[0][0], dtype=float), name=label)
         if not isinstance(sys, ct.StateSpace):

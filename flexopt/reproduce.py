@@ -280,9 +280,10 @@ def _run_study(name: str, fast: bool, tables: Path, out: Path, summaries: dict) 
         # file and column, the mismatch rows left out); the study's numbers are tested on their own
         fast_args = {"cases": {"nominal": {}}, "duration": 4.0} if fast else {}
         paths = run_tracking(tables, **fast_args)["paths"]
+        cases = ("the nominal arm only over 4 s (--fast)" if fast else
+                 f"mismatch cases {', '.join(MISMATCH_10)} and a 1 mm tip perturbation")
         texts = ["Reference tracking (inversion + joint PD; the exact plan and the paper's form) vs path following "
-                 f"(internal model + LQR), same task, nonlinear model, mismatch cases {', '.join(MISMATCH_10)} and "
-                 "a 1 mm tip perturbation. The causes table separates reference tracking's tip error into the "
+                 f"(internal model + LQR), same task, nonlinear model, {cases}. The causes table separates reference tracking's tip error into the "
                  "plan's form, the nonlinearity, eq. (17)'s printed digits and mismatch, for this task and for "
                  "Fig. 2."]
         tabs = [_rel(paths[1], out), _rel(paths[3], out)]

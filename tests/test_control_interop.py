@@ -289,3 +289,11 @@ def test_evaluation_to_control():
     _check_response(data, run.t, {k: getattr(run, k) for k in names},
                     {f"x[{i}]": row for i, row in enumerate(run.x)}, {"tau_cmd": run.tau_cmd, "tau": run.tau})
     assert data.success
+
+
+def test_unnamed_control_system_gets_the_plain_label_and_a_named_one_keeps_its_name():
+    """python-control labels an unnamed system "sys[<counter>]" (a per-process counter): the plant
+    is then called "plant"; a name the user gave is kept."""
+    num, den = [1.0, 2.0], [1.0, 3.0, 0.0, 0.0]
+    assert TransferFunctionPlant.from_control(ct.tf(num, den)).name == "plant"
+    assert TransferFunctionPlant.from_control(ct.tf(num, den, name="hub")).name == "hub"

@@ -127,9 +127,7 @@ def write_results(out_dir, output: SolveOutput) -> Path:
     """
     out_dir = Path(out_dir)
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InvalidInputError("--out", f"{str(out_dir)!r} is an existing file, not a directory; "
-                                         "give a directory path")
+    check_output_dir(out_dir)
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=parent))

@@ -38,7 +38,8 @@ Definitions (every metric on the true tip): ``motion_time_s`` the time after whi
 ``|y - yf| <= 1 % |yf|`` (3.5 mm) for good; ``settle_time_s`` the same with the runner's
 0.1 mm band; ``time_over_limit_s`` the time the command spends above the task's limit (on the
 design model, which does not saturate, too), ``torque_limit`` that limit; ``path_end_time_s`` and ``mpc_softened_steps`` for the
-MPC (its path end, and the steps whose torque bound it could not meet, status ``infeasible``);
+MPC (its path end, and the steps whose plan used a slack on the torque bound, ``info["softened"]``:
+status ``optimal`` within the MPC's margin, ``infeasible`` beyond it);
 the others are :data:`flexopt.evaluate.runner.METRICS` (final offset and residual vibration over
 the last 1 s). After arrival: ``decay_time_s`` the time after which
 ``|y - yf| <= 10 µm`` (1 % of the deflection) for good, ``residual_after_1s_m`` the largest
