@@ -49,7 +49,8 @@ from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.pathfollow import simulation as pfs
-from flexopt.simulate import DOMAIN_MARGIN, MODELS, JointPD, SimulationResult, joint_reference, simulate
+from flexopt.simulate import (DOMAIN_MARGIN, MODELS, JointPD, SimulationResult, joint_reference, output_times,
+                              simulate)
 from flexopt.status import Status
 
 __all__ = ["BACKEND", "simulate_tracking", "simulate_path_following", "casadi_torque"]
@@ -163,18 +164,6 @@ def _check_common(arm, model, x0):
     return x0
 
 
-def _grid(t_eval):
-    if np.ndim(t_eval) == 0:
-        T = float(t_eval)
-        if not np.isfinite(T) or T <= 0:
-            raise InvalidInputError("t_eval", f"final time must be finite and > 0, got {t_eval!r}")
-        t_eval = np.linspace(0.0, T, int(round(1000 * T)) + 1)
-    t_eval = np.asarray(t_eval, dtype=float)
-    if t_eval.ndim != 1 or t_eval.size < 2 or np.any(np.diff(t_eval) <= 0) or not np.all(np.isfinite(t_eval)):
-        raise InvalidInputError("t_eval", "must be a finite, strictly increasing 1-D array of >= 2 times")
-    return t_eval
-
-
 def _margin_fn(arm, model):
     if model != "nonlinear":
         return None
@@ -260,7 +249,7 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
 
     JointPD(kp, kv)  # validates the gains
     x0 = _check_common(arm, model, x0)
-    t_eval = _grid(t_eval)
+    t_eval = output_times(t_eval)
     ref_arm = FlexibleArm() if reference_arm is None else reference_arm
     if not isinstance(ref_arm, FlexibleArm):
         raise InvalidInputError("reference_arm", f"must be a FlexibleArm, got {type(ref_arm).__name__}")

@@ -37,6 +37,7 @@ __all__ = [
     "SimulationResult",
     "joint_reference",
     "JointReference",
+    "output_times",
     "SampledTorque",
     "FeedbackLaw",
     "JointPD",
@@ -259,6 +260,26 @@ def _as_law(feedback) -> FeedbackLaw | None:
                                         f"got {type(feedback).__name__}")
 
 
+def output_times(t_eval) -> np.ndarray:
+    """The output times of a simulation: a final time ``T`` [s] gives a 1 kHz grid on ``[0, T]``;
+    an array must be finite, strictly increasing, 1-D, with at least 2 times.
+
+    Raises
+    ------
+    InvalidInputError
+        Field ``t_eval``.
+    """
+    if np.ndim(t_eval) == 0:
+        T = float(t_eval)
+        if not np.isfinite(T) or T <= 0:
+            raise InvalidInputError("t_eval", f"final time must be finite and > 0, got {t_eval!r}")
+        t_eval = np.linspace(0.0, T, int(round(1000 * T)) + 1)
+    t_eval = np.asarray(t_eval, dtype=float)
+    if t_eval.ndim != 1 or t_eval.size < 2 or np.any(np.diff(t_eval) <= 0) or not np.all(np.isfinite(t_eval)):
+        raise InvalidInputError("t_eval", "must be a finite, strictly increasing 1-D array of >= 2 times")
+    return t_eval
+
+
 def simulate(
     arm: FlexibleArm,
     t_eval,
@@ -312,14 +333,7 @@ def simulate(
     if not isinstance(arm, FlexibleArm):
         raise InvalidInputError("arm", f"must be a FlexibleArm, got {type(arm).__name__}")
     validate.string("model", model, MODELS)
-    if np.ndim(t_eval) == 0:
-        T = float(t_eval)
-        if not np.isfinite(T) or T <= 0:
-            raise InvalidInputError("t_eval", f"final time must be finite and > 0, got {t_eval!r}")
-        t_eval = np.linspace(0.0, T, int(round(1000 * T)) + 1)
-    t_eval = np.asarray(t_eval, dtype=float)
-    if t_eval.ndim != 1 or t_eval.size < 2 or np.any(np.diff(t_eval) <= 0) or not np.all(np.isfinite(t_eval)):
-        raise InvalidInputError("t_eval", "must be a finite, strictly increasing 1-D array of >= 2 times")
+    t_eval = output_times(t_eval)
     x0 = np.zeros(arm.n_x) if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (arm.n_x,) or not np.all(np.isfinite(x0)):
         raise InvalidInputError("x0", f"must be a finite array of shape ({arm.n_x},), got shape {x0.shape}")
