@@ -1,4 +1,4 @@
-"""Command-line interface: ``flexopt model | solve | reproduce`` (and ``flexopt --version``).
+"""Command-line interface: ``flexopt model | solve | reproduce | bench`` (and ``flexopt --version``).
 
 Exit codes (every subcommand): 0 success; 2 invalid input (the message names the field or
 value and what is allowed); 3 a well-posed problem without a solution; 4 the solver (or a
@@ -171,8 +171,29 @@ def _cmd_reproduce(args) -> int:
     return reproduce(Path(args.out), Path(args.problems), fast=args.fast)
 
 
+def _cmd_bench(args) -> int:
+    # deferred: the benchmarks' module is only needed by this command
+    from flexopt.bench import format_table, run_bench
+
+    rows, context = run_bench(quick=args.quick, log=lambda msg: print(f"flexopt: {msg}", file=sys.stderr,
+                                                                        flush=True))
+    print(format_table(rows, context))
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps({"rows": [r.to_dict() for r in rows], "context": context},
+                                              indent=2) + "\n")
+    return 0
+
+
+_BENCH_DESCRIPTION = (
+    "Time what decides whether flexopt fits a loop rate: one torque-limited design, one minimum-time "
+    "search, one MPC closed loop (per step) and a 5 s evaluation run with a compiled nonlinear closed "
+    "loop, each against a baseline measured in the same process (another route of the project for the "
+    "same task). Prints one table, ratio = baseline time / time, a footnote per row saying what is "
+    "timed and how often, and the machine's load average. Takes about a minute on 2 cores shared with other "
+    "jobs, less on idle ones.")
+
 _DESCRIPTION = ("Trajectory design for flexible robot arms: print the arm model, solve a problem file "
-                "(TOML), or reproduce the founding paper's cases.")
+                "(TOML), reproduce the founding paper's cases, or time the benchmarks that decide a loop rate.")
 
 _SOLVE_DESCRIPTION = (
     "Solve one or more problem files (TOML). Each is solved in turn; for each, summary.json, "
@@ -225,6 +246,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--problems", default="problems", help="directory of problem files (default: problems/)")
     r.add_argument("--fast", action="store_true", help="coarser settings, for smoke tests")
     r.set_defaults(func=_cmd_reproduce)
+    b = sub.add_parser("bench", help="time a limited design, a minimum-time search, MPC and an evaluation run",
+                       formatter_class=fmt, description=_wrap(_BENCH_DESCRIPTION), epilog=_EXIT_CODES)
+    b.add_argument("--quick", action="store_true",
+                   help="one repetition each and shorter closed loops (a smoke run; the ratios are noisier)")
+    b.add_argument("--json", default=None, metavar="FILE",
+                   help="also write the rows and the run's context (load, settings) to FILE as JSON")
+    b.set_defaults(func=_cmd_bench)
     return p
 
 
