@@ -220,12 +220,13 @@ def run_bench(quick: bool = False, log=None) -> tuple[list[BenchRow], dict]:
     rows : list of BenchRow
     context : dict
         ``load_before`` and ``load_after`` (``os.getloadavg()``, 1/5/15 min), ``cpu_count``,
-        ``settings``, ``quick``, ``sections_s`` (wall time of each benchmark, setup included) and
-        ``total_s``.
+        ``settings``, ``quick``, ``blas_threads`` (1: the whole run holds one BLAS thread),
+        ``sections_s`` (wall time of each benchmark, setup included), ``total_s`` and ``cpu_s`` (this process's CPU time: about the wall time on idle cores).
     """
     s = bench_settings(quick)
-    context = {"load_before": list(os.getloadavg()), "cpu_count": os.cpu_count(), "settings": s, "quick": quick}
-    t0 = time.perf_counter()
+    context = {"load_before": list(os.getloadavg()), "cpu_count": os.cpu_count(), "settings": s, "quick": quick,
+               "blas_threads": 1}
+    t0, c0 = time.perf_counter(), time.process_time()
     rows: list[BenchRow] = []
     steps = (("limited design", lambda: bench_limited(s["repeats"])),
              ("minimum-time search", lambda: bench_minimum_time(s["repeats"])),
@@ -233,14 +234,24 @@ def run_bench(quick: bool = False, log=None) -> tuple[list[BenchRow], dict]:
              ("evaluation and simulation", lambda: bench_evaluation(s["repeats"], s["evaluation_repeats"],
                                                                     s["evaluation_s"], s["simulation_s"])))
     sections = {}
-    for label, fun in steps:
-        if log is not None:
-            log(f"bench: {label}")
-        t1 = time.perf_counter()
-        rows.extend(fun())
-        sections[label] = time.perf_counter() - t1
+    # One BLAS thread throughout (as run_mpc holds around its loop): the problems' products are small, and on
+    # a shared machine BLAS threads waiting for a core cost more than they gain (the python-control baseline
+    # took ~16 s with the default threads at load ~3, ~6 s with one). numpy and scipy are loaded first so
+    # that the limit reaches their BLAS.
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        for label, fun in steps:
+            if log is not None:
+                log(f"bench: {label}")
+            t1 = time.perf_counter()
+            rows.extend(fun())
+            sections[label] = time.perf_counter() - t1
     context["sections_s"] = sections
     context["total_s"] = time.perf_counter() - t0
+    context["cpu_s"] = time.process_time() - c0
     context["load_after"] = list(os.getloadavg())
     return rows, context
 
@@ -267,12 +278,14 @@ def format_table(rows: list[BenchRow], context: dict | None = None) -> str:
     out = [line(head), "  ".join("-" * w for w in widths)]
     out += [line(b) for b in body]
     out.append("")
-    out.append("ratio = baseline time / time (above 1: the flexopt route is faster); both measured in this process.")
+    out.append("ratio = baseline time / time (above 1: the flexopt route is faster); both measured in this process, "
+               "BLAS on one thread.")
     for k, r in enumerate(rows):
         out.append(f"[{k + 1}] {r.what}; baseline: {r.baseline}. {r.note}.")
     if context is not None:
         lb, la = context["load_before"], context["load_after"]
         out.append(f"load average (1/5/15 min) before {lb[0]:.2f}/{lb[1]:.2f}/{lb[2]:.2f}, after "
                    f"{la[0]:.2f}/{la[1]:.2f}/{la[2]:.2f} on {context['cpu_count']} cores; total "
-                   f"{context['total_s']:.1f} s{' (--quick)' if context.get('quick') else ''}.")
+                   f"{context['total_s']:.1f} s wall, {context['cpu_s']:.1f} s CPU"
+                   f"{' (--quick)' if context.get('quick') else ''}.")
     return "\n".join(out)

@@ -46,7 +46,8 @@ def test_bench_quick_writes_every_row(tmp_path):
 def test_table_lists_rows_footnotes_and_load():
     rows = [BenchRow("a", "timed a", 2e-4, "base a", 4e-2, 200.0, 5, "median of 5"),
             BenchRow("b", "timed b", 3.0, "base b", 1.5, 0.5, 1, "one run")]
-    ctx = {"load_before": [1.0, 2.0, 3.0], "load_after": [1.5, 2.0, 3.0], "cpu_count": 2, "total_s": 12.0}
+    ctx = {"load_before": [1.0, 2.0, 3.0], "load_after": [1.5, 2.0, 3.0], "cpu_count": 2, "total_s": 12.0,
+           "cpu_s": 10.0}
     text = format_table(rows, ctx)
     lines = text.splitlines()
     assert lines[2].startswith("a") and "200 us" in lines[2] and "40.0 ms" in lines[2] and "200x" in lines[2]
