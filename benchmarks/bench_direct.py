@@ -10,29 +10,19 @@ arm's linear model) and solve time. No timed assertions anywhere.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 from flexopt.arm import FlexibleArm
+from flexopt.bench import median_time
 from flexopt.baselines import collocation_design, flatness_min_time, shaped_bang_bang
 from flexopt.direct import DirectSpec, RobustSet, direct_design
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.limits import Limits
 from flexopt.plant import TransferFunctionPlant
 from flexopt.robustness import mismatch_residuals
+from flexopt.studies.min_time import PRINTED
 
-PRINTED = TransferFunctionPlant([92.5, 0.0, -4.924e6, 0.0, 1.163e10], [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0])
 YF, TAU = -0.35, 6.139e-3
-
-
-def _median(fun, repeat):
-    fun()  # warm-up (imports, first compile)
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fun()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
 
 
 def main() -> None:
@@ -42,17 +32,17 @@ def main() -> None:
     args = ap.parse_args()
     arm = FlexibleArm()
     lim = Limits(torque=TAU)
-    t_coll, coll = _median(lambda: collocation_design(arm, YF, TAU, tf=1.65, n_points=40), 1)
+    t_coll, coll = median_time(lambda: collocation_design(arm, YF, TAU, tf=1.65, n_points=40), 1)
     print(f"python-control collocation (N = 40, tf = 1.65 s): {t_coll:.2f} s, success={coll.info['success']}")
     spec_time = DirectSpec(yf=YF, samples=200, limits=lim, objective="time")
     spec_one = DirectSpec(yf=YF, samples=200, tf=2.0, limits=lim, objective="energy")
     print(f"direct program, median of {args.repeat} (ratio = time / collocation solve):")
     for method in ("cvxpy", "casadi", "ipopt"):
         if method != "ipopt":
-            t_min, r = _median(lambda: direct_design(PRINTED, spec_time, method), args.repeat)
+            t_min, r = median_time(lambda: direct_design(PRINTED, spec_time, method), args.repeat)
             print(f"  {method:7s} minimum-time search {t_min * 1e3:8.1f} ms (x{t_min / t_coll:.4f}), "
                   f"{r.n_solves} LPs, tf = {r.tf:.5f} s, bracket [{r.bracket[0]:.5f}, {r.bracket[1]:.5f}]")
-        t_one, _ = _median(lambda: direct_design(PRINTED, spec_one, method), args.repeat)
+        t_one, _ = median_time(lambda: direct_design(PRINTED, spec_one, method), args.repeat)
         print(f"  {method:7s} one energy QP (tf = 2 s)  {t_one * 1e3:8.1f} ms (x{t_one / t_coll:.4f})")
     if args.no_table:
         return

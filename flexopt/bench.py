@@ -15,11 +15,8 @@ import statistics
 import time
 from dataclasses import asdict, dataclass
 
-__all__ = ["BenchRow", "run_bench", "format_table", "bench_settings"]
+__all__ = ["BenchRow", "run_bench", "format_table", "bench_settings", "median_time"]
 
-#: The printed transfer function of the founding paper's eq. (17) (as in the benchmark scripts).
-_PRINTED_NUM = [92.5, 0.0, -4.924e6, 0.0, 1.163e10]
-_PRINTED_DEN = [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]
 #: The minimum-time task of the paper: tip to yf [m] with |tau| <= TAU [N m].
 _YF, _TAU = -0.35, 6.139e-3
 
@@ -70,7 +67,7 @@ def bench_settings(quick: bool) -> dict:
     return {"repeats": 3, "evaluation_repeats": 1, "mpc_duration_s": 0.3, "evaluation_s": 5.0, "simulation_s": 5.0}
 
 
-def _median_time(fun, repeats: int, warm_up: bool = True):
+def median_time(fun, repeats: int, warm_up: bool = True):
     """Median wall time of ``fun()`` over ``repeats`` calls (after one untimed warm-up call) and its last value."""
     out = fun() if warm_up else None
     ts = []
@@ -97,15 +94,14 @@ def bench_limited(repeats: int) -> list[BenchRow]:
     from flexopt.inversion.limited import design_with_limits
     # deferred: as above
     from flexopt.limits import Limits
-    # deferred: as above
-    from flexopt.plant import TransferFunctionPlant
+    # deferred: as above (the founding paper's eq. (17) as printed, the minimum-time study's plant)
+    from flexopt.studies.min_time import PRINTED as plant
 
-    plant = TransferFunctionPlant(_PRINTED_NUM, _PRINTED_DEN)
     lim = Limits(torque=_TAU)
     plan = OutputPlan(tf=2.2, yf=_YF, coefficients=20, initial_conditions="rest")
-    t, _ = _median_time(lambda: design_with_limits(plant, plan, lim, "energy", "cvxpy"), repeats)
+    t, _ = median_time(lambda: design_with_limits(plant, plan, lim, "energy", "cvxpy"), repeats)
     arm = FlexibleArm()
-    tb, _ = _median_time(lambda: collocation_design(arm, _YF, _TAU, tf=1.65, n_points=40), 1, warm_up=False)
+    tb, _ = median_time(lambda: collocation_design(arm, _YF, _TAU, tf=1.65, n_points=40), 1, warm_up=False)
     return [_row("limited design", "stable inversion, |tau| <= 6.139 mN m, p = 20, tf = 2.2 s (CVXPY)", t,
                  "python-control collocation, N = 40, tf = 1.65 s", tb, repeats,
                  f"median of {repeats} after a warm-up; collocation: 1 run (no warm-up)")]
@@ -117,13 +113,12 @@ def bench_minimum_time(repeats: int) -> list[BenchRow]:
     from flexopt.direct import DirectSpec, direct_design
     # deferred: as above
     from flexopt.limits import Limits
-    # deferred: as above
-    from flexopt.plant import TransferFunctionPlant
+    # deferred: as above (the founding paper's eq. (17) as printed, the minimum-time study's plant)
+    from flexopt.studies.min_time import PRINTED as plant
 
-    plant = TransferFunctionPlant(_PRINTED_NUM, _PRINTED_DEN)
     spec = DirectSpec(yf=_YF, samples=200, limits=Limits(torque=_TAU), objective="time")
-    t, r = _median_time(lambda: direct_design(plant, spec, "cvxpy"), repeats)
-    tb, _ = _median_time(lambda: direct_design(plant, spec, "casadi"), repeats)
+    t, r = median_time(lambda: direct_design(plant, spec, "cvxpy"), repeats)
+    tb, _ = median_time(lambda: direct_design(plant, spec, "casadi"), repeats)
     return [_row("minimum-time search", f"direct torque design, 200 samples, |tau| <= 6.139 mN m, whole search "
                  f"({r.n_solves} LPs, CVXPY, the default)", t, "the same search, CasADi backend", tb, repeats,
                  f"median of {repeats} whole searches after a warm-up each")]
@@ -181,9 +176,9 @@ def bench_evaluation(repeats: int, eval_repeats: int, duration: float, sim_durat
     ev_plant = EvaluationPlant(evaluation_arm(arm), sensing=sensing, model="nonlinear")
     base_plant = EvaluationPlant(arm, sensing=sensing, model="nonlinear")
     run_design(plan, base_plant, 0.5, planning_arm=arm)  # warm-up (imports, first builds), 0.5 s only
-    t_ev, _ = _median_time(lambda: run_design(plan, ev_plant, duration, planning_arm=arm), eval_repeats,
+    t_ev, _ = median_time(lambda: run_design(plan, ev_plant, duration, planning_arm=arm), eval_repeats,
                            warm_up=False)
-    t_base, _ = _median_time(lambda: run_design(plan, base_plant, duration, planning_arm=arm), eval_repeats,
+    t_base, _ = median_time(lambda: run_design(plan, base_plant, duration, planning_arm=arm), eval_repeats,
                              warm_up=False)
     rows = [_row("evaluation run", f"run_design, {duration:g} s, nonlinear arm + 4 residual modes, 1 kHz joint "
                  "PD, Kalman, 8192-count encoder", t_ev, "the same run on the two-mode design model", t_base,
@@ -193,9 +188,9 @@ def bench_evaluation(repeats: int, eval_repeats: int, duration: float, sim_durat
     ref, _ = joint_reference(plan, arm, t)
     f = plan.torque_function()
     rtol, atol = 1e-10, 1e-13
-    tc, _ = _median_time(lambda: simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="nonlinear",
+    tc, _ = median_time(lambda: simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="nonlinear",
                                                            rtol=rtol, atol=atol), repeats, warm_up=False)
-    ts, _ = _median_time(lambda: simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="nonlinear",
+    ts, _ = median_time(lambda: simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="nonlinear",
                                           breakpoints=[plan.tf], rtol=rtol, atol=atol), 1, warm_up=False)
     rows.append(_row("nonlinear closed loop", f"{sim_duration:g} s reference tracking (plan + joint PD), compiled "
                      "(flexopt.simcore, CVODES, build included)", tc,
