@@ -9,7 +9,7 @@ from flexopt.validate import number
 
 __all__ = ["Limits", "OBJECTIVES", "rigid_time_bound", "read_limits", "read_objective", "LIMIT_TOLERANCE"]
 
-#: kinds of objective: energy = int tau^2 dt, peak = max |tau|, time = minimum tf under the limits
+#: kinds of objective: energy = int tau^2 dt, peak = ``max |tau|``, time = minimum tf under the limits
 OBJECTIVES = ("energy", "peak", "time")
 
 #: a limit counts as met when the verified worst value is within this fraction above it (0.1%)

@@ -16,11 +16,11 @@ from flexopt.errors import InvalidInputError
 __all__ = ["TransferFunctionPlant", "as_plant", "is_control_system", "IMAG_AXIS_TOL", "ZERO_SEPARATION_TOL",
            "ORIGIN_TOL"]
 
-#: a zero with |Re z| <= IMAG_AXIS_TOL * |z| is treated as lying on the imaginary axis (cancelled)
+#: a zero with ``|Re z|`` <= IMAG_AXIS_TOL * ``|z|`` is treated as lying on the imaginary axis (cancelled)
 IMAG_AXIS_TOL = 1e-9
-#: zeros closer than ZERO_SEPARATION_TOL * max(|z|, 1) are refused as repeated
+#: zeros closer than ZERO_SEPARATION_TOL * ``max(|z|, 1)`` are refused as repeated
 ZERO_SEPARATION_TOL = 1e-6
-#: converting a python-control ``StateSpace``: a pole with |p| <= ORIGIN_TOL * max|p| is put at s = 0
+#: converting a python-control ``StateSpace``: a pole with ``|p| <= ORIGIN_TOL * max|p|`` is put at s = 0
 #: (a rigid body's double pole at 0 comes out of an eigenvalue solver at ~sqrt(eps ||A||) in a
 #: general realisation; 1e-6 of the fastest pole is a time constant far beyond any motion planned)
 ORIGIN_TOL = 1e-6

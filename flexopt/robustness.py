@@ -8,9 +8,9 @@ Residual vibration
 The torque is applied from rest to the *linear* model of an arm (or of any
 :class:`~flexopt.modal.ModalModel`); on the window ``[t_end, t_end + window]``:
 
-* ``vibration`` = max |y_tip - y_rigid| (the elastic part about the rest position the rigid mode
-  reaches; with an exact rigid model this is max |y_tip - yf|);
-* ``max_error`` = max |y_tip - yf|;
+* ``vibration`` = ``max |y_tip - y_rigid|`` (the elastic part about the rest position the rigid mode
+  reaches; with an exact rigid model this is ``max |y_tip - yf|``);
+* ``max_error`` = ``max |y_tip - yf|``;
 * ``offset`` = y_rigid(t_end + window) - yf (a gain mismatch, e.g. rho*A, moves the rest
   position; no feedforward can remove that, so it is reported apart from the vibration).
 
@@ -56,7 +56,7 @@ TORQUE_END_REL = 1e-6
 #: ``motion_time``: the move counts as done once the tip stays within this distance of ``yf`` [m]
 MOTION_TOL_M = 1e-6
 
-#: default mismatch cases: name -> ArmParameters.scaled(**factors)
+#: default mismatch cases: name -> ``ArmParameters.scaled(**factors)``
 MISMATCH_CASES: dict[str, dict] = {
     "nominal": {},
     "EI-5%": {"ei": 0.95},
@@ -127,7 +127,8 @@ def residual(torque, t_end: float, model=None, yf: float = 0.0, window: float = 
 
 def residual_vibration(torque, t_end: float, arm=None, yf: float = 0.0, window: float = 2.0,
                        reference: str = "rest") -> float:
-    """Residual vibration [m]: max |y_tip - y_rest| (``reference="rest"``) or max |y_tip - yf| (``"target"``)."""
+    """Residual vibration [m]: ``max |y_tip - y_rest|`` (``reference="rest"``) or
+    ``max |y_tip - yf|`` (``"target"``)."""
     r = residual(torque, t_end, arm, yf, window)
     if reference == "rest":
         return r.vibration

@@ -79,7 +79,7 @@ class PiecewiseConstantTorque:
 
     @property
     def peak(self) -> float:
-        """max |tau| [N m] (exact for a zero-order hold)."""
+        """``max |tau|`` [N m] (exact for a zero-order hold)."""
         return float(np.max(np.abs(self.values)))
 
     @property

@@ -24,7 +24,7 @@ def deflection_fields(max_deflection_m: float, link_length_m: float) -> tuple[di
     Parameters
     ----------
     max_deflection_m : float
-        Largest |tip deflection| seen [m] (``eta1`` for the assumed-modes arm).
+        Largest ``|tip deflection|`` seen [m] (``eta1`` for the assumed-modes arm).
     link_length_m : float
         Link length L [m], > 0.
 

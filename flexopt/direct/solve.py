@@ -44,7 +44,7 @@ class DirectResult:
         ``max |tau|`` [N m], ``int tau^2 dt`` [N^2 m^2 s], largest jump / sample period [N m/s].
     limit_violations : dict
         Per given limit: ``{"worst": w, "limit": L, "ratio": w / L, "at_s": t}`` verified on a grid
-        ``verify_factor`` times denser than the samples (|tau| and the rate are exact).
+        ``verify_factor`` times denser than the samples (``|tau|`` and the rate are exact).
     bracket : tuple (lo, hi) or None
         Minimum time: ``lo`` infeasible (or the rigid bound), ``hi = tf`` feasible [s].
     rigid_bound : float or None
@@ -97,7 +97,7 @@ class DirectResult:
 
 
 def verify_limits(model: ModalModel, spec: DirectSpec, edges, values, factor: int | None = None) -> dict:
-    """Worst value of each given limit: |tau| and rate exact, eta1/theta_dot on a grid ``factor``x denser.
+    """Worst value of each given limit: ``|tau|`` and rate exact, eta1/theta_dot on a grid ``factor`` times denser.
 
     Returns
     -------

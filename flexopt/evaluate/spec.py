@@ -19,7 +19,7 @@ MODELS = ("linear", "nonlinear")
 #: Kalman filter process noise: covariance q I on every state of the design model per sample
 #: (docs/design-notes.md §7 has the sampled closed loop's spectral radius against q).
 DEFAULT_PROCESS_NOISE = 1e-4
-#: The band of |y - yf| a run must stay within to count as settled [m].
+#: The band of ``|y - yf|`` a run must stay within to count as settled [m].
 DEFAULT_SETTLE_BAND_M = 1e-4
 #: Coulomb friction is ``coulomb * tanh(theta_dot / COULOMB_SMOOTHING_RAD_S)``: a smooth
 #: regularisation of ``coulomb * sign(theta_dot)``, within 1 % of it above 2.65e-3 rad/s.

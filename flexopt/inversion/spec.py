@@ -45,7 +45,7 @@ class OutputPlan:
         ``"torque"`` (default, the paper's (20)): the torque starts with
         ``tau^(i)(0) = 0`` for ``i < deg N``. This matches a plant at rest only when
         ``n_initial >= deg D``; otherwise the output from rest differs from the plan by the
-        response to the initial-condition terms (tiny for eq. (17), ~5e-7 |yf|; not in general).
+        response to the initial-condition terms (tiny for eq. (17), ~5e-7 ``|yf|``; not in general).
         ``"rest"``: the plant starts at rest and the torque's initial values follow from the plan
         (``N T = D Y`` exactly, conditions ``Y(z) = 0``); the output from rest is the plan exactly.
         Needs ``n_initial >=`` the relative degree (else the torque would contain impulses).

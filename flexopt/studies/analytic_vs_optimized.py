@@ -6,8 +6,8 @@ with more coefficients (analytic KKT vs CasADi vs CVXPY); a torque-limited plan 
 solve in the variable preconditioned by the same QR the analytic path uses, so each of them is
 also run with ``options={"precondition": False}`` (its own row) on the raw program.
 
-Columns: tf, p, peak torque, energy, ``max_diff_to_analytic`` = max |tau - tau_analytic| against
-the analytic solution of the same problem, ``max_diff_to_exact`` = max |tau - tau_150| against the
+Columns: tf, p, peak torque, energy, ``max_diff_to_analytic`` = ``max |tau - tau_analytic|`` against
+the analytic solution of the same problem, ``max_diff_to_exact`` = ``max |tau - tau_150|`` against the
 KKT point of the same (double precision) program solved with 150 significant digits (the
 program's condition number is ~1e5 .. 1e10 and the KKT matrix squares it: 150 digits leave more
 than 100), status, solve time. A row without such a reference (the analytic rows against
