@@ -1,6 +1,10 @@
 """The notebooks in notebooks/ execute headless on this interpreter, check their headline numbers in
 ``assert`` cells (a number that moves fails the run, not only a cell that raises), and are committed
-without outputs."""
+without outputs.
+
+Each notebook that executes cleanly is also written, with its outputs, to the notebook cache
+(``FLEXOPT_NOTEBOOK_CACHE``, default ``docs/_notebooks/``, git-ignored), from which the docs build
+renders the examples (``docs/_ext/flexopt_docs.py``; it falls back to the committed notebook)."""
 
 from __future__ import annotations
 
@@ -18,6 +22,8 @@ NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 #: per-cell timeout [s]; each notebook runs in a few seconds to ~40 s
 CELL_TIMEOUT = 240
 KERNEL_NAME = "flexopt-test-python"
+#: where executed notebooks are left for the docs build (same variable and default as docs/_ext/flexopt_docs.py)
+CACHE_DIR = Path(os.environ.get("FLEXOPT_NOTEBOOK_CACHE") or Path(__file__).resolve().parents[1] / "docs" / "_notebooks")
 
 
 def test_notebooks_exist():
@@ -90,3 +96,13 @@ def test_notebook_executes(path, kernel_spec_dir, monkeypatch, tmp_path):
     printed = "".join(o.get("text", "") for o in code[-1].outputs if o.get("output_type") == "stream").strip()
     assert os.path.realpath(printed) == os.path.realpath(sys.executable)
     print(f"{path.name}: {elapsed:.1f} s")
+    _write_cache(nbformat, nb, path.name)
+
+
+def _write_cache(nbformat, nb, name: str) -> None:
+    """Leave the executed notebook for the docs build (written whole, then renamed: a reader never
+    sees half a file)."""
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    tmp = CACHE_DIR / f".{name}.{os.getpid()}.tmp"
+    nbformat.write(nb, tmp)
+    os.replace(tmp, CACHE_DIR / name)
