@@ -173,3 +173,15 @@ def test_notebook_pages_use_the_cache_only_when_current(tmp_path):
     src.write_text(json.dumps(_notebook(["x = 2", "print(x)"], outputs=False)))  # edited since the run
     nb, executed = flexopt_docs.pick_notebook(src, cache)
     assert not executed and nb["cells"][0]["source"] == "x = 2"
+
+
+def test_exit_code_table_covers_every_error():
+    from flexopt import errors
+
+    table = flexopt_docs.render_exit_codes()
+    for name in errors.__all__:
+        cls = getattr(errors, name)
+        if isinstance(cls, type) and issubclass(cls, errors.FlexoptError):
+            assert re.search(rf"^\| `flexopt\.errors\.{name}` \| {cls.exit_code} \|", table, re.M), name
+    assert re.search(r"InvalidInputError` \| 2 \|", table)  # the codes the CLI documents: 2, 3, 4
+    assert re.search(r"NoSolutionError` \| 3 \|", table) and re.search(r"\.SolverError` \| 4 \|", table)
