@@ -138,15 +138,16 @@ def test_nominal_breaks_the_limit_on_a_worst_draw(designs):
 
 def test_reset_restores_the_first_moves_own_bounds(designs):
     """The rate bound on the first move is written into the QP's persistent bounds; after
-    ``reset()`` (no last move) a reused solver must plan as a fresh one does. The reused solver
-    first runs at speed 2.2 (the MPC brakes: its last move far from the first move at rest)."""
+    ``reset()`` (no last move) a reused solver must plan as a fresh one does (the move weight's term,
+    which starts from a last move of 0, as well). The reused solver first runs at speed 1 with the arm
+    at rest (the MPC brakes hard: its last move far from the first move at rest)."""
     _, robust, _ = designs
     x0 = np.zeros(robust.arm.n_x)
     g0 = robust.path_spec.exosystem.gamma0
     first = FastMPC(robust).step(x0, g0, 0.0).plan
     reused = FastMPC(robust)
     for _ in range(2):
-        last = reused.step(x0, g0, 2.2).plan[0]
+        last = reused.step(x0, g0, 1.0).plan[0]
     assert abs(last - first[0]) > 2 * robust.spec.robust_rate  # else the test could not fail
     reused.reset()
     np.testing.assert_array_equal(reused.step(x0, g0, 0.0).plan, first)

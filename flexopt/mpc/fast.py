@@ -35,10 +35,21 @@ forcing and not a torque offset: on the +-10 % mismatch draws the nominal predic
 torque by up to ~0.4 umax within 2-4 ms of each sample (the loop's fast poles move the measured
 error state towards the nominal model's equilibrium, which the real arm does not have), so a
 torque offset from the last sample lags behind it; the measurements are in the README (``[mpc]``, robust option).
-The update is unfiltered: it amounts to ``f = Psi_M^-1 (xt_k - xt_nominal)``, the one-sample
-innovation scaled by ``Psi_M^-1`` (about ``1 / Ts``), so a noisy state estimate (a Kalman filter's
-on a noisy tip sensor) goes into ``f`` with that gain; the option was designed and measured without
-sensor noise. A non-finite estimate is reported as non-finite QP data and dropped.
+With the default ``robust_gain = 1`` the update is unfiltered: it amounts to
+``f = Psi_M^-1 (xt_k - xt_nominal)``, the one-sample innovation scaled by ``Psi_M^-1`` (about
+``1 / Ts``), so a noisy state estimate (a Kalman filter's on a noisy tip sensor) goes into ``f`` with
+that gain; ``robust_gain < 1`` filters it (``f += gain Psi_M^-1 delta``, pole ``1 - gain`` per sample).
+A non-finite estimate is reported as non-finite QP data and dropped.
+
+The move weight ``robust_move_weight`` adds ``sum_i Ts w (a_i - a_{i-1})^2`` to the cost (``a_{-1}``
+the last move applied, 0 after :meth:`FastMPC.reset`; the constant part in the Hessian, the last
+move's term per step). Why: on a sampled loop (the inner law at 1 kHz, a 200 Hz amplifier, a Kalman
+filter, residual modes: :class:`~flexopt.mpc.sampled.MPCSampled`) the prediction misses the command
+within each sample by up to ~0.2-0.4 umax after a change of the move (the lag and the hold make the
+loop's fastest poles ring at ~160 Hz, which the continuous prediction does not have), the estimate
+reads that as a forcing, and without the weight the moves alternate by ~5 1/s^2 from sample to
+sample; the command then overshoots umax by up to 30 %. The measurements are in the README
+(``[mpc]``, robust option).
 
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
@@ -193,6 +204,13 @@ class FastMPC:
         Pc = np.zeros((nv, nv))
         Pc[:N, :N] = 2.0 * am**2 * (w.speed * m.dt * Gv.T @ Gv + w.accel * m.Ts * np.eye(N))
         Pc[N, N] = Pc[N + 1, N + 1] = 2.0 * slack_quadratic(self._um) * self._um**2
+        self.robust = spec.robust if robust is None else string("robust", robust, ROBUST_NAMES)
+        # robust option: a weight on the moves' changes, sum_i Ts w (a_i - a_{i-1})^2 (a_{-1} the last move
+        # applied: its term is added per step, in step())
+        self._wd = spec.robust_move_weight * m.Ts if self.robust != "none" else 0.0
+        if self._wd:
+            Dm = np.eye(N)[1:] - np.eye(N)[:-1]  # rows a_{i+1} - a_i
+            Pc[:N, :N] += 2.0 * self._wd * am**2 * Dm.T @ Dm
         # cost normalisation, fixed once: the largest diagonal of the constant part
         self._cs = 1.0 / float(np.max(np.diag(Pc)[:N]))
         self._P_const = Pc * self._cs
@@ -247,7 +265,6 @@ class FastMPC:
         self.settings = self._backend.settings
         self.n_setups = 1
         #: the robust option's state: the forcing estimate and the error state predicted for the next step
-        self.robust = spec.robust if robust is None else string("robust", robust, ROBUST_NAMES)
         self._f = np.zeros(m.n)
         self._xt_next = None
         self._a_prev = None  # the last move applied (the first move's change is bounded by robust_rate)
@@ -353,7 +370,7 @@ class FastMPC:
         if self._xt_next is None:
             return self._f
         xt = m.error_state(x, gamma_dot, omega)
-        f = self._f + self._Psi_inv @ (xt - self._xt_next)
+        f = self._f + self.spec.robust_gain * (self._Psi_inv @ (xt - self._xt_next))
         # a non-finite measurement must not stick in the estimate: drop it (the step then reports the
         # non-finite QP data through its torque rows and falls back)
         self._f = f if np.all(np.isfinite(f)) else np.zeros(m.n)
@@ -400,6 +417,10 @@ class FastMPC:
             P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
             if robust:
                 self._robust_bounds(l, u, du)
+                if self._wd:  # the first move's change from the last applied (from rest after reset(): 0)
+                    c = 2.0 * self._cs * self._wd * am
+                    P[0, 0] += c * am
+                    q[0] -= c * (0.0 if self._a_prev is None else self._a_prev)
                 finite = finite and bool(np.all(np.isfinite(du)))
             if not finite:
                 status, backend_status = Status.SOLVER_ERROR, "non-finite QP data"

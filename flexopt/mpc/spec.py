@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from flexopt.errors import InvalidInputError
 from flexopt.validate import instance, integer, number, string
 
-__all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES", "ROBUST_NAMES", "ROBUST_MARGIN", "ROBUST_GROWTH", "ROBUST_RATE"]
+__all__ = ["MPCSpec", "MPCWeights", "QP_SOLVER_NAMES", "DAQP_SETTING_NAMES", "ROBUST_NAMES", "ROBUST_MARGIN", "ROBUST_GROWTH", "ROBUST_RATE", "ROBUST_GAIN", "ROBUST_MOVE_WEIGHT"]
 
 #: QP solvers of the fast form (see :data:`flexopt.mpc.qp.QP_SOLVERS`)
 QP_SOLVER_NAMES = ("daqp", "osqp")
@@ -26,11 +26,19 @@ QP_SOLVER_NAMES = ("daqp", "osqp")
 ROBUST_NAMES = ("none", "disturbance")
 #: default ``robust_margin`` (fraction of ``umax`` at the first prediction point; the nominal
 #: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (README, "[mpc]", robust option)
-ROBUST_MARGIN = 0.04
+ROBUST_MARGIN = 0.06
 #: default ``robust_growth`` (fraction of ``umax`` added linearly up to the horizon's end), measured likewise
-ROBUST_GROWTH = 0.5
+#: (0.5 without the move weight; 0.25 with it holds the limit on the sampled evaluation plant too)
+ROBUST_GROWTH = 0.25
 #: default ``robust_rate`` [1/s^2 per sample]: the first move's largest change, measured likewise
 ROBUST_RATE = 5.0
+#: default ``robust_gain``: the estimate's update gain per MPC sample (1: unfiltered)
+ROBUST_GAIN = 1.0
+#: default ``robust_move_weight`` [cost s^3 per (1/s^2)^2 change, as ``weights.accel``]: on the sampled evaluation
+#: plant (1 kHz inner law, 200 Hz amplifier, Kalman filter, residual modes) the unweighted moves alternate by
+#: ~5 1/s^2 from sample to sample and the command overshoots the prediction by up to 0.3 umax; 0.5 keeps
+#: the command within umax on the +-10 % draws (README, "[mpc]", robust option)
+ROBUST_MOVE_WEIGHT = 0.5
 #: keys of ``daqp.Model.settings`` (DAQP 0.11)
 DAQP_SETTING_NAMES = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol", "iter_limit",
                       "fval_bound", "eps_prox", "eta_prox", "rho_soft", "w_soft", "rel_subopt", "abs_subopt",
@@ -114,12 +122,21 @@ class MPCSpec:
         ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_MARGIN`).
     robust_growth : float
         With ``robust = "disturbance"``: what the margin grows by, linearly, up to the horizon's end, a
-        fraction of ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_GROWTH`: the error of the corrected
+        fraction of ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_GROWTH`; without the move weight the error of the corrected
         prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, README, "[mpc]").
     robust_rate : float
         With ``robust = "disturbance"``: the largest change of the first move from the last one
         applied [1/s^2 per sample], > 0 (default :data:`ROBUST_RATE`): the prediction error of the
         coming sample grows with that change (~0.008 umax per 1/s^2 on the +-10 % draws).
+    robust_gain : float
+        With ``robust = "disturbance"``: the gain of the estimate's update, in ``(0, 1]`` (default
+        :data:`ROBUST_GAIN`; 1 is the one-sample, unfiltered estimate): ``f += gain Psi_M^-1 delta``, a
+        first-order filter of the one-sample estimate with pole ``1 - gain`` per MPC sample.
+    robust_move_weight : float
+        With ``robust = "disturbance"``: a weight on the moves' changes, ``sum_i Ts w (a_i - a_{i-1})^2``
+        over the plan (``a_{-1}`` the last move applied, 0 after a reset), >= 0 (default
+        :data:`ROBUST_MOVE_WEIGHT`): it damps the sample-to-sample alternation of the moves that the
+        unfiltered estimate and a sampled, lagged inner loop otherwise set up.
     """
 
     umax: float
@@ -139,6 +156,8 @@ class MPCSpec:
     robust_margin: float = ROBUST_MARGIN
     robust_growth: float = ROBUST_GROWTH
     robust_rate: float = ROBUST_RATE
+    robust_gain: float = ROBUST_GAIN
+    robust_move_weight: float = ROBUST_MOVE_WEIGHT
 
     def __post_init__(self):
         for name in ("umax", "vmax", "amax", "horizon", "sample_time"):
@@ -160,6 +179,9 @@ class MPCSpec:
         for name in ("robust_margin", "robust_growth"):
             object.__setattr__(self, name, number(name, getattr(self, name), nonnegative=True, maximum=0.5))
         object.__setattr__(self, "robust_rate", number("robust_rate", self.robust_rate, positive=True))
+        object.__setattr__(self, "robust_gain", number("robust_gain", self.robust_gain, positive=True, maximum=1.0))
+        object.__setattr__(self, "robust_move_weight", number("robust_move_weight", self.robust_move_weight,
+                                                              nonnegative=True))
         unknown = set(self.daqp) - set(DAQP_SETTING_NAMES)
         if unknown:
             raise InvalidInputError(f"daqp.{sorted(unknown)[0]}",
