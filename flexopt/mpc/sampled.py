@@ -11,7 +11,9 @@ What differs from :func:`~flexopt.mpc.closedloop.run_mpc`: there the inner law a
 on the true state, which is the MPC's prediction assumption; here it is sampled and held and reads
 an estimate, so its torque differs from the predicted one by the hold (half a control period of
 delay) and the estimation error — the torque limit the MPC keeps in its prediction is not a limit
-on the command here, and the run's ``peak_command`` says how far it holds.
+on the command here, and the run's ``peak_command`` says how far it holds. The fast form's robust
+option (``MPCSpec.robust = "disturbance"``, with its move weight) keeps the command within umax on
+the showcase's noise-free evaluation plant and its +-10 % draws (README, ``[mpc]``).
 """
 
 from __future__ import annotations
