@@ -7,7 +7,7 @@ import re
 
 import sys
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -66,6 +66,25 @@ def _refine_roots(coeffs: np.ndarray, roots: np.ndarray, steps: int = 4) -> np.n
             zc = complex(z)
             out.append(zc if np.isfinite(zc) and abs(zc - r) <= 1e-6 * max(abs(r), 1.0) else r)
     return np.array(out, dtype=complex)
+
+
+@lru_cache(maxsize=256)
+def _zeros_of(num_bytes: bytes) -> np.ndarray:
+    """The refined, tidied and sorted roots of the numerator whose float64 coefficients (highest
+    power first, monic denominator applied) are ``num_bytes``; a read-only array.
+
+    Keyed on the exact coefficients, so never stale: any other ``num`` is another key. Bounded
+    (least recently used out), so a sweep over many plants keeps memory bounded.
+    """
+    num = np.frombuffer(num_bytes, dtype=float)
+    z = np.roots(num) if num.size > 1 else np.zeros(0, complex)
+    z = _refine_roots(num, np.asarray(z, dtype=complex))
+    # tidy the imaginary axis and the real axis to exact values
+    z = np.where(np.abs(z.real) <= IMAG_AXIS_TOL * np.abs(z), 1j * z.imag, z)
+    z = np.where(np.abs(z.imag) <= 1e-12 * np.abs(z), z.real + 0j, z)
+    z = z[np.lexsort((z.imag, z.real))]
+    z.setflags(write=False)
+    return z
 
 
 def _tidy(roots: np.ndarray) -> np.ndarray:
@@ -282,13 +301,12 @@ class TransferFunctionPlant:
 
     @cached_property
     def zeros(self) -> np.ndarray:
-        """Roots of ``N``, sorted by real part then imaginary part."""
-        z = np.roots(self.num) if self.m > 0 else np.zeros(0, complex)
-        z = _refine_roots(self.num, np.asarray(z, dtype=complex))
-        # tidy the imaginary axis and the real axis to exact values
-        z = np.where(np.abs(z.real) <= IMAG_AXIS_TOL * np.abs(z), 1j * z.imag, z)
-        z = np.where(np.abs(z.imag) <= 1e-12 * np.abs(z), z.real + 0j, z)
-        return z[np.lexsort((z.imag, z.real))]
+        """Roots of ``N``, sorted by real part then imaginary part (read-only).
+
+        Computed once per numerator (:func:`_zeros_of`, keyed on the normalised coefficients'
+        bytes): a new plant object with the same ``num`` reuses the 40-digit refinement.
+        """
+        return _zeros_of(self.num.tobytes())
 
     @cached_property
     def cancelled_zeros(self) -> np.ndarray:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import cmath
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from math import factorial
 
 import numpy as np
@@ -36,9 +36,18 @@ from flexopt.inversion.spec import InversionSpec
 __all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre"]
 
 
+@lru_cache(maxsize=16)
+def _gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """``leggauss(nodes)`` once per node count (an eigenvalue problem each call otherwise), read-only."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
+
+
 def composite_gauss_legendre(a: float, b: float, intervals: int, nodes: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """Nodes and weights of ``nodes``-point Gauss-Legendre on ``intervals`` equal pieces of ``[a, b]``."""
-    xg, wg = np.polynomial.legendre.leggauss(nodes)
+    xg, wg = _gauss_legendre(nodes)
     edges = np.linspace(a, b, intervals + 1)
     h = np.diff(edges)
     x = (edges[:-1, None] + 0.5 * h[:, None] * (xg[None, :] + 1.0)).ravel()
@@ -50,13 +59,75 @@ def legendre_endpoint_derivatives(p: int) -> tuple[np.ndarray, np.ndarray]:
     """``L_k^(m)(0)`` and ``L_k^(m)(1)`` of the shifted Legendre polynomials, shape (p, p) [m, k].
 
     Closed form: ``L_k^(m)(1) = (k+m)! / (m! (k-m)!)`` and ``L_k^(m)(0) = (-1)^(k+m) L_k^(m)(1)``.
+    Computed once per ``p`` (fresh copies are returned).
     """
+    e0, e1 = _endpoint_derivatives(p)
+    return e0.copy(), e1.copy()
+
+
+@lru_cache(maxsize=64)
+def _endpoint_derivatives(p: int) -> tuple[np.ndarray, np.ndarray]:
     at1 = np.zeros((p, p))
     for k in range(p):
         for m in range(k + 1):
             at1[m, k] = factorial(k + m) / (factorial(m) * factorial(k - m))
     sign = np.array([[(-1.0) ** (k + m) for k in range(p)] for m in range(p)])
     return sign * at1, at1
+
+
+@lru_cache(maxsize=64)
+def _legendre_derivative_powers(p: int) -> tuple[np.ndarray, ...]:
+    """``legder(I_p, r, scl=2, axis=0)`` for r = 0..p-1: the derivatives in normalised time of each
+    basis function as Legendre coefficients (integers, so exact in double while below 2**53).
+
+    Depends on ``p`` only, so it is computed once per ``p`` (read-only arrays) instead of once per
+    program; the entries are those ``legder`` returns, padded to ``p`` rows.
+    """
+    eye = np.eye(p)
+    out = []
+    for r in range(p):
+        d = np.zeros((p, p))
+        dr = npleg.legder(eye, r, scl=2.0, axis=0) if r else eye
+        d[: dr.shape[0]] = dr
+        d.setflags(write=False)
+        out.append(d)
+    return tuple(out)
+
+
+def _legval(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The Legendre series ``sum c_k P_k(x)`` (Clenshaw, as ``numpy.polynomial.legendre.legval`` does),
+    with the recurrence's scalars folded and the array operations in place: about half the passes
+    over ``x`` for the long grids of the peak search and the verification (same recurrence, so the
+    same values to the rounding of the folded scalars)."""
+    c = np.asarray(c, float)
+    if c.size <= 2:
+        return npleg.legval(x, c)
+    nd = c.size
+    c0 = np.full(x.shape, c[-2])
+    c1 = np.full(x.shape, c[-1])
+    tmp = np.empty(x.shape)
+    for i in range(3, c.size + 1):
+        nd -= 1
+        np.copyto(tmp, c0)
+        np.multiply(c1, -(nd - 1) / nd, out=c0)
+        c0 += c[-i]
+        c1 *= x
+        c1 *= (2 * nd - 1) / nd
+        c1 += tmp
+    c1 *= x
+    c1 += c0
+    return c1
+
+
+def _add_modes(P: np.ndarray, p: np.ndarray, modes) -> None:
+    """``P += Re(E W)``, ``p += Re(E w)`` in place for modes ``(E column, W row, w)`` (real arithmetic)."""
+    if not modes:
+        return
+    E = np.column_stack([m[0] for m in modes])
+    W = np.array([m[1] for m in modes], dtype=complex)
+    w = np.array([m[2] for m in modes], dtype=complex)
+    P += E.real @ W.real - E.imag @ W.imag
+    p += E.real @ w.real - E.imag @ w.imag
 
 
 @dataclass(frozen=True)
@@ -153,7 +224,7 @@ class InversionProgram:
         if self.plan.initial_conditions == "rest":
             return np.full(self.p, np.polyval(self.plant.den, z), dtype=complex)
         partial = np.cumsum(d_low * z ** np.arange(d_low.size))
-        return np.array([partial[min(k, d_low.size - 1)] for k in range(self.p)])
+        return partial[np.minimum(np.arange(self.p), d_low.size - 1)].astype(complex)
 
     def _series_row(self, zd: _ZeroData, keep) -> np.ndarray:
         """Form I transform row restricted to the derivative orders in ``keep``."""
@@ -204,6 +275,11 @@ class InversionProgram:
         self.b_eq = b / s
         self.row_labels = labels
 
+    @cached_property
+    def conditions_condition(self) -> float:
+        """2-norm condition number of the row-scaled conditions ``A_eq`` (1 when there are none), computed once."""
+        return float(np.linalg.cond(self.A_eq)) if self.A_eq.size else 1.0
+
     # ------------------------------------------------------------------ torque
     @cached_property
     def _tau_p_coeffs(self) -> np.ndarray:
@@ -211,12 +287,11 @@ class InversionProgram:
         p = self.p
         h = self.plant.inverse_taylor(p, self.tf)
         T = np.zeros((p, p))
-        eye = np.eye(p)
+        powers = _legendre_derivative_powers(p)
         for r in range(p):
             if h[r] == 0.0:
                 continue
-            dr = npleg.legder(eye, r, scl=2.0, axis=0) if r else eye
-            T[: dr.shape[0]] += h[r] * dr
+            T += h[r] * powers[r]
         return T
 
     def torque_matrix(self, t, bounded: bool = False, derivative: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -225,45 +300,58 @@ class InversionProgram:
         For "laplace" and "printed" the torque is 0 after ``tf`` (the plan ends there; the
         torque is cut). For "finite" the exact tails after ``tf`` are included. For "printed"
         the divergent modes its conditions leave are part of the torque unless ``bounded``.
+        The modes are added in real arithmetic, all of a region's in one product
+        (``Re E Re W - Im E Im W``), never as an (N, p) complex array.
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
         tf = self.tf
         k = derivative
         inside = t < tf
         after = ~inside
-        Phi = np.zeros((t.size, self.p), complex)
-        phi = np.zeros(t.size, complex)
+        Phi = np.zeros((t.size, self.p))
+        phi = np.zeros(t.size)
         ti = t[inside]
         if ti.size:
             x = 2.0 * ti / tf - 1.0
             T = npleg.legder(self._tau_p_coeffs, k, scl=2.0 / tf, axis=0) if k else self._tau_p_coeffs
-            Phi[inside] = npleg.legvander(x, T.shape[0] - 1) @ T
+            P_in = npleg.legvander(x, T.shape[0] - 1) @ T
+            p_in = np.zeros(ti.size)
+            modes = []  # (z^k e^{z (t - t0)}, row over c, coefficient of yf)
             for zd in self.stable:
-                Phi[inside] += (zd.z**k * np.exp(zd.z * ti))[:, None] * (zd.F / zd.dN)[None, :]
+                modes.append((zd.z**k * np.exp(zd.z * ti), zd.F / zd.dN, 0.0))
             for zd in self.cancelled:
                 if self.form == "printed" and not bounded:
-                    Phi[inside] += (zd.z**k * np.exp(zd.z * ti))[:, None] * (zd.F / zd.dN)[None, :]
+                    modes.append((zd.z**k * np.exp(zd.z * ti), zd.F / zd.dN, 0.0))
                 elif self.form == "finite":
                     Dz = self.plant.D(zd.z)
-                    ea = zd.z**k * np.exp(zd.z * (ti - tf))
-                    Phi[inside] += ea[:, None] * (Dz * zd.Stf / zd.dN)[None, :]  # -beta_z (c part)
-                    phi[inside] -= ea * Dz / (zd.z * zd.dN)  # -beta_z (yf part)
+                    modes.append((zd.z**k * np.exp(zd.z * (ti - tf)), Dz * zd.Stf / zd.dN,  # -beta_z
+                                  -Dz / (zd.z * zd.dN)))
+            _add_modes(P_in, p_in, modes)
+            if inside.all():
+                Phi, phi = P_in, p_in
+            else:
+                Phi[inside], phi[inside] = P_in, p_in
         ta = t[after]
         if ta.size and self.form == "finite":
             pl = self.plant
-            if k == 0:
-                phi[after] += pl.den[-1] / pl.num[-1]
+            P_af = np.zeros((ta.size, self.p))
+            p_af = np.full(ta.size, pl.den[-1] / pl.num[-1] if k == 0 else 0.0)
+            modes = []
             for zd in self.stable:
                 Dz = pl.D(zd.z)
-                ea = zd.z**k * np.exp(zd.z * (ta - tf))
                 amp_c = zd.F / zd.dN * np.exp(zd.z * tf) - Dz * zd.Stf / zd.dN  # alpha e^{z tf} + beta
-                Phi[after] += ea[:, None] * amp_c[None, :]
-                phi[after] += ea * Dz / (zd.z * zd.dN)
-        return Phi.real, phi.real
+                modes.append((zd.z**k * np.exp(zd.z * (ta - tf)), amp_c, Dz / (zd.z * zd.dN)))
+            _add_modes(P_af, p_af, modes)
+            Phi[after], phi[after] = P_af, p_af
+        return Phi, phi
 
     def torque(self, c, t, bounded: bool = False) -> np.ndarray:
-        Phi, phi = self.torque_matrix(t, bounded)
-        return Phi @ c + phi * self.yf
+        """The torque of coefficients ``c`` at times ``t`` (:class:`TorqueFunction`: ``c`` first, no matrix)."""
+        return TorqueFunction(self, c, bounded)(np.atleast_1d(np.asarray(t, dtype=float)))
+
+    def torque_values(self, c, t, derivative: int = 0, bounded: bool = False) -> np.ndarray:
+        """``tau^(derivative)(t)`` for coefficients ``c`` (the values of :meth:`torque_matrix` times ``c``)."""
+        return TorqueFunction(self, c, bounded, derivative)(np.atleast_1d(np.asarray(t, dtype=float)))
 
     def term_size(self, c) -> float:
         """Sum of the sizes of the torque's closed-form terms (Legendre coefficients of the
@@ -418,47 +506,56 @@ class TorqueFunction:
     after ``tf``: a constant plus modes (the finite form's tails), or 0.
     """
 
-    def __init__(self, prog: InversionProgram, c, bounded: bool = False):
+    def __init__(self, prog: InversionProgram, c, bounded: bool = False, derivative: int = 0):
         c = np.asarray(c, float)
+        k = derivative
         self.tf = prog.tf
-        self.poly = prog._tau_p_coeffs @ c
+        T = prog._tau_p_coeffs
+        self.poly = (npleg.legder(T, k, scl=2.0 / prog.tf, axis=0) if k else T) @ c
         inside, after = [], []
         for zd in prog.stable:
-            inside.append((zd.z, complex(zd.F @ c / zd.dN), 0.0))
+            inside.append((zd.z, complex(zd.z**k * (zd.F @ c / zd.dN)) if k else complex(zd.F @ c / zd.dN), 0.0))
         for zd in prog.cancelled:
             if prog.form == "printed" and not bounded:
-                inside.append((zd.z, complex(zd.F @ c / zd.dN), 0.0))
+                inside.append((zd.z, complex(zd.z**k * (zd.F @ c / zd.dN)) if k else complex(zd.F @ c / zd.dN), 0.0))
             elif prog.form == "finite":
                 Dz = prog.plant.D(zd.z)
                 amp = (Dz * (zd.Stf @ c) - Dz * prog.yf / zd.z) / zd.dN
-                inside.append((zd.z, complex(amp), prog.tf))
+                inside.append((zd.z, complex(zd.z**k * amp) if k else complex(amp), prog.tf))
         self.const_after = 0.0
         if prog.form == "finite":
             pl = prog.plant
-            self.const_after = float(pl.den[-1] / pl.num[-1] * prog.yf)
+            self.const_after = float(pl.den[-1] / pl.num[-1] * prog.yf) if k == 0 else 0.0
             for zd in prog.stable:
                 Dz = pl.D(zd.z)
                 amp = zd.F @ c / zd.dN * np.exp(zd.z * prog.tf) - Dz * (zd.Stf @ c) / zd.dN + Dz * prog.yf / (zd.z * zd.dN)
-                after.append((zd.z, complex(amp), prog.tf))
+                after.append((zd.z, complex(zd.z**k * amp) if k else complex(amp), prog.tf))
         self.inside, self.after = inside, after
         self.finite = prog.form == "finite"
         self._poly_list = [float(v) for v in self.poly]
 
+    @staticmethod
+    def _modes(val, modes, t):
+        """``val += Re(a e^{z (t - t0)})`` per mode; a real exponential for a real ``z`` (its complex
+        exponential has a zero imaginary part, so the real part is the same to the exponential's rounding)."""
+        for z, a, t0 in modes:
+            if z.imag == 0.0:
+                val += a.real * np.exp(z.real * (t - t0))
+            else:
+                val += (a * np.exp(z * (t - t0))).real
+        return val
+
     def __call__(self, t):
         t = np.asarray(t, dtype=float)
-        out = np.zeros(t.shape)
         m = t < self.tf
+        if m.all():
+            return self._modes(_legval(2.0 * t / self.tf - 1.0, self.poly), self.inside, t)
+        out = np.zeros(t.shape)
         ti = t[m]
-        val = npleg.legval(2.0 * ti / self.tf - 1.0, self.poly).astype(complex)
-        for z, a, t0 in self.inside:
-            val += a * np.exp(z * (ti - t0))
-        out[m] = val.real
+        out[m] = self._modes(_legval(2.0 * ti / self.tf - 1.0, self.poly), self.inside, ti)
         if self.finite:
             ta = t[~m]
-            va = np.full(ta.shape, self.const_after, dtype=complex)
-            for z, a, t0 in self.after:
-                va += a * np.exp(z * (ta - t0))
-            out[~m] = va.real
+            out[~m] = self._modes(np.full(ta.shape, self.const_after), self.after, ta)
         return out
 
     def scalar(self, t: float) -> float:

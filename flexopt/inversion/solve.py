@@ -29,8 +29,9 @@ def peak_abs(fun, t0: float, t1: float, n: int) -> tuple[float, float]:
     lo, hi = t[max(i - 1, 0)], t[min(i + 1, n - 1)]
     best_t, best_v = t[i], v[i]
     if hi > lo:
-        r = minimize_scalar(lambda s: -abs(fun(np.array([s]))[0]), bounds=(lo, hi), method="bounded",
-                            options={"xatol": 1e-12 * max(1.0, t1)})
+        scalar = getattr(fun, "scalar", None)  # a torque function's one-point route (no arrays)
+        one = (lambda s: -abs(scalar(s))) if scalar is not None else (lambda s: -abs(fun(np.array([s]))[0]))
+        r = minimize_scalar(one, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12 * max(1.0, t1)})
         if -r.fun > best_v:
             best_t, best_v = float(r.x), float(-r.fun)
     return float(best_v), float(best_t)
@@ -74,7 +75,11 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
         raise InvalidInputError("plan", f"must be an OutputPlan, got {type(plan).__name__}")
     spec = InversionSpec(plant, plan)
     prog = make_program(spec)
-    R, r = prog.energy_operator
+    if method == "analytic" and prog.A_eq.shape[0] == prog.A_eq.shape[1]:
+        # the square system (21) has one solution: the objective is not needed (nor its quadrature)
+        R, r = np.zeros((0, prog.p)), np.zeros(0)
+    else:
+        R, r = prog.energy_operator
     qp = EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq)
     sol = solve_qp(qp, method, options)
     if not sol.status.ok:
@@ -83,8 +88,13 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
             why = "; the backend answered infeasible, but full-rank conditions always have a solution"
         raise SolverError(f"no usable solution ({sol.status.value}{why})", backend=sol.backend,
                           backend_status=sol.backend_status, status=sol.status)
-    cond = sol.info.get("condition_number", float(np.linalg.cond(prog.A_eq)))
+    cond = sol.info["condition_number"] if "condition_number" in sol.info else _conditions_condition(prog)
     return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
+
+
+def _conditions_condition(prog) -> float:
+    """2-norm condition number of the program's (row-scaled) conditions, computed once per program."""
+    return prog.conditions_condition
 
 
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,
@@ -96,21 +106,19 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     zmax = max([abs(z) for z in plant.zeros] + [1.0])
     n = int(min(400_000, max(20_001, 20 * end * zmax)))
 
-    def fun(t):
-        return prog.torque(c, t)
-
+    fun = prog.torque_function(c)  # the closed form for these coefficients, built once (vector and scalar routes)
     peak, peak_t = peak_abs(fun, 0.0, min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end, n)
     bounded_peak = peak
     if prog.form == "printed":  # the divergent modes dominate the torque: relate to the bounded part
-        bounded_peak, _ = peak_abs(lambda t: prog.torque(c, t, bounded=True), 0.0, np.nextafter(tf, 0), n)
+        bounded_peak, _ = peak_abs(prog.torque_function(c, bounded=True), 0.0, np.nextafter(tf, 0), n)
     amps = prog.cancellation_amplitudes(c)
     residual = float(amps.max() / bounded_peak) if amps.size else 0.0
     x, w = prog.quadrature
     with np.errstate(over="ignore"):
-        energy = float(np.sum(w * prog.torque(c, x) ** 2))  # inf for the printed form's divergence
+        energy = float(np.sum(w * fun(x) ** 2))  # inf for the printed form's divergence
     viol = float(np.max(np.abs(prog.A_eq @ c - prog.b_eq))) if prog.A_eq.size else 0.0
     amplification = prog.term_size(c) / bounded_peak if bounded_peak > 0 else 0.0
-    cond_a = float(np.linalg.cond(prog.A_eq)) if prog.A_eq.size else 1.0
+    cond_a = _conditions_condition(prog)
     if cond_a > INACCURATE_CONDITION and status == Status.OPTIMAL:
         # the same data gets the same status whichever backend solved it (the analytic backend
         # flags this itself; IPOPT and Clarabel converge on such data and say "optimal")
@@ -123,6 +131,6 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         spec=prog.spec, method=method, status=status, basis_coefficients=c,
         coefficients=prog.monomial_coefficients(c), condition_number=condition_number,
         cancellation_residual=residual, peak_torque=peak, peak_time=peak_t, energy=energy,
-        torque_at_tf=float(prog.torque(c, [np.nextafter(tf, 0)])[0]), solve_time_s=solve_time_s,
+        torque_at_tf=float(fun(np.array([np.nextafter(tf, 0)]))[0]), solve_time_s=solve_time_s,
         backend_status=backend_status, constraint_violation=viol, torque_amplification=amplification,
         program=prog)

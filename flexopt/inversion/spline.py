@@ -194,6 +194,11 @@ class SplineProgram:
         s[s == 0] = 1.0
         self.A_eq, self.b_eq, self.row_labels = A / s[:, None], b / s, labels
 
+    @cached_property
+    def conditions_condition(self) -> float:
+        """2-norm condition number of the row-scaled conditions ``A_eq`` (1 when there are none), computed once."""
+        return float(np.linalg.cond(self.A_eq)) if self.A_eq.size else 1.0
+
     # --------------------------------------------------------------- evaluation
     def torque_matrix(self, t, bounded: bool = False, derivative: int = 0):
         """``(Phi, phi)``: ``tau^(derivative)(t) = Phi @ c + phi * yf``, shapes (N, p), (N,)."""
@@ -232,6 +237,11 @@ class SplineProgram:
     def torque(self, c, t, bounded: bool = False) -> np.ndarray:
         Phi, phi = self.torque_matrix(t, bounded)
         return Phi @ c + phi * self.yf
+
+    def torque_values(self, c, t, derivative: int = 0, bounded: bool = False) -> np.ndarray:
+        """``tau^(derivative)(t)`` for coefficients ``c`` (:meth:`torque_matrix` times ``c``)."""
+        Phi, phi = self.torque_matrix(t, bounded, derivative)
+        return Phi @ np.asarray(c, float) + phi * self.yf
 
     def term_size(self, c) -> float:
         """Sum of the sizes of the torque's closed-form terms [N m] (largest piece's local
