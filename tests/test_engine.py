@@ -105,7 +105,7 @@ def _peak_program():
                         ubx=np.array([0.9, 0.9, np.inf]))
 
 
-@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt"])
+@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt", "dense"])
 def test_preconditioning_keeps_the_solution_with_bounds_and_a_free_variable(backend):
     """Preconditioned over the columns the equalities touch; the peak variable and the bounds carried
     through. The answer is the exact vertex; tolerance: the backends' own (1e-8 on O(1) data)."""
@@ -115,7 +115,7 @@ def test_preconditioning_keeps_the_solution_with_bounds_and_a_free_variable(back
         np.testing.assert_allclose(res.x, [2 / 3, 1 / 3, 0.0], atol=1e-7)
 
 
-@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt"])
+@pytest.mark.parametrize("backend", ["cvxpy", "highs", "ipopt", "dense"])
 def test_preconditioning_an_lp_without_equalities_is_a_no_op(backend):
     """Nothing for the QR to act on: min x1 + x2 s.t. x1 + x2 >= 1, x >= 0 (optimum 1)."""
     prog = ConicProgram(g=np.ones(2), A=np.array([[1.0, 1.0]]), lba=np.array([1.0]), uba=np.array([np.inf]),
@@ -128,7 +128,7 @@ def test_least_squares_objective_without_forming_h():
     """min ||x - (1, 2)||^2 s.t. x1 + x2 = 1: x = (0, 1) on every backend (H formed only for HiGHS)."""
     prog = ConicProgram(g=np.zeros(2), A=np.array([[1.0, 1.0]]), lba=np.ones(1), uba=np.ones(1),
                         lbx=np.full(2, -np.inf), ubx=np.full(2, np.inf), R=np.eye(2), r=-np.array([1.0, 2.0]))
-    for backend in ("cvxpy", "highs", "ipopt"):
+    for backend in ("cvxpy", "highs", "ipopt", "dense"):
         res = solve_program(prog, backend)
         np.testing.assert_allclose(res.x, [0.0, 1.0], atol=1e-7)
 
@@ -142,8 +142,93 @@ def test_bad_casadi_option_is_an_input_error():
     assert info.value.field == "backend"
 
 
-def test_infeasible_program_has_no_x():
+@pytest.mark.parametrize("backend", ["cvxpy", "dense"])
+def test_infeasible_program_has_no_x(backend):
     prog = ConicProgram(g=np.ones(1), A=np.array([[1.0]]), lba=np.array([2.0]), uba=np.array([np.inf]),
                         lbx=np.zeros(1), ubx=np.ones(1))
-    res = solve_program(prog, "cvxpy")
+    res = solve_program(prog, backend)
     assert res.status is Status.INFEASIBLE and res.x is None
+    lsq = ConicProgram(g=np.zeros(1), A=prog.A, lba=prog.lba, uba=prog.uba, lbx=prog.lbx, ubx=prog.ubx,
+                       R=np.eye(1), r=np.zeros(1))
+    res = solve_program(lsq, backend)
+    assert res.status is Status.INFEASIBLE and res.x is None
+
+
+def _random_program(seed, lp=False):
+    """A well-scaled random program: 8 variables, 2 equalities, 30 two-sided rows, a box on 3 variables
+    (feasible: every row holds at x = 0 with margin, and so do the equalities, b = A_eq x_feasible)."""
+    rng = np.random.default_rng(seed)
+    n = 8
+    Aeq = rng.normal(size=(2, n))
+    xf = 0.1 * rng.normal(size=n)
+    Ai = rng.normal(size=(30, n))
+    A = np.vstack([Aeq, Ai])
+    lba = np.concatenate([Aeq @ xf, Ai @ xf - rng.uniform(0.05, 0.5, 30)])
+    uba = np.concatenate([Aeq @ xf, Ai @ xf + rng.uniform(0.05, 0.5, 30)])
+    lbx, ubx = np.full(n, -np.inf), np.full(n, np.inf)
+    lbx[:3], ubx[:3] = xf[:3] - 0.2, xf[:3] + 0.2
+    if lp:
+        return ConicProgram(g=rng.normal(size=n), A=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    return ConicProgram(g=0.1 * rng.normal(size=n), A=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
+                        R=rng.normal(size=(n + 1, n)), r=3.0 * rng.normal(size=n + 1))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_dense_backend_matches_cvxpy_on_least_squares_and_highs_on_lps(seed):
+    """DAQP on the reduced least-distance form (equalities eliminated) against CVXPY/Clarabel, and on
+    the LP against CasADi's HiGHS and HiGHS called directly. Tolerance: the interior-point and simplex
+    answers' own accuracy on O(1) data (Clarabel's 1e-8 default gaps; the optimum is a vertex or a
+    unique minimiser, so x itself is determined)."""
+    qp = _random_program(seed)
+    a, b = solve_program(qp, "cvxpy"), solve_program(qp, "dense")
+    assert a.status is Status.OPTIMAL and b.status is Status.OPTIMAL and b.backend == "dense[daqp]"
+    np.testing.assert_allclose(b.x, a.x, atol=1e-6)
+    assert qp.violation(b.x) <= 1e-9
+    lp = _random_program(seed, lp=True)
+    ref = solve_program(lp, "highs")
+    for opts in ({}, {"lp_solver": "highs"}):
+        res = solve_program(lp, "dense", opts)
+        assert res.status is Status.OPTIMAL, res.backend_status
+        assert float(lp.g @ res.x) == pytest.approx(float(lp.g @ ref.x), abs=1e-8)
+        assert lp.violation(res.x) <= 1e-8
+
+
+def test_dense_least_distance_map_is_reused_but_never_stale():
+    """The map (equalities eliminated, objective triangularised) is kept per exact data: a program with
+    other rows but the same equalities and objective reuses it and equals a solve without the cache
+    bit for bit; another objective gets another map and another answer."""
+    from flexopt.engine import conic
+
+    qp = _random_program(4)
+    wider = np.r_[0.0, 0.0, np.full(30, 0.01)]  # the inequality rows only (the first two are the equalities)
+    other_rows = ConicProgram(g=qp.g, A=qp.A, lba=qp.lba - wider, uba=qp.uba + wider, lbx=qp.lbx, ubx=qp.ubx,
+                              R=qp.R, r=qp.r)
+    conic._LD_MAPS.clear()
+    solve_program(qp, "dense")
+    cached = solve_program(other_rows, "dense")
+    assert len(conic._LD_MAPS) == 1
+    conic._LD_MAPS.clear()
+    fresh = solve_program(other_rows, "dense")
+    np.testing.assert_array_equal(cached.x, fresh.x)
+    shifted = ConicProgram(g=qp.g, A=qp.A, lba=qp.lba, uba=qp.uba, lbx=qp.lbx, ubx=qp.ubx, R=qp.R, r=qp.r + 1.0)
+    moved = solve_program(shifted, "dense")
+    assert len(conic._LD_MAPS) == 2 and np.max(np.abs(moved.x - fresh.x)) > 1e-6
+
+
+def test_margin_search_closes_the_bracket_in_fewer_evaluations():
+    """With a feasibility margin (here log(t* / t), feasible when <= 0) the regula falsi steps keep an
+    infeasible lo and a feasible hi, close to rel_tol, and need fewer evaluations than bisection."""
+    feasible, calls = _question()
+    plain = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-6, check_lo=False)
+    n_plain = len(calls)
+    calls.clear()
+    br = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-6, check_lo=False,
+                             margin=lambda v: math.log(T_STAR / v["t"]))
+    assert br.lo < T_STAR <= br.hi and br.hi - br.lo <= 1e-6 * br.hi
+    assert plain.lo < T_STAR <= plain.hi
+    assert br.evaluations == len(calls) < n_plain
+    # growing from below: the secant through two infeasible times jumps toward the answer
+    calls.clear()
+    br = search_minimum_time(feasible, 0.2, hi=0.25, rel_tol=1e-6, check_lo=False, grow=1.6, max_expansions=100,
+                             margin=lambda v: math.log(T_STAR / v["t"]))
+    assert br.lo < T_STAR <= br.hi and br.hi - br.lo <= 1e-6 * br.hi

@@ -13,7 +13,8 @@ equalities. ``R = None`` makes it an LP.
 Backends (registered by name in :data:`BACKENDS`, libraries imported on first use): ``cvxpy``
 (Clarabel for least squares, HiGHS for LPs), ``highs`` (CasADi's ``conic`` interface to HiGHS;
 the only place ``H`` is formed, for the direct family's diagonal ``R``) and ``ipopt`` (CasADi
-``nlpsol``). Each maps its own status word onto :class:`flexopt.status.Status` here, with the maps
+``nlpsol``) and ``dense`` (the solvers called directly, no modelling layer: DAQP on the least-squares
+programs in least-distance form, the equalities eliminated; HiGHS through ``highspy`` on LPs). Each maps its own status word onto :class:`flexopt.status.Status` here, with the maps
 of :mod:`flexopt.status`; a returned ``x`` that is not finite is ``solver_error``.
 
 ``options["precondition"] = True`` poses the program in ``y`` with ``x = P y``
@@ -26,13 +27,15 @@ docs/design-notes.md).
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from flexopt import validate
 from flexopt.errors import InvalidInputError, SolverError
-from flexopt.status import CVXPY_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult, Status, ipopt_status
+from flexopt.status import (CVXPY_STATUS, DAQP_EXITFLAGS, DAQP_STATUS, HIGHS_STATUS, IPOPT_STATUS, SolveResult,
+                             Status, ipopt_status)
 
 __all__ = ["ConicProgram", "ProgramResult", "BACKENDS", "solve_program", "qr_precondition", "merge_options",
            "CVXPY_STATUS", "HIGHS_STATUS", "IPOPT_STATUS"]
@@ -260,6 +263,217 @@ def _ipopt(prog: ConicProgram, options: dict) -> ProgramResult:
                          solve_time_s=dt, info=info)
 
 
+#: DAQP settings of the ``dense`` backend (the caller's ``options["daqp"]`` updates them): rows in the
+#: least-distance coordinates are normalised, so 1e-10 is a tolerance relative to a unit row
+DENSE_DAQP = {"primal_tol": 1e-10, "iter_limit": 10000}
+#: ... and on LPs (``eps_prox`` > 0: proximal-point iterations, as DAQP solves LPs). On the limited
+#: designs' LPs it returned HiGHS's peak to 12 digits in ~0.4 ms against HiGHS's ~20-40 ms
+DENSE_DAQP_LP = {**DENSE_DAQP, "eps_prox": 1e-2, "iter_limit": 100000}
+#: relative size of a diagonal entry of a triangular factor below which it counts as zero (rank lost)
+_RANK_TOL = 1e-13
+
+
+def _null_space(prog: ConicProgram):
+    """``(x0, Z)``: the minimum-norm point of the equality rows and an orthonormal basis of their null
+    space (QR of ``A_eq^T``), so that ``x = x0 + Z v`` meets them for every ``v`` to round-off."""
+    from scipy.linalg import solve_triangular  # deferred: SciPy's linear algebra only for this backend
+
+    eq = prog.equalities
+    n = prog.n
+    if not np.any(eq):
+        return np.zeros(n), np.eye(n)
+    Aeq, beq = prog.A[eq], prog.uba[eq]
+    m = Aeq.shape[0]
+    Q, Rq = np.linalg.qr(Aeq.T, mode="complete")
+    d = np.abs(np.diag(Rq[:m, :m])) if m <= n else np.zeros(1)
+    if m > n or not (np.all(np.isfinite(d)) and d.min() > _RANK_TOL * d.max()):
+        raise SolverError("the equality rows are rank deficient (or more than the variables): the dense backend "
+                          "eliminates them and needs them independent; use the cvxpy backend", backend="dense",
+                          backend_status="rank-deficient equalities", status=Status.SOLVER_ERROR)
+    x0 = Q[:, :m] @ solve_triangular(Rq[:m, :m], beq, trans="T")
+    return x0, Q[:, m:]
+
+
+#: least-distance maps of recent programs (:func:`_least_distance_map`), least recently used out
+_LD_MAPS: OrderedDict = OrderedDict()
+_LD_MAPS_MAX = 8
+
+
+def _least_distance_map(prog: ConicProgram) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, xq)`` with ``x = xq + G w`` the points that meet the equalities, in which the objective is
+    ``||w||^2`` plus a constant (see :func:`_daqp_least_distance`); for an LP ``G = Z``, ``xq = x0``
+    (:func:`_null_space`).
+
+    It depends on the equality rows and the objective's factor only, which stay the same over the
+    rounds of a constraint exchange and over a sweep of limits: it is kept for the last
+    :data:`_LD_MAPS_MAX` such data, keyed on their exact bytes (never stale: other data, another key).
+    """
+    from scipy.linalg import solve_triangular  # deferred: SciPy's linear algebra only for this backend
+
+    eq = prog.equalities
+    key = (prog.n, prog.A[eq].tobytes(), prog.uba[eq].tobytes()) + (
+        () if prog.R is None else (prog.R.shape, prog.R.tobytes(), prog.r.tobytes()))
+    hit = _LD_MAPS.get(key)
+    if hit is not None:
+        _LD_MAPS.move_to_end(key)
+        return hit
+    x0, Z = _null_space(prog)
+    k = Z.shape[1]
+    if k == 0:
+        G, xq = np.zeros((prog.n, 0)), x0
+    elif prog.R is None:  # an LP: the null-space coordinates themselves
+        G, xq = Z, x0
+    else:
+        Qr, S = np.linalg.qr(prog.R @ Z)
+        d = np.abs(np.diag(S)) if S.shape[0] == k else np.zeros(1)
+        if not (np.all(np.isfinite(d)) and d.min() > _RANK_TOL * d.max()):
+            raise SolverError("the objective is not positive definite on the equalities' null space: the dense "
+                              "backend needs a unique minimiser; use the cvxpy backend", backend="dense[daqp]",
+                              backend_status="singular objective", status=Status.SOLVER_ERROR)
+        q = Qr.T @ (prog.R @ x0 + prog.r)
+        G = Z @ solve_triangular(S, np.eye(k))  # x = xq + G w
+        xq = x0 - G @ q
+    for a in (G, xq):
+        a.setflags(write=False)
+    _LD_MAPS[key] = (G, xq)
+    while len(_LD_MAPS) > _LD_MAPS_MAX:
+        _LD_MAPS.popitem(last=False)
+    return G, xq
+
+
+def _reduced_rows(prog: ConicProgram, G: np.ndarray, xq: np.ndarray):
+    """The inequality rows and finite variable bounds of ``prog`` in ``w`` of ``x = xq + G w``, each row
+    divided by its 2-norm, with bounds clipped to +-1e30: ``(C, lo, hi)``; None when a row that no
+    longer depends on ``w`` is violated (then the program is infeasible)."""
+    eq = prog.equalities
+    ineq = ~eq
+    bounded = np.isfinite(prog.lbx) | np.isfinite(prog.ubx)
+    Ai = prog.A[ineq]
+    C = np.vstack([Ai @ G, G[bounded]])
+    lo = np.concatenate([prog.lba[ineq] - Ai @ xq, prog.lbx[bounded] - xq[bounded]])
+    hi = np.concatenate([prog.uba[ineq] - Ai @ xq, prog.ubx[bounded] - xq[bounded]])
+    nrm = np.linalg.norm(C, axis=1)
+    empty = ~(nrm > 0)
+    if np.any(empty & ((lo > 0) | (hi < 0))):
+        return None
+    keep = ~empty & (np.isfinite(lo) | np.isfinite(hi))
+    C, lo, hi, nrm = C[keep], lo[keep], hi[keep], nrm[keep]
+    big = 1e30
+    return (np.ascontiguousarray(C / nrm[:, None]), np.maximum(lo / nrm, -big), np.minimum(hi / nrm, big))
+
+
+def _daqp_least_distance(prog: ConicProgram, options: dict) -> ProgramResult:
+    """A least-squares program (or an LP) by DAQP (dual active set) in least-distance form.
+
+    The equalities are eliminated (``x = x0 + Z v``, :func:`_null_space`) and the objective's factor
+    on the null space is triangularised (``R Z = Q S``, :func:`_least_distance_map`): in ``w = S v + Q^T (R x0 + r)`` the program
+    is ``min ||w||^2 + g^T x`` under the inequality rows and finite variable bounds, each row
+    normalised to unit 2-norm. Its Hessian is ``2 I``, whatever the spread of ``R``'s singular values:
+    the objective is never squared into ``H = 2 R^T R`` (what the module docstring warns against).
+    The active-set solution is exact for its active set, to the rounding of the substitution. An LP
+    (``R = None``) is posed in the null-space coordinates with ``H = 0`` (:data:`DENSE_DAQP_LP`).
+    """
+    import daqp  # deferred: DAQP only for this backend
+
+    settings = {**DENSE_DAQP, **options.get("daqp", {})}
+    t0 = time.perf_counter()
+    eq = prog.equalities
+    G, xq = _least_distance_map(prog)
+    k = G.shape[1]
+    if k == 0:  # the equalities fix x: feasible or not
+        x = xq
+        ok = prog.violation(x) <= 1e-9 * max(1.0, float(np.max(np.abs(prog.A @ x), initial=0.0)))
+        return ProgramResult(x if ok else None, status=Status.OPTIMAL if ok else Status.INFEASIBLE,
+                             backend="dense[daqp]", backend_status="fixed by the equalities",
+                             solve_time_s=time.perf_counter() - t0)
+    rows = _reduced_rows(prog, G, xq)
+    if rows is None:  # a row that no longer depends on w and is violated
+        return ProgramResult(None, status=Status.INFEASIBLE, backend="dense[daqp]",
+                             backend_status="a row fixed by the equalities is violated",
+                             solve_time_s=time.perf_counter() - t0)
+    C, lo, hi = rows
+    lp = prog.R is None
+    if lp:  # an LP: DAQP's proximal-point iterations on H = 0 (each a strictly convex QP; exact at the end)
+        settings = {**DENSE_DAQP_LP, **options.get("daqp", {})}
+    H = np.zeros((k, k)) if lp else 2.0 * np.eye(k)
+    f = G.T @ prog.g
+    sense = np.zeros(C.shape[0], dtype=np.int32)
+    try:
+        w, _, flag, info = daqp.solve(H, f, C, hi, lo, sense, **settings)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError("options.daqp", f"DAQP refused the settings {settings}: {exc}") from None
+    dt = time.perf_counter() - t0
+    flag = int(flag)
+    word = DAQP_EXITFLAGS.get(flag, f"exit flag {flag}")
+    status = DAQP_STATUS.get(flag, Status.SOLVER_ERROR)
+    x = xq + G @ np.asarray(w, float) if status.ok else None
+    return ProgramResult(x, status=status, backend="dense[daqp]", backend_status=word, solve_time_s=dt,
+                         info={"iterations": int(info.get("iterations", -1)) if isinstance(info, dict) else -1,
+                               "rows": int(C.shape[0]), "variables": int(k)})
+
+
+def _highspy_lp(prog: ConicProgram, options: dict) -> ProgramResult:
+    """An LP by HiGHS through its own Python interface (``highspy``), no modelling layer.
+
+    Posed as the least-squares programs are for DAQP: the equalities eliminated (``x = x0 + Z v``,
+    :func:`_null_space`), the other rows and the finite variable bounds as rows in ``v``, each divided
+    by its 2-norm. On the limited designs' LPs (21 variables, 14 dense cancellation and boundary rows
+    whose entries span many decades) HiGHS took ~100 ms on the rows as given and ~1-3 ms on these.
+    ``options["highs"]`` updates HiGHS's options.
+    """
+    import highspy  # deferred: HiGHS only for this backend
+
+    t0 = time.perf_counter()
+    G, xq = _least_distance_map(prog)
+    k = G.shape[1]
+    if k == 0:
+        ok = prog.violation(xq) <= 1e-9 * max(1.0, float(np.max(np.abs(prog.A @ xq), initial=0.0)))
+        return ProgramResult(xq if ok else None, status=Status.OPTIMAL if ok else Status.INFEASIBLE,
+                             backend="dense[highs]", backend_status="fixed by the equalities",
+                             solve_time_s=time.perf_counter() - t0)
+    rows = _reduced_rows(prog, G, xq)
+    if rows is None:
+        return ProgramResult(None, status=Status.INFEASIBLE, backend="dense[highs]",
+                             backend_status="a row fixed by the equalities is violated",
+                             solve_time_s=time.perf_counter() - t0)
+    C, lo, hi = rows
+    h = highspy.Highs()
+    opts = {"output_flag": False, **options.get("highs", {})}
+    for key, value in opts.items():
+        if h.setOptionValue(key, value) != highspy.HighsStatus.kOk:
+            raise InvalidInputError("options.highs", f"HiGHS refused the option {key} = {value!r}")
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = k, C.shape[0]
+    lp.col_cost_ = G.T @ prog.g
+    lp.col_lower_ = np.full(k, -inf)
+    lp.col_upper_ = np.full(k, inf)
+    lp.row_lower_ = np.where(lo > -1e30, lo, -inf)
+    lp.row_upper_ = np.where(hi < 1e30, hi, inf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = (np.arange(k + 1) * C.shape[0]).astype(np.int32)  # dense, column by column
+    lp.a_matrix_.index_ = np.tile(np.arange(C.shape[0], dtype=np.int32), k)
+    lp.a_matrix_.value_ = np.asfortranarray(C).ravel(order="F")
+    h.passModel(lp)
+    h.run()
+    word = h.modelStatusToString(h.getModelStatus())
+    status = HIGHS_STATUS.get(word, Status.SOLVER_ERROR)
+    x = xq + G @ np.asarray(h.getSolution().col_value, float) if status.ok else None
+    return ProgramResult(x, status=status, backend="dense[highs]", backend_status=word,
+                         solve_time_s=time.perf_counter() - t0, info={"rows": int(C.shape[0]), "variables": int(k)})
+
+
+def _dense(prog: ConicProgram, options: dict) -> ProgramResult:
+    """The dense solvers called directly on the standard form, no modelling layer: DAQP on the reduced
+    program (:func:`_daqp_least_distance`; least squares in least-distance form, LPs by its proximal
+    point iterations), or for LPs HiGHS with ``options["lp_solver"] = "highs"`` (:func:`_highspy_lp`)."""
+    lp_solver = options.get("lp_solver", "daqp")
+    validate.string("options.lp_solver", lp_solver, ("daqp", "highs"))
+    if prog.kind == "lp" and lp_solver == "highs":
+        return _highspy_lp(prog, options)
+    return _daqp_least_distance(prog, options)
+
+
 def _casadi_solve(build, name: str, **args):
     """``(solver, solution, solve time)``: the CasADi solver from ``build()``, called on ``args``.
 
@@ -281,7 +495,7 @@ def _casadi_solve(build, name: str, **args):
 
 
 #: backend name -> solver function
-BACKENDS = {"cvxpy": _cvxpy, "highs": _highs, "ipopt": _ipopt}
+BACKENDS = {"cvxpy": _cvxpy, "highs": _highs, "ipopt": _ipopt, "dense": _dense}
 
 
 def solve_program(prog: ConicProgram, backend: str = "cvxpy", options: dict | None = None) -> ProgramResult:

@@ -1,4 +1,5 @@
-"""The one minimum-time search: bracket the shortest feasible time, then bisect.
+"""The one minimum-time search: bracket the shortest feasible time, then close the bracket (bisection,
+or regula falsi on a feasibility margin when the family has one).
 
 Every family that has a minimum-time objective (output planning under limits, direct torque,
 the flatness baseline) asks one question per candidate time ``t`` -- is there a design of length
@@ -58,7 +59,8 @@ class SearchFailed(Exception):
 def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float, *, rel_tol: float,
                         hi: float | None = None, check_lo: bool = True, lo_is_bound: bool = False,
                         grow: float = 2.0, shrink: float = 2.0, max_expansions: int = 30,
-                        hi_max: float = math.inf, lo_min: float = 0.0) -> Bracket:
+                        hi_max: float = math.inf, lo_min: float = 0.0,
+                        margin: Callable[[Any], float] | None = None) -> Bracket:
     """Shortest feasible time to ``rel_tol`` (relative width of the final bracket).
 
     Parameters
@@ -80,6 +82,14 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
         While ``hi`` is infeasible: ``lo = hi``, ``hi *= grow``, while ``hi <= hi_max``.
     max_expansions : int
         Moves of either end before the bisection, in all.
+    margin : callable, optional
+        ``payload -> m``, a signed feasibility margin continuous in ``t`` (``m <= 0`` exactly when
+        feasible, e.g. the log of a verified limit ratio). With it the search steps where the margin's
+        secant through the bracket's ends crosses 0 (regula falsi with the Illinois correction), each
+        step kept at least ``rel_tol * hi / 2`` inside the bracket, so that the bracket still closes to
+        ``rel_tol`` and always contains the answer; while no feasible time is known, the secant through
+        the last two infeasible times extrapolates the next one (at most ``grow`` times the last).
+        Without it: growth by ``grow`` and bisection.
 
     Raises
     ------
@@ -115,17 +125,36 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
             if expansions >= max_expansions or hi * grow > hi_max:
                 raise SearchFailed("up", hi, lo, hi)
             expansions += 1
+            nxt = hi * grow
+            if margin is not None and lo_val is not None:  # secant through the last two infeasible times
+                m0, m1 = margin(lo_val), margin(value)
+                if m1 < m0:
+                    root = hi + (hi - lo) * m1 / (m0 - m1)
+                    nxt = min(nxt, max(hi * (1.0 + 2.0 * rel_tol), root + 0.5 * rel_tol * root))
             lo, lo_val = hi, value
-            hi = hi * grow
+            hi = nxt
             ok, value = ev(hi)
         hi_val = value
+    weights = [1.0, 1.0]  # Illinois: the margin at an end kept twice in a row counts half
+    last_side = None
     while hi - lo > rel_tol * hi:
         mid = 0.5 * (lo + hi)
+        if margin is not None and lo_val is not None and hi_val is not None:
+            ml, mh = margin(lo_val) * weights[0], margin(hi_val) * weights[1]
+            if ml > 0.0 >= mh and ml > mh:
+                mid = hi - mh * (hi - lo) / (mh - ml)
+            guard = 0.5 * rel_tol * hi
+            mid = min(max(mid, lo + guard), hi - guard)
         if not lo < mid < hi:  # the bracket is as narrow as floating point allows
             break
         ok, value = ev(mid)
+        side = 1 if ok else 0
         if ok:
             hi, hi_val = mid, value
         else:
             lo, lo_val = mid, value
+        weights[side] = 1.0
+        if side == last_side:
+            weights[1 - side] *= 0.5
+        last_side = side
     return Bracket(float(lo), float(hi), lo_val, hi_val, len(history), expansions, tuple(history))

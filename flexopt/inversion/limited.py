@@ -23,9 +23,12 @@ solution), and numerically singular conditions raise
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+from numpy.polynomial import legendre as npleg
 from scipy.linalg import expm
 
 from flexopt.arm.model import FlexibleArm
@@ -35,7 +38,7 @@ from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt import validate
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.inversion.backends import EqualityQP, check_conditions, compress, solve_qp
-from flexopt.inversion.program import InversionProgram
+from flexopt.inversion.program import InversionProgram, TorqueFunction
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
 from flexopt.inversion.factory import make_program
@@ -74,6 +77,9 @@ class LimitedDesign:
         ``(infeasible tf, feasible tf)`` from the minimum-time search.
     solve_time_s : float
         Total wall time (all rounds; the whole search for minimum time).
+    solves : int
+        Programs solved (QPs and LPs, every constraint-exchange round counted; for minimum time the
+        whole search and the final energy design).
     """
 
     result: InversionResult
@@ -87,6 +93,7 @@ class LimitedDesign:
     solve_time_s: float = 0.0
     history: list = field(default_factory=list, repr=False)
     limit_report: dict = field(default_factory=dict)
+    solves: int = 0
 
     @property
     def tf(self) -> float:
@@ -137,39 +144,117 @@ class _ArmResponse:
         return out
 
 
-class _LimitedProgram:
-    """Constraint rows for one plan and its limits, with the dense verification grids."""
+class _Prepared:
+    """What a limited design on one program needs before any limit is known, built once per program and
+    ``n_points`` (:func:`_prepare`): the dense verification grid and its Vandermonde matrix, the constraint
+    points and their torque rows, the energy objective's factor. A design with a new limit on the same
+    plant and plan (a sweep over limits) re-solves with these, building none of them again."""
 
-    def __init__(self, prog: InversionProgram, limits: Limits, arm: FlexibleArm, n_points: int):
-        self.prog, self.limits = prog, limits
+    def __init__(self, prog, n_points: int):
+        self.prog, self.n_points = prog, n_points
         tf = prog.tf
         end = tf + (prog.tail_length / 4.0 if prog.form == "finite" and prog.stable else 0.0)
         self.end = end
-        # verification grid for the closed-form quantities (>= 10x denser than the constraint points)
-        self.t_dense = np.linspace(0.0, end, max(20 * n_points, 20_001))
-        self.t_dense[-1] = np.nextafter(end, 0) if prog.form != "finite" else end
-        self.points = np.linspace(0.0, self.t_dense[-1], n_points)
+        # verification grid for the closed-form quantities (>= 10x denser than the constraint points),
+        # inside [0, tf) when the torque is cut at tf: the grid make_result's peak search takes too
+        last = np.nextafter(end, 0) if prog.form != "finite" else end
+        self.t_dense = np.linspace(0.0, last, max(20 * n_points, 20_001))
+        self.points = np.linspace(0.0, last, n_points)
+        for a in (self.t_dense, self.points):
+            a.setflags(write=False)
+        self._vander = self._energy = None
+        self._rows: dict = {}
+
+    @property
+    def vander(self):
+        """``legvander(2 t/tf - 1, p - 1)`` on the dense grid (polynomial programs of moderate size), or None."""
+        prog = self.prog
+        if self._vander is None and isinstance(prog, InversionProgram) and self.t_dense.size * prog.p <= 4_000_000:
+            self._vander = npleg.legvander(2.0 * self.t_dense / prog.tf - 1.0, prog.p - 1)
+            self._vander.setflags(write=False)
+        return self._vander
+
+    @property
+    def energy(self):
+        """The energy objective's factor (:func:`_energy_factor`), computed on first use."""
+        if self._energy is None:
+            self._energy = _energy_factor(self.prog)
+        return self._energy
+
+    def torque_rows(self, derivative: int):
+        """``torque_matrix(points, derivative)`` at the initial constraint points, computed once."""
+        if derivative not in self._rows:
+            Phi, phi = self.prog.torque_matrix(self.points, derivative=derivative)
+            Phi.setflags(write=False)
+            phi.setflags(write=False)
+            self._rows[derivative] = (Phi, phi)
+        return self._rows[derivative]
+
+    def values(self, c, derivative: int = 0) -> np.ndarray:
+        """``tau^(derivative)`` of ``c`` on the dense grid (with the cached Vandermonde matrix when there is one)."""
+        V = self.vander
+        if V is None:
+            return self.prog.torque_values(c, self.t_dense, derivative=derivative)
+        return TorqueFunction(self.prog, c, derivative=derivative).on_grid(self.t_dense, V)
+
+
+#: prepared programs, least recently used last out (each holds ~2 (20 n_points x p) doubles)
+_PREPARED: OrderedDict = OrderedDict()
+_PREPARED_MAX = 4
+
+
+def _prepare(plant, plan, method, n_points: int) -> _Prepared:
+    """The prepared program of ``plan`` on ``plant`` (:class:`_Prepared`), built once and reused.
+
+    Keyed on the plant's exact coefficients and name and on the (frozen) plan: never stale, as a
+    different plant or plan is a different key; bounded to :data:`_PREPARED_MAX` entries. The
+    conditions are checked (singular: SingularConditionsError) when it is built.
+    """
+    key = (plant.num.tobytes(), plant.den.tobytes(), plant.name, plan, int(n_points))
+    prep = _PREPARED.get(key)
+    if prep is not None:
+        _PREPARED.move_to_end(key)
+        return prep
+    prep = _Prepared(_program(plant, plan, method), n_points)
+    _PREPARED[key] = prep
+    while len(_PREPARED) > _PREPARED_MAX:
+        _PREPARED.popitem(last=False)
+    return prep
+
+
+class _LimitedProgram:
+    """Constraint rows for one plan and its limits, with the dense verification grids."""
+
+    def __init__(self, prep: _Prepared, limits: Limits, arm: FlexibleArm | None):
+        prog, n_points = prep.prog, prep.n_points
+        self.prep, self.prog, self.limits = prep, prog, limits
+        end = self.end = prep.end
+        self.t_dense, self.points = prep.t_dense, prep.points
         self.sim = None
         if limits.tip_deflection is not None or limits.joint_speed is not None:
             dt = min(2e-4, end / (20 * n_points))
             self.t_sim = np.arange(0.0, end + 0.5 * dt, dt)
             self.t_sim[-1] = min(self.t_sim[-1], self.t_dense[-1])
-            resp = _ArmResponse(arm, float(np.mean(np.diff(self.t_sim))))
+            # the state limits' model: the IST arm when none is given (built only when a state is limited)
+            resp = _ArmResponse(arm if arm is not None else FlexibleArm(), float(np.mean(np.diff(self.t_sim))))
             Phi, phi = prog.torque_matrix(self.t_sim)
             X = resp.simulate(np.column_stack([Phi, phi * prog.yf]))
             self.sim = resp.outputs(X)  # name -> (N, p+1)
             self.sim_points = np.arange(0, self.t_sim.size, max(1, self.t_sim.size // n_points))
+
+    def _torque_rows(self, pts, derivative):
+        return self.prep.torque_rows(derivative) if pts is self.points else self.prog.torque_matrix(pts, derivative=derivative)
 
     def rows(self, pts_torque, sim_idx):
         """Inequality rows ``|M c + m| <= bound`` and the limit each row belongs to."""
         prog, lim = self.prog, self.limits
         Ms, ms, bounds, kinds = [], [], [], []
         if lim.torque is not None:
-            Phi, phi = prog.torque_matrix(pts_torque)
+            Phi, phi = self._torque_rows(pts_torque, 0)
             Ms.append(Phi), ms.append(phi * prog.yf), bounds.append(np.full(len(pts_torque), lim.torque))
             kinds += ["torque"] * len(pts_torque)
         if lim.torque_rate is not None:
-            Phi, phi = prog.torque_matrix(pts_torque, derivative=1)
+            Phi, phi = self._torque_rows(pts_torque, 1)
             Ms.append(Phi), ms.append(phi * prog.yf), bounds.append(np.full(len(pts_torque), lim.torque_rate))
             kinds += ["torque_rate"] * len(pts_torque)
         for name in ("tip_deflection", "joint_speed"):
@@ -186,9 +271,8 @@ class _LimitedProgram:
     def verify(self, c):
         """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
         prog, lim = self.prog, self.limits
-        Phi, phi = prog.torque_matrix(self.t_dense, derivative=1)
-        values = {"torque": (np.abs(prog.torque(c, self.t_dense)), self.t_dense),
-                  "torque_rate": (np.abs(Phi @ c + phi * prog.yf), self.t_dense)}
+        values = {"torque": (np.abs(self.prep.values(c)), self.t_dense),
+                  "torque_rate": (np.abs(self.prep.values(c, derivative=1)), self.t_dense)}
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
             values.update({name: (np.abs(self.sim[name] @ cc), self.t_sim) for name in ("tip_deflection", "joint_speed")})
@@ -212,10 +296,11 @@ def _energy_factor(prog):
     """``(R~, r~) / e`` with ``||R~ c + r~|| = ||R c + r||`` in only p + 1 rows (QR of ``[R r]``) and
     ``e`` the norm of the unconstrained minimum-energy plan's residual (the objective's scale)."""
     R, r = prog.energy_operator
-    qp = EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq)
-    c = solve_qp(qp, "analytic").c
-    scale = max(float(np.linalg.norm(R @ c + r)), 1e-300)
-    small = compress(qp)
+    # the p + 1-row factor first: the same norm for every c, so the same minimiser and scale, from a
+    # (p + 1) x p system instead of the quadrature's thousands of rows
+    small = compress(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq))
+    c = solve_qp(small, "analytic").c
+    scale = max(float(np.linalg.norm(small.R @ c + small.r)), 1e-300)
     return small.R / scale, small.r / scale
 
 
@@ -223,7 +308,8 @@ def _energy_factor(prog):
 #: preconditioned: posed as the inversion's programs are (``x = P y``, objective divided by ``s``),
 #: the unconstrained paper-plant case's objective is ~2e-7 in ``y`` and Clarabel's absolute gap
 #: tolerance leaves it 1.6e-4 off (docs/design-notes.md, section 5)
-METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12, "constr_viol_tol": 1e-12}})}
+METHODS = {"cvxpy": ("cvxpy", {}), "casadi": ("ipopt", {"ipopt": {"tol": 1e-12, "constr_viol_tol": 1e-12}}),
+           "dense": ("dense", {})}
 LIMITED_METHODS = tuple(METHODS)
 
 
@@ -285,14 +371,15 @@ class _Exchange:
     history: list
 
 
-def _design(prog, limits, arm, objective, method, options, n_points, max_rounds) -> _Exchange:
+def _design(prep, limits, arm, objective, method, options, max_rounds) -> _Exchange:
     """Constraint exchange until every limit holds densely within LIMIT_TOLERANCE."""
-    lp = _LimitedProgram(prog, limits, arm, n_points)
-    state = {"pts": lp.points.copy(),
+    prog = prep.prog
+    lp = _LimitedProgram(prep, limits, arm)
+    state = {"pts": lp.points,  # replaced (never changed in place) when points are added
              "sim": lp.sim_points.copy() if lp.sim is not None else np.zeros(0, int)}
     backend, opts = METHODS[method][0], merge_options(METHODS[method][1], options)
     t0 = time.perf_counter()
-    energy = _energy_factor(prog) if objective == "energy" else None  # once, not per round
+    energy = prep.energy if objective == "energy" else None  # once per program, not per round
     last = {"total": time.perf_counter() - t0}
 
     def solve():  # timed whole: the program's rows, the backend's set-up and its solve
@@ -349,15 +436,22 @@ def _check(plant, plan, limits, objective, method):
     return plant
 
 
+@lru_cache(maxsize=64)
+def _rigid_gain(num: bytes, den: bytes) -> float | None:
+    """The rigid mode's gain of the plant with these (normalised) coefficients, None when the plant has not
+    the modal form (rigid mode + oscillatory modes); once per plant (keyed on its exact coefficients)."""
+    try:
+        return modal_model(TransferFunctionPlant(np.frombuffer(num), np.frombuffer(den))).rigid_gain
+    except InvalidInputError:  # not a rigid body plus oscillatory modes: no bound
+        return None
+
+
 def _rigid_bound(plant, plan, limits):
     """The rigid-body bound for a torque limit, when the plant has the modal form (rigid mode + oscillatory modes)."""
     if limits.torque is None:
         return None
-    try:
-        g = modal_model(plant).rigid_gain
-    except InvalidInputError:  # not a rigid body plus oscillatory modes: no bound
-        return None
-    return rigid_time_bound(g, plan.yf, limits.torque) if g > 0 else None
+    g = _rigid_gain(plant.num.tobytes(), plant.den.tobytes())
+    return rigid_time_bound(g, plan.yf, limits.torque) if g is not None and g > 0 else None
 
 
 def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str = "energy", method: str = "cvxpy",
@@ -392,9 +486,9 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
         raise NoSolutionError(f"tf = {plan.tf:g} s is below the rigid-body bound {bound:.6g} s for |tau| <= "
                               f"{limits.torque:g} N m (2 sqrt(|yf| / (g tau_max))): no design can meet it",
                               status=Status.INFEASIBLE, bound=bound)
-    prog = _program(plant, plan, method)
-    arm = arm if arm is not None else FlexibleArm()
-    ex = _design(prog, limits, arm, objective, method, dict(options or {}), n_points, max_rounds)
+    prep = _prepare(plant, plan, method, n_points)
+    prog = prep.prog
+    ex = _design(prep, limits, arm, objective, method, dict(options or {}), max_rounds)
     if ex.status == Status.INFEASIBLE:
         raise NoSolutionError(f"the limits cannot be met at tf = {plan.tf:g} s with p = {prog.p} coefficients "
                               f"({ex.backend_status}); try a longer tf, more coefficients or looser limits"
@@ -405,10 +499,10 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
                           f"({ex.status.value}); the limits may still be met: try other solver options or the other "
                           "method", backend=method, backend_status=ex.backend_status, status=ex.status)
     res = make_result(prog, ex.c, method, ex.status, ex.backend_status, ex.solve_time_s,
-                      float(np.linalg.cond(prog.A_eq)))
+                      prog.conditions_condition, grid=(prep.t_dense, prep.vander), energy_operator=True)
     return LimitedDesign(result=res, limits=limits, objective=objective, worst=ex.worst, violations=ex.violations,
                          iterations=ex.rounds, constraint_points=ex.constraint_points, solve_time_s=ex.solve_time_s,
-                         history=ex.history, limit_report=ex.report)
+                         history=ex.history, limit_report=ex.report, solves=ex.rounds)
 
 
 def _program(plant, plan, method):
@@ -440,7 +534,6 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     validate.number("rel_tol", rel_tol, positive=True, maximum=0.5)
     if not limits.any:
         raise InvalidInputError("limits", "minimum time needs at least one limit")
-    arm = arm if arm is not None else FlexibleArm()
     options = dict(options or {})
     t_start = time.perf_counter()
     bound = _rigid_bound(plant, plan, limits)
@@ -448,7 +541,7 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
 
     def feasible(tf):
         pl = OutputPlan(**{**plan.__dict__, "tf": tf})
-        ex = _design(_program(plant, pl, method), limits, arm, "ratio", method, options, n_points, 12)
+        ex = _design(_prepare(plant, pl, method, n_points), limits, arm, "ratio", method, options, 12)
         if ex.c is None or not ex.status.ok or ex.s is None or not np.isfinite(ex.s):
             why = (" (an 'infeasible' answer on a program that always has a solution)"
                    if ex.status == Status.INFEASIBLE else "")
@@ -456,7 +549,7 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
                               "cannot go on", backend=method, backend_status=ex.backend_status,
                               status=Status.SOLVER_ERROR if ex.status in (Status.INFEASIBLE, Status.OPTIMAL,
                                                                           Status.INACCURATE) else ex.status)
-        history.append({"tf": tf, "ratio": ex.s})
+        history.append({"tf": tf, "ratio": ex.s, "solves": ex.rounds})
         return ex.s <= 1.0, ex.s
 
     # from the rigid-body bound (infeasible for a flexible plant), else from a guess that is checked
@@ -465,7 +558,8 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     hi0 = max(lo * 1.25, 1e-3)
     kw = dict(hi=hi0, hi_max=tf_max if tf_max is not None else 100.0 * hi0, check_lo=bound is None, lo_min=1e-3 * lo)
     try:
-        br = search_minimum_time(feasible, lo, rel_tol=rel_tol, grow=1.6, shrink=1.6, max_expansions=10**6, **kw)
+        br = search_minimum_time(feasible, lo, rel_tol=rel_tol, grow=1.6, shrink=1.6, max_expansions=10**6,
+                                 margin=lambda s: float(np.log(s)), **kw)
     except SearchFailed as exc:
         if exc.direction == "down":
             raise InvalidInputError("limits", f"the limits are met at every tf tried down to {exc.last:.3g} s: they "
@@ -479,4 +573,5 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     return LimitedDesign(result=final.result, limits=limits, objective="time", worst=final.worst,
                          violations=final.violations, iterations=final.iterations,
                          constraint_points=final.constraint_points, bracket=(lo, hi),
-                         solve_time_s=time.perf_counter() - t_start, history=history, limit_report=final.limit_report)
+                         solve_time_s=time.perf_counter() - t_start, history=history, limit_report=final.limit_report,
+                         solves=sum(h["solves"] for h in history) + final.solves)

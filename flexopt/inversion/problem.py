@@ -5,7 +5,7 @@ Keys (see README, "Problem files")::
     [plant]       preset = "ist"            # or num = [...], den = [...] (highest power first)
     [arm]         (optional) arm for the closed-loop simulation, see flexopt.io.problem.read_arm
     [inversion]   tf, yf, n_initial = 4, n_final = 6, coefficients (p, optional),
-                  method = "analytic" | "casadi" | "cvxpy", cancellation = "laplace" | "finite" | "printed",
+                  method = "analytic" | "casadi" | "cvxpy" | "dense" (limits only), cancellation = "laplace" | "finite" | "printed",
                   initial_conditions = "torque" | "rest",
                   precondition = true | false (unconstrained designs: solve in the QR-preconditioned
                   variable, default, or on the raw conditions)
@@ -101,7 +101,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
         initial_conditions=inv.string("initial_conditions", "rest" if constrained else "torque",
                                       choices=INITIAL_CONDITIONS),
     )
-    method = inv.string("method", "cvxpy" if constrained else "analytic", choices=tuple(BACKENDS))
+    method = inv.string("method", "cvxpy" if constrained else "analytic",
+                        choices=tuple(dict.fromkeys((*BACKENDS, *LIMITED_METHODS))))
     basis = inv.string("basis", "polynomial", choices=BASES)
     degree = inv.integer("spline_degree", 7, minimum=1)
     precondition_given = inv.has("precondition")
@@ -118,6 +119,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
     if constrained and method not in LIMITED_METHODS:
         raise InvalidInputError("inversion.method", f"limits and the objectives 'peak'/'time' need one of "
                                                     f"{', '.join(LIMITED_METHODS)}, got {method!r}")
+    if not constrained and method not in BACKENDS:
+        raise InvalidInputError("inversion.method", f"{method!r} solves designs under [limits] only; without limits "
+                                                    f"use one of {', '.join(BACKENDS)}")
     if objective == "time" and not limits.any:
         raise InvalidInputError("objective.kind", "'time' needs at least one entry in [limits]")
     cl = root.table("closed_loop", None)

@@ -558,6 +558,24 @@ class TorqueFunction:
             out[~m] = self._modes(np.full(ta.shape, self.const_after), self.after, ta)
         return out
 
+    def on_grid(self, t: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """The values at the times ``t`` given ``V = legvander(2 t / tf - 1, q)`` of those times, ``q + 1 >=
+        len(poly)`` (a grid's Vandermonde matrix, built once by the caller for many coefficient vectors):
+        the polynomial part is one product instead of a recurrence over the grid."""
+        t = np.asarray(t, dtype=float)
+        poly = np.zeros(V.shape[1])
+        poly[: self.poly.size] = self.poly
+        m = t < self.tf
+        if m.all():
+            return self._modes(V @ poly, self.inside, t)
+        out = np.zeros(t.shape)
+        ti = t[m]
+        out[m] = self._modes(V[m] @ poly, self.inside, ti)
+        if self.finite:
+            ta = t[~m]
+            out[~m] = self._modes(np.full(ta.shape, self.const_after), self.after, ta)
+        return out
+
     def scalar(self, t: float) -> float:
         """Scalar evaluation in plain Python floats (for ODE right-hand sides)."""
         if t < self.tf:

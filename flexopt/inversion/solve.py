@@ -8,7 +8,7 @@ from scipy.optimize import minimize_scalar
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
-from flexopt.inversion.program import InversionProgram
+from flexopt.inversion.program import InversionProgram, TorqueFunction
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
@@ -21,10 +21,13 @@ __all__ = ["stable_inversion", "peak_abs", "make_result", "MAX_EVALUATION_LOSS"]
 MAX_EVALUATION_LOSS = 1e-8
 
 
-def peak_abs(fun, t0: float, t1: float, n: int) -> tuple[float, float]:
-    """``max |fun|`` on ``[t0, t1]``: dense sampling then a bounded local refinement."""
+def peak_abs(fun, t0: float, t1: float, n: int, values: np.ndarray | None = None) -> tuple[float, float]:
+    """``max |fun|`` on ``[t0, t1]``: dense sampling then a bounded local refinement.
+
+    ``values``: ``fun`` on ``linspace(t0, t1, n)`` when the caller has them already.
+    """
     t = np.linspace(t0, t1, n)
-    v = np.abs(fun(t))
+    v = np.abs(fun(t) if values is None else values)
     i = int(np.argmax(v))
     lo, hi = t[max(i - 1, 0)], t[min(i + 1, n - 1)]
     best_t, best_v = t[i], v[i]
@@ -98,8 +101,14 @@ def _conditions_condition(prog) -> float:
 
 
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,
-                condition_number: float) -> InversionResult:
-    """Assemble an :class:`InversionResult` from a program and its coefficients (reports included)."""
+                condition_number: float, grid: tuple | None = None, energy_operator: bool = False) -> InversionResult:
+    """Assemble an :class:`InversionResult` from a program and its coefficients (reports included).
+
+    ``grid``: optional ``(t, V)``, a grid and its Vandermonde matrix (:meth:`TorqueFunction.on_grid`)
+    built once for many coefficient vectors; used for the peak search when ``t`` is its grid.
+    ``energy_operator``: the energy as ``||R c + r||^2`` from the program's ``energy_operator`` (the same
+    quadrature, one product; for programs that hold it already) instead of evaluating the torque there.
+    """
     plan, plant = prog.plan, prog.plant
     tf = plan.tf
     end = tf + (prog.tail_length / 4.0 if prog.form == "finite" and prog.stable else 0.0)
@@ -107,15 +116,24 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     n = int(min(400_000, max(20_001, 20 * end * zmax)))
 
     fun = prog.torque_function(c)  # the closed form for these coefficients, built once (vector and scalar routes)
-    peak, peak_t = peak_abs(fun, 0.0, min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end, n)
+    t1 = min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end
+    values = None
+    if grid is not None and grid[1] is not None and grid[0].size == n and grid[0][0] == 0.0 and grid[0][-1] == t1 \
+            and isinstance(fun, TorqueFunction):
+        values = fun.on_grid(grid[0], grid[1])  # the same grid as linspace(0, t1, n): its matrix is built already
+    peak, peak_t = peak_abs(fun, 0.0, t1, n, values)
     bounded_peak = peak
     if prog.form == "printed":  # the divergent modes dominate the torque: relate to the bounded part
         bounded_peak, _ = peak_abs(prog.torque_function(c, bounded=True), 0.0, np.nextafter(tf, 0), n)
     amps = prog.cancellation_amplitudes(c)
     residual = float(amps.max() / bounded_peak) if amps.size else 0.0
-    x, w = prog.quadrature
-    with np.errstate(over="ignore"):
-        energy = float(np.sum(w * fun(x) ** 2))  # inf for the printed form's divergence
+    if energy_operator and prog.form != "printed":
+        R, r = prog.energy_operator
+        energy = float(np.sum((R @ c + r) ** 2))
+    else:
+        x, w = prog.quadrature
+        with np.errstate(over="ignore"):
+            energy = float(np.sum(w * fun(x) ** 2))  # inf for the printed form's divergence
     viol = float(np.max(np.abs(prog.A_eq @ c - prog.b_eq))) if prog.A_eq.size else 0.0
     amplification = prog.term_size(c) / bounded_peak if bounded_peak > 0 else 0.0
     cond_a = _conditions_condition(prog)
