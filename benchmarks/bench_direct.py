@@ -2,15 +2,21 @@
 
 Run: ``python benchmarks/bench_direct.py [--repeat N] [--no-table]``. Everything is measured in
 this run: the whole minimum-time search and one direct program (energy at tf = 2.0 s) per backend,
-with the ratio to python-control's collocation (N = 40) on the same task; then one row per design
-with tf, peak torque, residual vibration (nominal and EI/rhoA +-5%, exact simulation on the IST
-arm's linear model) and solve time. No timed assertions anywhere.
+with the ratio to python-control's collocation (N = 40) on the same task and the number of LPs each
+search solved; then one row per design with tf, peak torque, residual vibration (nominal and EI/rhoA
++-5%, exact simulation on the IST arm's linear model) and solve time. No timed assertions anywhere;
+BLAS on one thread (as ``flexopt bench``), the load average printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
+
+import numpy  # noqa: F401  (loaded before the BLAS limit in main, so that it reaches numpy's BLAS)
+import scipy.linalg  # noqa: F401
+from threadpoolctl import threadpool_limits
 
 from flexopt.arm import FlexibleArm
 from flexopt.bench import median_time
@@ -30,6 +36,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-table", action="store_true")
     args = ap.parse_args()
+    load0 = os.getloadavg()
+    with threadpool_limits(limits=1, user_api="blas"):
+        run(args)
+    load1 = os.getloadavg()
+    print(f"load average (1/5/15 min) before {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, after "
+          f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} cores; BLAS on one thread")
+
+
+def run(args) -> None:
     arm = FlexibleArm()
     lim = Limits(torque=TAU)
     t_coll, coll = median_time(lambda: collocation_design(arm, YF, TAU, tf=1.65, n_points=40), 1)

@@ -83,7 +83,13 @@ def _row(name, what, t, baseline, tb, repeats, note) -> BenchRow:
 
 
 def bench_limited(repeats: int) -> list[BenchRow]:
-    """One torque-limited stable inversion (p = 20, tf = 2.2 s) against python-control's collocation."""
+    """Torque-limited stable inversion (p = 20, tf = 2.2 s) against python-control's collocation, four ways.
+
+    ``dense`` (DAQP on the engine's standard form, no modelling layer): a cold call (the first in the
+    process, on a plan not built before), a sweep over the torque limit on one plan (the program built
+    once, re-solved: the design a user waits on in a sweep) and a sweep over ``tf`` (a program built per
+    design); and the default CVXPY route over the same ``tf`` sweep. One collocation run is the baseline of all.
+    """
     # deferred: the design stack (CVXPY, python-control) loads only when this benchmark runs
     from flexopt.arm import FlexibleArm
     # deferred: as above
@@ -97,14 +103,75 @@ def bench_limited(repeats: int) -> list[BenchRow]:
     # deferred: as above (the founding paper's eq. (17) as printed, the minimum-time study's plant)
     from flexopt.studies.min_time import PRINTED as plant
 
+    n = max(5, 2 * repeats + 1)
     lim = Limits(torque=_TAU)
-    plan = OutputPlan(tf=2.2, yf=_YF, coefficients=20, initial_conditions="rest")
-    t, _ = median_time(lambda: design_with_limits(plant, plan, lim, "energy", "cvxpy"), repeats)
+
+    def plan(tf):
+        return OutputPlan(tf=tf, yf=_YF, coefficients=20, initial_conditions="rest")
+
+    t0 = time.perf_counter()
+    design_with_limits(plant, plan(2.2 + 1e-3), lim, "energy", "dense")  # cold: nothing built or imported
+    t_cold = time.perf_counter() - t0
+    # a sweep over the limit on one plan: its program is built once (by the first call), then re-solved
+    design_with_limits(plant, plan(2.2), lim, "energy", "dense")
+    limits = iter([Limits(torque=_TAU * (1.0 + 0.01 * k)) for k in range(1, n + 1)])
+    t_lim, _ = median_time(lambda: design_with_limits(plant, plan(2.2), next(limits), "energy", "dense"), n,
+                           warm_up=False)
+    tfs = {m: iter([2.2 + 0.01 * k for k in range(1, n + 2)]) for m in ("dense", "cvxpy")}
+    t_tf, _ = median_time(lambda: design_with_limits(plant, plan(next(tfs["dense"])), lim, "energy", "dense"), n)
+    t_cv, _ = median_time(lambda: design_with_limits(plant, plan(next(tfs["cvxpy"])), lim, "energy", "cvxpy"),
+                          repeats)
     arm = FlexibleArm()
     tb, _ = median_time(lambda: collocation_design(arm, _YF, _TAU, tf=1.65, n_points=40), 1, warm_up=False)
-    return [_row("limited design", "stable inversion, |tau| <= 6.139 mN m, p = 20, tf = 2.2 s (CVXPY)", t,
-                 "python-control collocation, N = 40, tf = 1.65 s", tb, repeats,
-                 f"median of {repeats} after a warm-up; collocation: 1 run (no warm-up)")]
+    base = "python-control collocation, N = 40, tf = 1.65 s"
+    what = "stable inversion, |tau| <= 6.139 mN m, p = 20, tf = 2.2 s"
+    coll = "collocation: 1 run (no warm-up)"
+    return [_row("limited design", f"{what} (CVXPY, the default), a new tf each call", t_cv, base, tb, repeats,
+                 f"median of {repeats} after a warm-up, tf = 2.21, 2.22, ... s; {coll}"),
+            _row("limited design, cold", f"{what} (dense: DAQP called directly), the first call in the process",
+                 t_cold, base, tb, 1, f"one call, its program built and DAQP imported; {coll}"),
+            _row("limited design, tf sweep", f"{what} (dense), a new tf each call (its program built each time)",
+                 t_tf, base, tb, n, f"median of {n} after a warm-up, tf = 2.21, 2.22, ... s; {coll}"),
+            _row("limited design, limit sweep", f"{what} (dense), a new torque limit each call (the program built "
+                 "once, re-solved)", t_lim, base, tb, n,
+                 f"median of {n}, limits 1.01, 1.02, ... x 6.139 mN m on the plan built by a previous call; {coll}")]
+
+
+def bench_exact(repeats: int) -> list[BenchRow]:
+    """The exact case (p = 12, tf = 2.7 s): the whole ``stable_inversion`` call, analytic against CVXPY."""
+    # deferred: the design stack loads only when this benchmark runs
+    from flexopt.inversion import OutputPlan, stable_inversion
+    # deferred: as above (the founding paper's eq. (17) as printed)
+    from flexopt.studies.min_time import PRINTED as plant
+
+    n = max(20, 10 * repeats)
+    tfs = {m: iter([2.7 + 1e-3 * k for k in range(n + 2)]) for m in ("analytic", "cvxpy")}
+    t, _ = median_time(lambda: stable_inversion(plant, OutputPlan(tf=next(tfs["analytic"]), yf=_YF)), n)
+    tb, _ = median_time(lambda: stable_inversion(plant, OutputPlan(tf=next(tfs["cvxpy"]), yf=_YF), "cvxpy"), repeats)
+    return [_row("exact inversion", "stable_inversion whole call (program, solve, result with peak and energy), "
+                 "p = 12, analytic, a new tf each call", t, "the same call, CVXPY (Clarabel)", tb, n,
+                 f"median of {n} (analytic) and {repeats} (CVXPY) after a warm-up each, tf = 2.700, 2.701, ... s")]
+
+
+def bench_inversion_minimum_time(repeats: int) -> list[BenchRow]:
+    """The output-planning minimum-time search (p = 24, finite form): dense against CVXPY, solves counted."""
+    # deferred: the design stack loads only when this benchmark runs
+    from flexopt.inversion import OutputPlan
+    # deferred: as above
+    from flexopt.inversion.limited import minimum_time
+    # deferred: as above
+    from flexopt.limits import Limits
+    # deferred: as above (the founding paper's eq. (17) as printed, the minimum-time study's plant)
+    from flexopt.studies.min_time import PRINTED as plant
+
+    plan = OutputPlan(tf=2.0, yf=_YF, coefficients=24, initial_conditions="rest", cancellation="finite")
+    lim = Limits(torque=_TAU)
+    t, r = median_time(lambda: minimum_time(plant, plan, lim, method="dense"), repeats)
+    tb, rb = median_time(lambda: minimum_time(plant, plan, lim, method="cvxpy"), 1, warm_up=False)
+    return [_row("minimum-time inversion", f"stable inversion, p = 24, |tau| <= 6.139 mN m, whole search ({r.solves} "
+                 f"solves, {len(r.history)} times tried, dense)", t,
+                 f"the same search, CVXPY ({rb.solves} solves)", tb, repeats,
+                 f"median of {repeats} whole searches after a warm-up; CVXPY: 1 run; tf = {r.tf:.5f} s")]
 
 
 def bench_minimum_time(repeats: int) -> list[BenchRow]:
@@ -223,8 +290,10 @@ def run_bench(quick: bool = False, log=None) -> tuple[list[BenchRow], dict]:
                "blas_threads": 1}
     t0, c0 = time.perf_counter(), time.process_time()
     rows: list[BenchRow] = []
-    steps = (("limited design", lambda: bench_limited(s["repeats"])),
+    steps = (("exact inversion", lambda: bench_exact(s["repeats"])),
+             ("limited design", lambda: bench_limited(s["repeats"])),
              ("minimum-time search", lambda: bench_minimum_time(s["repeats"])),
+             ("minimum-time inversion", lambda: bench_inversion_minimum_time(s["repeats"])),
              ("MPC closed loop", lambda: bench_mpc(s["mpc_duration_s"])),
              ("evaluation and simulation", lambda: bench_evaluation(s["repeats"], s["evaluation_repeats"],
                                                                     s["evaluation_s"], s["simulation_s"])))

@@ -13,10 +13,11 @@ import sys
 
 from flexopt.bench import BenchRow, format_table
 
-#: The benchmarks the command promises (one limited design, one minimum-time search, the MPC step,
-#: the evaluation run and the compiled closed loop).
-EXPECTED = {"limited design", "minimum-time search", "MPC step, median", "MPC step, p99", "evaluation run",
-            "nonlinear closed loop"}
+#: The benchmarks the command promises (the exact inversion, the limited design four ways, the two
+#: minimum-time searches, the MPC step, the evaluation run and the compiled closed loop).
+EXPECTED = {"exact inversion", "limited design", "limited design, cold", "limited design, tf sweep",
+            "limited design, limit sweep", "minimum-time search", "minimum-time inversion", "MPC step, median",
+            "MPC step, p99", "evaluation run", "nonlinear closed loop"}
 
 
 def test_bench_quick_writes_every_row(tmp_path):
