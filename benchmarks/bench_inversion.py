@@ -61,6 +61,13 @@ def exact(repeat: int) -> None:
     # a new plant object each call (same coefficients): the zero refinement is not redone
     t_new, _ = _median(lambda k: stable_inversion(TransferFunctionPlant(NUM, DEN), OutputPlan(tf=2.7, yf=-0.35)), repeat)
     print(f"  analytic, a new TransferFunctionPlant each call (p = 12): {t_new * 1e3:.2f} ms")
+    # CPU time per call (this process's share of a loaded machine is not counted as its time)
+    n = 10 * repeat
+    c0, w0 = time.process_time(), time.perf_counter()
+    for k in range(n):
+        stable_inversion(PLANT, OutputPlan(tf=2.7 + 1e-3 * k, yf=-0.35))
+    print(f"  analytic (p = 12), {n} calls: {(time.process_time() - c0) / n * 1e3:.2f} ms CPU, "
+          f"{(time.perf_counter() - w0) / n * 1e3:.2f} ms wall per call")
 
 
 def limited(repeat: int) -> None:

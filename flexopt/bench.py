@@ -146,11 +146,14 @@ def bench_exact(repeats: int) -> list[BenchRow]:
 
     n = max(20, 10 * repeats)
     tfs = {m: iter([2.7 + 1e-3 * k for k in range(n + 2)]) for m in ("analytic", "cvxpy")}
+    c0 = time.process_time()
     t, _ = median_time(lambda: stable_inversion(plant, OutputPlan(tf=next(tfs["analytic"]), yf=_YF)), n)
+    cpu = (time.process_time() - c0) / (n + 1)
     tb, _ = median_time(lambda: stable_inversion(plant, OutputPlan(tf=next(tfs["cvxpy"]), yf=_YF), "cvxpy"), repeats)
     return [_row("exact inversion", "stable_inversion whole call (program, solve, result with peak and energy), "
                  "p = 12, analytic, a new tf each call", t, "the same call, CVXPY (Clarabel)", tb, n,
-                 f"median of {n} (analytic) and {repeats} (CVXPY) after a warm-up each, tf = 2.700, 2.701, ... s")]
+                 f"median of {n} (analytic, {cpu * 1e3:.2f} ms CPU per call) and {repeats} (CVXPY) after a warm-up "
+                 "each, tf = 2.700, 2.701, ... s")]
 
 
 def bench_inversion_minimum_time(repeats: int) -> list[BenchRow]:

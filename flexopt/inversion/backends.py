@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from flexopt.engine import conic
 from flexopt.errors import SingularConditionsError, SolverError
 from flexopt.status import CVXPY_STATUS, IPOPT_STATUS, SolveResult, Status
 
-__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "qr_precondition",
+__all__ = ["EqualityQP", "BackendResult", "BACKENDS", "solve_qp", "check_conditions", "matrix_condition", "qr_precondition",
            "CVXPY_STATUS", "IPOPT_STATUS", "INACCURATE_CONDITION", "SINGULAR_CONDITION"]
 
 
@@ -123,6 +124,18 @@ def _singular(backend: str, cause: str, cond: float | None = None) -> SingularCo
                                    f"{_WHAT_TO_CHANGE}", backend=backend, cause=cause, condition_number=cond)
 
 
+@lru_cache(maxsize=32)
+def _condition_of(shape: tuple, data: bytes) -> float:
+    return float(np.linalg.cond(np.frombuffer(data).reshape(shape)))
+
+
+def matrix_condition(A: np.ndarray) -> float:
+    """2-norm condition number of ``A`` (1 when empty), computed once per matrix: the same conditions are
+    checked by the backend and reported with the result (keyed on the exact float64 bytes)."""
+    A = np.ascontiguousarray(A, dtype=float)
+    return _condition_of(A.shape, A.tobytes()) if A.size else 1.0
+
+
 def check_conditions(qp: EqualityQP, backend: str) -> float:
     """Condition number of the conditions ``A`` (rows as built, unit max-norm); raises when singular.
 
@@ -136,7 +149,7 @@ def check_conditions(qp: EqualityQP, backend: str) -> float:
         number 8e16, CVXPY and CasADi answered "optimal" with peak torques 7.7e9 and 3.7e12).
     """
     try:
-        cond = float(np.linalg.cond(qp.A)) if qp.A.size else 1.0
+        cond = matrix_condition(qp.A)
     except np.linalg.LinAlgError as exc:
         raise _singular(backend, f"linear algebra failed: {exc}") from None
     if not np.isfinite(cond) or cond > SINGULAR_CONDITION:

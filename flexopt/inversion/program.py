@@ -31,6 +31,7 @@ from math import factorial
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
+from flexopt.inversion.backends import matrix_condition
 from flexopt.inversion.spec import InversionSpec
 
 __all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre"]
@@ -177,12 +178,14 @@ class InversionProgram:
         pl = self.plant
         p = self.p
         self.zero_data: list[_ZeroData] = []
-        for z in pl.zeros:
+        dN = pl.dN(pl.zeros)  # N'(z) at every zero in one evaluation
+        powers = np.arange(p) + 1.0
+        for z, dNz in zip(pl.zeros, dN):
             Dle = self._d_partial(z)
-            zinv = z ** -(np.arange(p) + 1.0)
+            zinv = z ** -powers
             F = (self.D0 * (zinv * Dle)[:, None]).sum(axis=0)
             Stf = (self.D1 * zinv[:, None]).sum(axis=0)
-            self.zero_data.append(_ZeroData(z=complex(z), dN=complex(pl.dN(z)), F=F, Stf=Stf))
+            self.zero_data.append(_ZeroData(z=complex(z), dN=complex(dNz), F=F, Stf=Stf))
 
     def _cancel_rows(self, zd: _ZeroData) -> tuple[np.ndarray, complex]:
         """Complex cancellation row and its yf-coefficient for one cancelled zero.
@@ -278,7 +281,7 @@ class InversionProgram:
     @cached_property
     def conditions_condition(self) -> float:
         """2-norm condition number of the row-scaled conditions ``A_eq`` (1 when there are none), computed once."""
-        return float(np.linalg.cond(self.A_eq)) if self.A_eq.size else 1.0
+        return matrix_condition(self.A_eq)
 
     # ------------------------------------------------------------------ torque
     @cached_property
@@ -383,11 +386,15 @@ class InversionProgram:
         return 40.0 / min(-zd.z.real for zd in self.stable)
 
     @cached_property
+    def quadrature_intervals(self) -> int:
+        """Number of 16-node Gauss-Legendre pieces on ``[0, tf]`` (:attr:`quadrature`)."""
+        zmax = max([abs(zd.z) for zd in self.zero_data] + [1.0])
+        return int(min(4000, max(16, np.ceil(self.tf * zmax / 2.0), 2 * self.p)))
+
+    @cached_property
     def quadrature(self) -> tuple[np.ndarray, np.ndarray]:
         """Nodes and weights for ``int tau^2 dt`` over ``[0, tf]`` (plus the tails for "finite")."""
-        zmax = max([abs(zd.z) for zd in self.zero_data] + [1.0])
-        nint = int(min(4000, max(16, np.ceil(self.tf * zmax / 2.0), 2 * self.p)))
-        x, w = composite_gauss_legendre(0.0, self.tf, nint)
+        x, w = composite_gauss_legendre(0.0, self.tf, self.quadrature_intervals)
         if self.tail_length:
             xt, wt = composite_gauss_legendre(self.tf, self.tf + self.tail_length, 64)
             x, w = np.concatenate([x, xt]), np.concatenate([w, wt])

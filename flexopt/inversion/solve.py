@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
+from numpy.polynomial import legendre as npleg
 from scipy.optimize import minimize_scalar
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
-from flexopt.inversion.program import InversionProgram, TorqueFunction
+from flexopt.inversion.program import InversionProgram, TorqueFunction, composite_gauss_legendre
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
@@ -95,6 +98,32 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
     return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
 
 
+#: largest grid x basis size whose normalised-time Vandermonde matrix is kept (:func:`_unit_grid`; 16 MB)
+_UNIT_GRID_MAX = 2_000_000
+
+
+@lru_cache(maxsize=4)
+def _unit_grid(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x = linspace(-1, 1, n)`` and ``legvander(x, p - 1)``: the peak search's grid in normalised time,
+    the same for every tf (read-only, the last few ``(n, p)`` kept)."""
+    x = np.linspace(-1.0, 1.0, n)
+    V = npleg.legvander(x, p - 1)
+    x.setflags(write=False)
+    V.setflags(write=False)
+    return x, V
+
+
+@lru_cache(maxsize=4)
+def _unit_quadrature(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The composite Gauss-Legendre nodes and weights of :func:`composite_gauss_legendre` on ``[0, 1]`` and
+    ``legvander(2 u - 1, p - 1)`` at the nodes (read-only, the last few kept)."""
+    u, w = composite_gauss_legendre(0.0, 1.0, intervals)
+    V = npleg.legvander(2.0 * u - 1.0, p - 1)
+    for a in (u, w, V):
+        a.setflags(write=False)
+    return u, w, V
+
+
 def _conditions_condition(prog) -> float:
     """2-norm condition number of the program's (row-scaled) conditions, computed once per program."""
     return prog.conditions_condition
@@ -121,6 +150,12 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     if grid is not None and grid[1] is not None and grid[0].size == n and grid[0][0] == 0.0 and grid[0][-1] == t1 \
             and isinstance(fun, TorqueFunction):
         values = fun.on_grid(grid[0], grid[1])  # the same grid as linspace(0, t1, n): its matrix is built already
+    elif isinstance(fun, TorqueFunction) and prog.form != "finite" and n * prog.p <= _UNIT_GRID_MAX:
+        # the grid in normalised time, x = 2 j / (n - 1) - 1, whose Vandermonde matrix is the same for every
+        # tf: the samples sit within an ulp of linspace(0, t1, n) (t1 = tf less an ulp), and the peak is
+        # refined on the scalar closed form after
+        xs, V = _unit_grid(n, prog.p)
+        values = fun.on_grid(np.minimum((xs + 1.0) * (0.5 * tf), t1), V)
     peak, peak_t = peak_abs(fun, 0.0, t1, n, values)
     bounded_peak = peak
     if prog.form == "printed":  # the divergent modes dominate the torque: relate to the bounded part
@@ -130,6 +165,11 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     if energy_operator and prog.form != "printed":
         R, r = prog.energy_operator
         energy = float(np.sum((R @ c + r) ** 2))
+    elif isinstance(fun, TorqueFunction) and prog.form == "laplace" and not prog.tail_length:
+        # the program's quadrature in normalised time (its nodes do not depend on tf, only their number):
+        # the polynomial part from a kept Vandermonde matrix; nodes and weights within an ulp of quadrature's
+        u, wu, V = _unit_quadrature(int(prog.quadrature_intervals), prog.p)
+        energy = float(np.sum((wu * prog.tf) * fun.on_grid(np.minimum(u * prog.tf, np.nextafter(prog.tf, 0)), V) ** 2))
     else:
         x, w = prog.quadrature
         with np.errstate(over="ignore"):

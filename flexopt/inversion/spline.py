@@ -26,6 +26,7 @@ from scipy.interpolate import BSpline, PPoly
 
 from flexopt.errors import InvalidInputError
 from flexopt.inversion.program import composite_gauss_legendre
+from flexopt.inversion.backends import matrix_condition
 from flexopt.inversion.spec import InversionSpec
 
 __all__ = ["SplineProgram"]
@@ -197,7 +198,7 @@ class SplineProgram:
     @cached_property
     def conditions_condition(self) -> float:
         """2-norm condition number of the row-scaled conditions ``A_eq`` (1 when there are none), computed once."""
-        return float(np.linalg.cond(self.A_eq)) if self.A_eq.size else 1.0
+        return matrix_condition(self.A_eq)
 
     # --------------------------------------------------------------- evaluation
     def torque_matrix(self, t, bounded: bool = False, derivative: int = 0):
