@@ -154,6 +154,19 @@ coefficients = 20
 """
 
 
+def test_cli_dense_method_solves_the_limited_design(tmp_path):
+    """``method = "dense"`` in a problem file: the same limited design as the default CVXPY route
+    (peak within Clarabel's accuracy, 1e-6 relative with margin), its backend named."""
+    f = tmp_path / "p.toml"
+    for method in ("cvxpy", "dense"):
+        f.write_text(GOOD + f'tf = 2.2\nmethod = "{method}"\n[limits]\ntorque = 6.139e-3\n')
+        assert main(["solve", str(f), "--out", str(tmp_path / method)]) == 0
+    a, b = (json.loads((tmp_path / m / "summary.json").read_text()) for m in ("cvxpy", "dense"))
+    assert b["method"] == "dense" and b["backend_status"].startswith("dense[daqp]")
+    assert b["peak_torque"] == pytest.approx(a["peak_torque"], rel=1e-6)
+    assert b["limit_violations"]["torque"] <= LIMIT_TOLERANCE
+
+
 def test_cli_limits_and_infeasible_exit_3(tmp_path, capsys):
     f = tmp_path / "p.toml"
     f.write_text(GOOD + "tf = 2.2\n[limits]\ntorque = 6.139e-3\n")
@@ -173,6 +186,7 @@ def test_cli_limits_and_infeasible_exit_3(tmp_path, capsys):
     ("tf = 2.2\n[objective]\nkind = \"fastest\"\n", "objective.kind"),
     ("[objective]\nkind = \"time\"\n", "objective.kind"),
     ("tf = 2.2\nmethod = \"analytic\"\n[limits]\ntorque = 1.0\n", "inversion.method"),
+    ("tf = 2.2\nmethod = \"dense\"\n", "inversion.method"),  # the dense method solves limited designs only
     ("tf = 2.2\nbasis = \"wavelet\"\n", "inversion.basis"),
     ("[limits]\ntorque = 1.0\n", "inversion.tf"),
 ])
