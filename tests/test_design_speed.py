@@ -65,11 +65,13 @@ def test_torque_values_coefficient_first_equal_the_matrix_route(form, derivative
     assert np.all(np.abs(got - (Phi @ c + phi * prog.yf)) <= 64 * EPS * scale + 1e-300)
 
 
-def test_limited_program_is_built_once_per_plan_and_never_stale():
-    """A sweep over the limit re-solves the plan's prepared program: the answer equals the one from
-    a program built afresh bit for bit; another plant or another tf is another program."""
+@pytest.mark.parametrize("state", [None, 4e-3])
+def test_limited_program_is_built_once_per_plan_and_never_stale(state):
+    """A sweep over the limit re-solves the plan's prepared program (and, with a tip-deflection limit,
+    its simulated state response): the answer equals the one from a program built afresh bit for bit;
+    another plant or another tf is another program."""
     pl = TransferFunctionPlant(NUM, DEN)
-    lim1, lim2 = Limits(torque=TAU), Limits(torque=1.05 * TAU)
+    lim1, lim2 = Limits(torque=TAU, tip_deflection=state), Limits(torque=1.05 * TAU, tip_deflection=state)
     limited._PREPARED.clear()
     design_with_limits(pl, _plan(), lim1, "energy", "dense")
     reused = design_with_limits(pl, _plan(), lim2, "energy", "dense")

@@ -164,6 +164,7 @@ class _Prepared:
             a.setflags(write=False)
         self._vander = self._energy = None
         self._rows: dict = {}
+        self._states: dict = {}
 
     @property
     def vander(self):
@@ -189,6 +190,30 @@ class _Prepared:
             phi.setflags(write=False)
             self._rows[derivative] = (Phi, phi)
         return self._rows[derivative]
+
+    def state_response(self, arm: FlexibleArm):
+        """``(t_sim, outputs, sim_points)``: the tip deflection and hub speed of every basis function (and of
+        ``yf``) on a fine grid, by exact first-order-hold simulation of ``arm``'s linear model; computed once
+        per arm model (keyed on its matrices' bytes, the last two kept), as the plan's torque does not
+        depend on the limits."""
+        key = (arm.A.tobytes(), arm.B.tobytes(), arm.output_matrix("eta1").tobytes())
+        hit = self._states.get(key)
+        if hit is not None:
+            return hit
+        prog, end, n_points = self.prog, self.end, self.n_points
+        dt = min(2e-4, end / (20 * n_points))
+        t_sim = np.arange(0.0, end + 0.5 * dt, dt)
+        t_sim[-1] = min(t_sim[-1], self.t_dense[-1])
+        resp = _ArmResponse(arm, float(np.mean(np.diff(t_sim))))
+        Phi, phi = prog.torque_matrix(t_sim)
+        sim = resp.outputs(resp.simulate(np.column_stack([Phi, phi * prog.yf])))  # name -> (N, p+1)
+        for a in (t_sim, *sim.values()):
+            a.setflags(write=False)
+        out = (t_sim, sim, np.arange(0, t_sim.size, max(1, t_sim.size // n_points)))
+        self._states[key] = out
+        while len(self._states) > 2:
+            self._states.pop(next(iter(self._states)))
+        return out
 
     def values(self, c, derivative: int = 0) -> np.ndarray:
         """``tau^(derivative)`` of ``c`` on the dense grid (with the cached Vandermonde matrix when there is one)."""
@@ -232,15 +257,8 @@ class _LimitedProgram:
         self.t_dense, self.points = prep.t_dense, prep.points
         self.sim = None
         if limits.tip_deflection is not None or limits.joint_speed is not None:
-            dt = min(2e-4, end / (20 * n_points))
-            self.t_sim = np.arange(0.0, end + 0.5 * dt, dt)
-            self.t_sim[-1] = min(self.t_sim[-1], self.t_dense[-1])
             # the state limits' model: the IST arm when none is given (built only when a state is limited)
-            resp = _ArmResponse(arm if arm is not None else FlexibleArm(), float(np.mean(np.diff(self.t_sim))))
-            Phi, phi = prog.torque_matrix(self.t_sim)
-            X = resp.simulate(np.column_stack([Phi, phi * prog.yf]))
-            self.sim = resp.outputs(X)  # name -> (N, p+1)
-            self.sim_points = np.arange(0, self.t_sim.size, max(1, self.t_sim.size // n_points))
+            self.t_sim, self.sim, self.sim_points = prep.state_response(arm if arm is not None else FlexibleArm())
 
     def _torque_rows(self, pts, derivative):
         return self.prep.torque_rows(derivative) if pts is self.points else self.prog.torque_matrix(pts, derivative=derivative)
