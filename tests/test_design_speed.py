@@ -116,3 +116,20 @@ def test_minimum_time_search_counts_every_solve_and_stays_within_20():
     assert r.violations["torque"] <= 1e-3
     ref = minimum_time(pl, plan, Limits(torque=TAU), method="cvxpy")
     assert ref.solves <= 20 and abs(ref.tf - r.tf) <= 2e-3 * r.tf
+
+
+def test_direct_dense_method_matches_cvxpy():
+    """The direct family on the dense backend: the energy QP's torque equal to Clarabel's (1e-10 gaps
+    on O(1) data; 1e-6 of the limit leaves a margin), and the minimum-time search (10 LP feasibility
+    checks, both certificates) ending on the same bracket within its tolerance."""
+    from flexopt.direct import DirectSpec, direct_design
+
+    pl = TransferFunctionPlant(NUM, DEN)
+    lim = Limits(torque=TAU)
+    energy = DirectSpec(yf=-0.35, samples=200, tf=2.0, limits=lim, objective="energy")
+    a, b = direct_design(pl, energy, "cvxpy"), direct_design(pl, energy, "dense")
+    assert np.max(np.abs(a.values - b.values)) <= 1e-6 * TAU and b.method == "dense"
+    fastest = DirectSpec(yf=-0.35, samples=200, limits=lim, objective="time")
+    a, b = direct_design(pl, fastest, "cvxpy"), direct_design(pl, fastest, "dense")
+    assert b.n_solves <= 20 and abs(a.tf - b.tf) <= fastest.time_tol * a.tf
+    assert b.limit_violations["torque"]["ratio"] <= 1.0 + 1e-3

@@ -32,7 +32,7 @@ class DirectResult:
     ----------
     spec : DirectSpec
     method : str
-        Backend name (``cvxpy``, ``casadi``, ``ipopt``).
+        Backend name (``cvxpy``, ``casadi``, ``ipopt``, ``dense``).
     status : Status
     tf : float
         Move time [s] (for minimum time: the feasible end of the final bracket).
@@ -134,6 +134,7 @@ METHODS = {
     "cvxpy": ("cvxpy", {}),
     "casadi": ("highs", {}),
     "ipopt": ("ipopt", {}),
+    "dense": ("dense", {}),
 }
 #: Clarabel's tolerances when CVXPY solves with it (the default for an energy program)
 _CLARABEL_TOL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
@@ -179,8 +180,10 @@ def direct_design(plant, spec: DirectSpec, method: str = "cvxpy", arm: ArmParame
         Design model (its modal realisation is discretised exactly); a SISO python-control
         ``TransferFunction`` or ``StateSpace`` is taken as its TransferFunctionPlant.
     spec : DirectSpec
-    method : {"cvxpy", "casadi", "ipopt"}
+    method : {"cvxpy", "casadi", "ipopt", "dense"}
         ``ipopt`` does not detect infeasibility reliably, so it is refused for ``objective = "time"``.
+        ``dense``: DAQP called directly on the engine's standard form (the equalities eliminated; see
+        :mod:`flexopt.engine.conic`), no modelling layer.
     arm : ArmParameters, optional
         Base of the robust models (default: the plant's own arm, else the IST arm). The robust
         models keep a :class:`~flexopt.arm.FlexibleArm` plant's elements, modes and damping.
