@@ -52,7 +52,7 @@ def run(args) -> None:
     spec_time = DirectSpec(yf=YF, samples=200, limits=lim, objective="time")
     spec_one = DirectSpec(yf=YF, samples=200, tf=2.0, limits=lim, objective="energy")
     print(f"direct program, median of {args.repeat} (ratio = time / collocation solve):")
-    for method in ("cvxpy", "casadi", "ipopt"):
+    for method in ("cvxpy", "casadi", "dense", "ipopt"):
         if method != "ipopt":
             t_min, r = median_time(lambda: direct_design(PRINTED, spec_time, method), args.repeat)
             print(f"  {method:7s} minimum-time search {t_min * 1e3:8.1f} ms (x{t_min / t_coll:.4f}), "
