@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
+from numpy.polynomial import legendre as npleg
 from scipy.optimize import minimize_scalar
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
-from flexopt.inversion.program import InversionProgram
+from flexopt.inversion.program import InversionProgram, TorqueFunction, composite_gauss_legendre
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
@@ -21,16 +24,20 @@ __all__ = ["stable_inversion", "peak_abs", "make_result", "MAX_EVALUATION_LOSS"]
 MAX_EVALUATION_LOSS = 1e-8
 
 
-def peak_abs(fun, t0: float, t1: float, n: int) -> tuple[float, float]:
-    """``max |fun|`` on ``[t0, t1]``: dense sampling then a bounded local refinement."""
+def peak_abs(fun, t0: float, t1: float, n: int, values: np.ndarray | None = None) -> tuple[float, float]:
+    """``max |fun|`` on ``[t0, t1]``: dense sampling then a bounded local refinement.
+
+    ``values``: ``fun`` on ``linspace(t0, t1, n)`` when the caller has them already.
+    """
     t = np.linspace(t0, t1, n)
-    v = np.abs(fun(t))
+    v = np.abs(fun(t) if values is None else values)
     i = int(np.argmax(v))
     lo, hi = t[max(i - 1, 0)], t[min(i + 1, n - 1)]
     best_t, best_v = t[i], v[i]
     if hi > lo:
-        r = minimize_scalar(lambda s: -abs(fun(np.array([s]))[0]), bounds=(lo, hi), method="bounded",
-                            options={"xatol": 1e-12 * max(1.0, t1)})
+        scalar = getattr(fun, "scalar", None)  # a torque function's one-point route (no arrays)
+        one = (lambda s: -abs(scalar(s))) if scalar is not None else (lambda s: -abs(fun(np.array([s]))[0]))
+        r = minimize_scalar(one, bounds=(lo, hi), method="bounded", options={"xatol": 1e-12 * max(1.0, t1)})
         if -r.fun > best_v:
             best_t, best_v = float(r.x), float(-r.fun)
     return float(best_v), float(best_t)
@@ -74,7 +81,11 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
         raise InvalidInputError("plan", f"must be an OutputPlan, got {type(plan).__name__}")
     spec = InversionSpec(plant, plan)
     prog = make_program(spec)
-    R, r = prog.energy_operator
+    if method == "analytic" and prog.A_eq.shape[0] == prog.A_eq.shape[1]:
+        # the square system (21) has one solution: the objective is not needed (nor its quadrature)
+        R, r = np.zeros((0, prog.p)), np.zeros(0)
+    else:
+        R, r = prog.energy_operator
     qp = EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq)
     sol = solve_qp(qp, method, options)
     if not sol.status.ok:
@@ -83,34 +94,89 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
             why = "; the backend answered infeasible, but full-rank conditions always have a solution"
         raise SolverError(f"no usable solution ({sol.status.value}{why})", backend=sol.backend,
                           backend_status=sol.backend_status, status=sol.status)
-    cond = sol.info.get("condition_number", float(np.linalg.cond(prog.A_eq)))
+    cond = sol.info["condition_number"] if "condition_number" in sol.info else _conditions_condition(prog)
     return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
 
 
+#: largest grid x basis size whose normalised-time Vandermonde matrix is kept (:func:`_unit_grid`; 16 MB)
+_UNIT_GRID_MAX = 2_000_000
+
+
+@lru_cache(maxsize=4)
+def _unit_grid(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x = linspace(-1, 1, n)`` and ``legvander(x, p - 1)``: the peak search's grid in normalised time,
+    the same for every tf (read-only, the last few ``(n, p)`` kept)."""
+    x = np.linspace(-1.0, 1.0, n)
+    V = npleg.legvander(x, p - 1)
+    x.setflags(write=False)
+    V.setflags(write=False)
+    return x, V
+
+
+@lru_cache(maxsize=4)
+def _unit_quadrature(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The composite Gauss-Legendre nodes and weights of :func:`composite_gauss_legendre` on ``[0, 1]`` and
+    ``legvander(2 u - 1, p - 1)`` at the nodes (read-only, the last few kept)."""
+    u, w = composite_gauss_legendre(0.0, 1.0, intervals)
+    V = npleg.legvander(2.0 * u - 1.0, p - 1)
+    for a in (u, w, V):
+        a.setflags(write=False)
+    return u, w, V
+
+
+def _conditions_condition(prog) -> float:
+    """2-norm condition number of the program's (row-scaled) conditions, computed once per program."""
+    return prog.conditions_condition
+
+
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,
-                condition_number: float) -> InversionResult:
-    """Assemble an :class:`InversionResult` from a program and its coefficients (reports included)."""
+                condition_number: float, grid: tuple | None = None, energy_operator: bool = False) -> InversionResult:
+    """Assemble an :class:`InversionResult` from a program and its coefficients (reports included).
+
+    ``grid``: optional ``(t, V)``, a grid and its Vandermonde matrix (:meth:`TorqueFunction.on_grid`)
+    built once for many coefficient vectors; used for the peak search when ``t`` is its grid.
+    ``energy_operator``: the energy as ``||R c + r||^2`` from the program's ``energy_operator`` (the same
+    quadrature, one product; for programs that hold it already) instead of evaluating the torque there.
+    """
     plan, plant = prog.plan, prog.plant
     tf = plan.tf
     end = tf + (prog.tail_length / 4.0 if prog.form == "finite" and prog.stable else 0.0)
     zmax = max([abs(z) for z in plant.zeros] + [1.0])
     n = int(min(400_000, max(20_001, 20 * end * zmax)))
 
-    def fun(t):
-        return prog.torque(c, t)
-
-    peak, peak_t = peak_abs(fun, 0.0, min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end, n)
+    fun = prog.torque_function(c)  # the closed form for these coefficients, built once (vector and scalar routes)
+    t1 = min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end
+    values = None
+    if grid is not None and grid[1] is not None and grid[0].size == n and grid[0][0] == 0.0 and grid[0][-1] == t1 \
+            and isinstance(fun, TorqueFunction):
+        values = fun.on_grid(grid[0], grid[1])  # the same grid as linspace(0, t1, n): its matrix is built already
+    elif isinstance(fun, TorqueFunction) and prog.form != "finite" and n * prog.p <= _UNIT_GRID_MAX:
+        # the grid in normalised time, x = 2 j / (n - 1) - 1, whose Vandermonde matrix is the same for every
+        # tf: the samples sit within an ulp of linspace(0, t1, n) (t1 = tf less an ulp), and the peak is
+        # refined on the scalar closed form after
+        xs, V = _unit_grid(n, prog.p)
+        values = fun.on_grid(np.minimum((xs + 1.0) * (0.5 * tf), t1), V)
+    peak, peak_t = peak_abs(fun, 0.0, t1, n, values)
     bounded_peak = peak
     if prog.form == "printed":  # the divergent modes dominate the torque: relate to the bounded part
-        bounded_peak, _ = peak_abs(lambda t: prog.torque(c, t, bounded=True), 0.0, np.nextafter(tf, 0), n)
+        bounded_peak, _ = peak_abs(prog.torque_function(c, bounded=True), 0.0, np.nextafter(tf, 0), n)
     amps = prog.cancellation_amplitudes(c)
     residual = float(amps.max() / bounded_peak) if amps.size else 0.0
-    x, w = prog.quadrature
-    with np.errstate(over="ignore"):
-        energy = float(np.sum(w * prog.torque(c, x) ** 2))  # inf for the printed form's divergence
+    if energy_operator and prog.form != "printed":
+        R, r = prog.energy_operator
+        energy = float(np.sum((R @ c + r) ** 2))
+    elif isinstance(fun, TorqueFunction) and prog.form == "laplace" and not prog.tail_length:
+        # the program's quadrature in normalised time (its nodes do not depend on tf, only their number):
+        # the polynomial part from a kept Vandermonde matrix; nodes and weights within an ulp of quadrature's
+        u, wu, V = _unit_quadrature(int(prog.quadrature_intervals), prog.p)
+        energy = float(np.sum((wu * prog.tf) * fun.on_grid(np.minimum(u * prog.tf, np.nextafter(prog.tf, 0)), V) ** 2))
+    else:
+        x, w = prog.quadrature
+        with np.errstate(over="ignore"):
+            energy = float(np.sum(w * fun(x) ** 2))  # inf for the printed form's divergence
     viol = float(np.max(np.abs(prog.A_eq @ c - prog.b_eq))) if prog.A_eq.size else 0.0
     amplification = prog.term_size(c) / bounded_peak if bounded_peak > 0 else 0.0
-    cond_a = float(np.linalg.cond(prog.A_eq)) if prog.A_eq.size else 1.0
+    cond_a = _conditions_condition(prog)
     if cond_a > INACCURATE_CONDITION and status == Status.OPTIMAL:
         # the same data gets the same status whichever backend solved it (the analytic backend
         # flags this itself; IPOPT and Clarabel converge on such data and say "optimal")
@@ -123,6 +189,6 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         spec=prog.spec, method=method, status=status, basis_coefficients=c,
         coefficients=prog.monomial_coefficients(c), condition_number=condition_number,
         cancellation_residual=residual, peak_torque=peak, peak_time=peak_t, energy=energy,
-        torque_at_tf=float(prog.torque(c, [np.nextafter(tf, 0)])[0]), solve_time_s=solve_time_s,
+        torque_at_tf=float(fun(np.array([np.nextafter(tf, 0)]))[0]), solve_time_s=solve_time_s,
         backend_status=backend_status, constraint_violation=viol, torque_amplification=amplification,
         program=prog)
