@@ -13,13 +13,15 @@ does not write every file of :data:`STUDY_OUTPUTS` is reported on stderr with it
 index entry with ``"status": "failed"`` and the reason, and makes the exit code non-zero (the
 error's own code for a flexopt error, 1 otherwise). Every study entry of ``index.json`` carries
 ``"study"``, ``"status"`` (``"ok"`` or ``"failed"``) and ``"outputs"`` (its files, relative to the
-output directory).
+output directory). Every entry carries ``"elapsed_s"``: the wall time in seconds of the step (the
+model, one problem file or one study) that wrote it; each step's time is also printed on stderr.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -176,6 +178,7 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
     for step in bar:
         bar.set_postfix_str(step)
         kind, _, name = step.partition(":")
+        n_before, t0 = len(entries), time.perf_counter()
         try:
             if step == "model":
                 arm = FlexibleArm()
@@ -221,6 +224,10 @@ def reproduce(out: Path, problems: Path, fast: bool = False) -> int:
             else:
                 print(f"flexopt: {step}: {reason}", file=sys.stderr)
             worst = max(worst, code)
+        elapsed = time.perf_counter() - t0
+        for e in entries[n_before:]:  # the wall time of the step that wrote the entry (the model step writes two)
+            e["elapsed_s"] = round(elapsed, 3)
+        print(f"flexopt: {step} took {elapsed:.1f} s", file=sys.stderr)
     _write_index(out, entries)
     return worst
 

@@ -5,6 +5,7 @@ tolerances)."""
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -137,10 +138,20 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     _fake_studies(monkeypatch)
     monkeypatch.setitem(sys.modules, "flexopt.studies.montecarlo", None)  # import raises ImportError
     out = tmp_path / "res"
+    start = time.perf_counter()
     code = main(["reproduce", "--out", str(out), "--problems", str(tmp_path / "none"), "--fast"])
+    wall = time.perf_counter() - start
     assert code != 0
-    assert "montecarlo" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "montecarlo" in err
     entries = json.loads((out / "index.json").read_text())
+    # every entry, failed ones too, has its step's wall time; the steps run one after another inside the
+    # call, so their times (the model step's two entries counted once) sum to at most the call's wall time
+    assert all(isinstance(e["elapsed_s"], float) and e["elapsed_s"] >= 0 for e in entries), entries
+    steps = {(e["study"] if "study" in e else e["section"]): e["elapsed_s"] for e in entries}
+    assert sum(steps.values()) <= wall
+    for name in ("model", *(e["study"] for e in entries if "study" in e)):
+        assert f"flexopt: {'study:' if name != 'model' else ''}{name} took " in err, name
     failed = [e for e in entries if e.get("status") == "failed"]
     # both Monte Carlo studies (design plant, evaluation plant) live in the missing module
     assert [e["study"] for e in failed] == ["montecarlo", "montecarlo_evaluation"]
