@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flexopt import simcore
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.mpc.closedloop import MPCRun, crossing_time, run_mpc, time_over
 from flexopt.mpc.design import MPCDesign
@@ -48,11 +49,17 @@ from flexopt.mpc.model import PredictionModel
 from flexopt.pathfollow.simulation import PathFollowingResult, design_path_controller, simulate_path_following
 from flexopt.pathfollow.timing import SmoothTiming
 from flexopt.status import IPOPT_STATUS, Status, ipopt_status
-from flexopt.validate import integer, number
+from flexopt.validate import integer, number, string
 
 __all__ = ["SmoothLawPoint", "FastestSmoothLaw", "OfflineOptimum", "smooth_law_point", "fastest_smooth_law",
            "offline_optimum", "sampled_smooth_plan", "replay_plan", "kinematic_lower_bound", "K_RTOL",
-           "OFFLINE_IPOPT"]
+           "OFFLINE_IPOPT", "SIMULATORS"]
+
+#: the smooth law's simulators: ``"compiled"`` (:func:`flexopt.simcore.simulate_path_following`, CVODES, the
+#: default; it reruns a diverging run on the scipy route) or ``"scipy"``
+#: (:func:`flexopt.pathfollow.simulate_path_following`). Both integrate to rtol 1e-9, atol 1e-12 and agree
+#: on the torque to ~1e-8 relative, far inside the bracket :data:`K_RTOL` the search stops at
+SIMULATORS = ("compiled", "scipy")
 
 #: relative width of the final bisection bracket on ``k``. The smooth law's path end moves by
 #: ``dT/dk ~ 1/k^2`` (``gamma = v_d (t - (1 - exp(-k t)) / k)``), so the bracket costs at most
@@ -186,7 +193,8 @@ def _smooth_controller(design: MPCDesign):
 
 
 def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamma_end: float,
-                     output_rate: float = 2000.0, duration: float | None = None, controller=None) -> SmoothLawPoint:
+                     output_rate: float = 2000.0, duration: float | None = None, controller=None,
+                     simulator: str = "compiled") -> SmoothLawPoint:
     """Simulate the smooth law ``gamma_ddot = -k (gamma_dot - v_d)`` through the plant (design arm).
 
     Parameters
@@ -203,20 +211,25 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
         Default the path spec's.
     controller : PathController, optional
         A scheduled controller of the design (default built by the function).
+    simulator : {"compiled", "scipy"}
+        :data:`SIMULATORS`.
 
     Raises
     ------
     InvalidInputError
-        ``k`` not positive (field ``k``), ``output_rate`` below 2000 Hz (field ``output_rate``).
+        ``k`` not positive (field ``k``), ``output_rate`` below 2000 Hz (field ``output_rate``),
+        ``simulator`` not one of :data:`SIMULATORS` (field ``simulator``).
     SimulationDivergedError
         From the simulation.
     """
     k = number("k", k, positive=True)
     output_rate = number("output_rate", output_rate, minimum=2000.0)
+    simulate = simcore.simulate_path_following if string("simulator", simulator, SIMULATORS) == "compiled" \
+        else simulate_path_following
     ctrl = _smooth_controller(design) if controller is None else controller
     spec = dataclasses.replace(ctrl.spec, timing=SmoothTiming(design.speed, k), sample_rate=output_rate,
                                duration=design.path_spec.duration if duration is None else duration)
-    res = simulate_path_following(spec, design.arm, model, controller=dataclasses.replace(ctrl, spec=spec))
+    res = simulate(spec, design.arm, model, controller=dataclasses.replace(ctrl, spec=spec))
     umax = design.spec.umax
     return SmoothLawPoint(k=k, max_torque=float(np.max(np.abs(res.tau))),
                           time_over_limit_s=time_over(res.t, res.tau, umax),
@@ -225,7 +238,7 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
 
 def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: float, output_rate: float = 2000.0,
                        k_start: float = 10.0, widen: float = 2.0, rtol: float = K_RTOL,
-                       n_checks: int = 2) -> FastestSmoothLaw:
+                       n_checks: int = 2, simulator: str = "compiled") -> FastestSmoothLaw:
     """Largest ``k`` of the smooth law whose torque stays within ``umax`` on the plant (bracketing search).
 
     A bracket ``k_lo`` (peak within ``umax``) ``< k_hi`` (peak above) is found from ``k_start`` by
@@ -236,18 +249,21 @@ def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: f
     the bracket); after 6 such steps the midpoint is used (plain bisection). Only evaluated peaks move
     the bracket, so its ends are verified, whatever the steps. Monotonicity of the peak in ``k`` is
     checked on every evaluated point plus ``n_checks`` points below the bracket (``k / 2 .. k``).
+    ``simulator`` (:data:`SIMULATORS`) is that of every point (:func:`smooth_law_point`).
 
     Raises
     ------
     InvalidInputError
         ``rtol`` outside ``(0, 0.5]`` (field ``rtol``), ``n_checks`` < 0 (``n_checks``), ``k_start``
-        not positive (``k_start``), ``widen`` not above 1 (``widen``).
+        not positive (``k_start``), ``widen`` not above 1 (``widen``), ``simulator`` not one of
+        :data:`SIMULATORS` (``simulator``).
     SolverError
         No ``k`` down to 1e-6 keeps the limit (status ``infeasible``).
     """
     rtol = number("rtol", rtol, positive=True, maximum=0.5)
     n_checks = integer("n_checks", n_checks, minimum=0)
     widen = number("widen", widen, minimum=1.0 + 1e-9)
+    simulator = string("simulator", simulator, SIMULATORS)
     k_cap = design.spec.amax / design.speed
     k_start = min(number("k_start", k_start, positive=True), k_cap)
     ctrl = _smooth_controller(design)
@@ -256,7 +272,8 @@ def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: f
 
     def over(k):
         if k not in seen:
-            seen[k] = smooth_law_point(design, k, model, gamma_end=gamma_end, output_rate=output_rate, controller=ctrl)
+            seen[k] = smooth_law_point(design, k, model, gamma_end=gamma_end, output_rate=output_rate, controller=ctrl,
+                                       simulator=simulator)
         return seen[k].max_torque - umax
 
     capped = False

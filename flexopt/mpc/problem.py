@@ -58,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flexopt import simcore
 from flexopt.errors import InvalidInputError, SimulationDivergedError, SolverError
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
@@ -170,6 +171,18 @@ def read_mpc_problem(doc: dict):
     return path_spec, spec, arm, model, opts
 
 
+def _baseline_run(path_spec, arm, model: str, controller):
+    """The file's timing law through the plant: compiled (:func:`flexopt.simcore.simulate_path_following`,
+    same tolerances, a diverging run rerun on the scipy route), on the scipy route when the law is not
+    expressible in CasADi."""
+    try:
+        return simcore.simulate_path_following(path_spec, arm, model, controller=controller)
+    except InvalidInputError as exc:
+        if exc.field != "timing":
+            raise
+        return simulate_path_following(path_spec, arm, model, controller=controller)
+
+
 def run(doc: dict, source: Path) -> SolveOutput:
     """``flexopt solve`` entry point for an ``[mpc]`` problem (keys in the module docstring)."""
     path_spec, spec, arm, model, opts = read_mpc_problem(doc)
@@ -202,7 +215,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
                                              "duration": path_spec.duration})
             diverged.append(("MPC", m, exc))
         try:
-            baselines[m] = simulate_path_following(path_spec, arm, m, controller=design.baseline)
+            baselines[m] = _baseline_run(path_spec, arm, m, design.baseline)
         except SimulationDivergedError as exc:
             baselines[m] = None
             diverged.append(("baseline", m, exc))
