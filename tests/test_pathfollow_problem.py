@@ -131,6 +131,7 @@ def test_custom_exosystem_equals_path_29(tmp_path):
     (dict(extra='colour = "red"'), "path.colour", "unknown key"),
     (dict(extra='model_kind = "linear"'), "path.model_kind", "unknown key"),
     (dict(extra="sample_rate = 500.0"), "path.sample_rate", ">= 2000"),
+    (dict(extra='simulator = "euler"'), "path.simulator", "must be one of"),
     (dict(path_def="yf = 0.3"), "path.omega_d", "missing"),
     (dict(path_def=PATH_29 + "\n[path.exosystem]\nS = [[0.0]]\nQ = [1.0]\nomega0 = [1.0]"), "path.exosystem",
      "not both"),
@@ -149,3 +150,29 @@ def test_singular_message_names_speed_and_zero(tmp_path, capsys):
     assert main(["solve", str(f), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "singular" in err and "2.48862" in err and "-49.7725" in err
+
+
+@pytest.mark.parametrize("law,timing", [("smooth", "k = 10.0"), ("speed_assigned", "")])
+def test_simulator_routes_agree(tmp_path, law, timing):
+    """[path].simulator: the compiled route (the default, CVODES) and the scipy route (DOP853) are both
+    integrated to rtol 1e-9, atol 1e-12 on the same output grid: their outputs differ by at most the
+    band 100 (rtol |y| + atol) of tests/test_simcore.py; each summary names its route and integrator."""
+    from flexopt.registry import solve_file
+
+    out = {}
+    for sim in ("compiled", "scipy"):
+        f = _write(tmp_path, speed=1.0, law=law, timing=timing, extra=f'simulator = "{sim}"')
+        d, summary, code = solve_file(f, tmp_path / sim)
+        assert code == 0 and summary["simulator"] == sim
+        with (d / "trajectory.csv").open() as fh:
+            rows = list(csv.reader(fh))
+        out[sim] = (summary, {name: np.array([float(r[j]) for r in rows[1:]]) for j, name in enumerate(rows[0])})
+    assert out["compiled"][0]["backend"] == "casadi.cvodes" and out["scipy"][0]["backend"].startswith("scipy")
+    a, b = out["compiled"][1], out["scipy"][1]
+    np.testing.assert_array_equal(a["t"], b["t"])  # the same output times
+    rtol, atol = 1e-9, 1e-12
+    for col in ("y", "gamma", "error"):
+        assert np.max(np.abs(a[col] - b[col])) <= 100 * (rtol * np.max(np.abs(b[col])) + atol), col
+    band = 100 * (rtol * math.pi / 8 + atol)  # the output's scale is yf = pi/8
+    for k in ("final_tracking_error", "max_tracking_error"):
+        assert abs(out["compiled"][0][k] - out["scipy"][0][k]) <= band, k

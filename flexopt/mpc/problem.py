@@ -58,7 +58,6 @@ from pathlib import Path
 
 import numpy as np
 
-from flexopt import simcore
 from flexopt.errors import InvalidInputError, SimulationDivergedError, SolverError
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
@@ -73,7 +72,7 @@ from flexopt.mpc.sampled import MPCSampled
 from flexopt.mpc.spec import (QP_SOLVER_NAMES, ROBUST_GROWTH, ROBUST_MARGIN, ROBUST_NAMES, ROBUST_RATE, MPCSpec,
                               MPCWeights)
 from flexopt.pathfollow.problem import read_path_problem
-from flexopt.pathfollow.simulation import simulate_path_following
+from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
@@ -161,6 +160,7 @@ def read_mpc_problem(doc: dict):
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
     opts["yf"] = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
+    opts["simulator"] = path_opts["simulator"]
     req = opts["evaluate"] = path_opts["evaluate"]
     if req is not None:  # the MPC decides at its own sample: whole control periods of the evaluation loop
         periods = spec.sample_time * req.plant.sensing.rate_hz
@@ -169,18 +169,6 @@ def read_mpc_problem(doc: dict):
                                     f"whole number of control periods, got {req.plant.sensing.rate_hz:g} Hz "
                                     f"({periods:.6g} periods)")
     return path_spec, spec, arm, model, opts
-
-
-def _baseline_run(path_spec, arm, model: str, controller):
-    """The file's timing law through the plant: compiled (:func:`flexopt.simcore.simulate_path_following`,
-    same tolerances, a diverging run rerun on the scipy route), on the scipy route when the law is not
-    expressible in CasADi."""
-    try:
-        return simcore.simulate_path_following(path_spec, arm, model, controller=controller)
-    except InvalidInputError as exc:
-        if exc.field != "timing":
-            raise
-        return simulate_path_following(path_spec, arm, model, controller=controller)
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
@@ -215,7 +203,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
                                              "duration": path_spec.duration})
             diverged.append(("MPC", m, exc))
         try:
-            baselines[m] = _baseline_run(path_spec, arm, m, design.baseline)
+            # the file's timing law through the plant, on [path].simulator's route (compiled by default)
+            baselines[m] = simulate_path(path_spec, arm, m, controller=design.baseline, simulator=opts["simulator"])
         except SimulationDivergedError as exc:
             baselines[m] = None
             diverged.append(("baseline", m, exc))
@@ -353,7 +342,7 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         The smooth law of the problem file by model.
     y_final : float
     opts : dict
-        ``output_rate``, ``path_end_tol``.
+        ``output_rate``, ``path_end_tol``, ``simulator`` (the smooth law's route, default compiled).
     """
     spec, exo = design.spec, design.path_spec.exosystem
     gamma_end = next(iter(runs.values())).gamma_end
@@ -368,7 +357,7 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         fastest[m] = mpc_baselines.fastest_smooth_law(
             design, m, gamma_end=gamma_end, output_rate=max(opts["output_rate"], 2000.0),
             k_start=k_start if prev is None else prev.k, widen=2.0 if prev is None else 1.02,
-            n_checks=2 if prev is None else 0)
+            n_checks=2 if prev is None else 0, simulator=opts.get("simulator", "compiled"))
     mpc_lin = runs.get("linear")
     warm = {"smooth_fastest": mpc_baselines.sampled_smooth_plan(
         fastest[next(iter(fastest))].k, design.speed, spec.sample_time, 200)}

@@ -12,6 +12,7 @@ Keys (every one checked; unknown keys refused, errors name the dotted key)::
     gain = "lqr"              # "lqr" (solve (28)) | "eq30" (the printed gain (30) verbatim; one-element arm only)
     sample_rate = 2000.0      # [Hz] >= 2000 (plus 200 log-spaced samples in the first 50 ms)
     compare = true            # also run the other timing law and the other model (summary "comparison")
+    simulator = "compiled"    # "compiled" (CVODES, flexopt.pathfollow.compiled) | "scipy" (solve_ivp DOP853)
 
     [path.timing]
     law = "smooth"            # "smooth" (gamma_ddot = -k (gamma_dot - v_d), gamma_dot(0) = 0) | "speed_assigned"
@@ -36,6 +37,10 @@ and the state, ``diverged_at_s``, ``diverged_state``) and exits with code 4. ``m
 and ``deflection_ratio`` (over the link length) are reported, with a ``warnings`` entry above 5 %
 (the small-deflection model's validity; :mod:`flexopt.validity`), one per comparison run too.
 ``gain_comparison`` sets the printed gain (30) against the LQR gain (:func:`gain_comparison`).
+``simulator`` is the requested route, ``backend`` the primary run's integrator (``"casadi.cvodes"``,
+or the scipy route's when a compiled run diverged and was rerun there, or its timing law is not
+expressible in CasADi); every ``comparison`` entry has its own ``backend``. Both routes integrate
+to rtol 1e-9, atol 1e-12 and agree on the tip within ``100 (rtol |y| + atol)``.
 """
 
 from __future__ import annotations
@@ -56,7 +61,8 @@ from flexopt.pathfollow.lqr import EQ30_GAIN, LQRWeights
 from flexopt.pathfollow.plots import write_figures
 from flexopt.pathfollow.plant import PATH_OUTPUTS
 from flexopt.pathfollow.regulator import SingularRegulatorError, conditioning_report
-from flexopt.pathfollow.simulation import GAIN_SOURCES, PathSpec, design_path_controller, simulate_path_following
+from flexopt.pathfollow.compiled import SIMULATORS, simulate
+from flexopt.pathfollow.simulation import GAIN_SOURCES, PathSpec, design_path_controller
 from flexopt.pathfollow.timing import SmoothTiming, SpeedAssigned
 from flexopt.simulate import MODELS
 from flexopt.status import Status
@@ -129,8 +135,8 @@ def read_path_problem(doc: dict, *, allow_evaluate: bool = True):
     Returns
     -------
     (spec, arm, model, options) : PathSpec, FlexibleArm, str, dict
-        ``options`` holds ``compare``, ``speed_range``, ``k`` (for the comparison's smooth law) and
-        ``evaluate`` (the ``[evaluate]`` request or None; the table is refused as unknown unless
+        ``options`` holds ``compare``, ``speed_range``, ``k`` (for the comparison's smooth law),
+        ``simulator`` (:data:`flexopt.pathfollow.compiled.SIMULATORS`) and ``evaluate`` (the ``[evaluate]`` request or None; the table is refused as unknown unless
         ``allow_evaluate``).
     """
     top = TableReader(doc, "")
@@ -149,6 +155,7 @@ def read_path_problem(doc: dict, *, allow_evaluate: bool = True):
         gain = t.string("gain", "lqr", choices=GAIN_SOURCES)
         fs = t.number("sample_rate", 2000.0, minimum=2000.0)
         compare = t.boolean("compare", True)
+        simulator = t.string("simulator", "compiled", choices=SIMULATORS)
         tim = t.table("timing")
         law = tim.string("law", choices=("smooth", "speed_assigned"))
         k = tim.number("k", 10.0 if law == "speed_assigned" else None, positive=True)
@@ -175,7 +182,7 @@ def read_path_problem(doc: dict, *, allow_evaluate: bool = True):
         raise _prefixed(exc) from None
     yf = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
     return spec, arm, model, {"compare": compare, "speed_range": speed_range, "k": k, "yf": yf,
-                              "evaluate": evaluate_req}
+                              "evaluate": evaluate_req, "simulator": simulator}
 
 
 def _pairs(z) -> list[list[float]]:
@@ -230,7 +237,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
     report = conditioning_report(ctrl.plant, spec.exosystem, ctrl.K, opts["speed_range"], n_grid=201,
                                  singular_tol=spec.singular_tol)
     try:
-        primary = simulate_path_following(spec, arm, model, controller=ctrl)
+        primary = simulate(spec, arm, model, controller=ctrl, simulator=opts["simulator"])
     except SimulationDivergedError as exc:
         return diverged_output(exc, {"problem": "path", "source": str(source), "model": model,
                                      "speed": spec.speed, "timing": spec.timing.params(),
@@ -239,7 +246,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
 
     def also(sp, m, c):
         try:
-            runs.append(simulate_path_following(sp, arm, m, controller=c))
+            runs.append(simulate(sp, arm, m, controller=c, simulator=opts["simulator"]))
         except SimulationDivergedError as exc:
             skipped.append({"timing_law": sp.timing.kind, "model": m, "status": exc.status, "reason": str(exc)})
 
@@ -309,7 +316,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "sample_rate": spec.sample_rate,
         "design_wall_time_s": design_s,
         "simulation_wall_time_s": primary.wall_time_s,
-        "comparison": [r.metrics() for r in runs],
+        "simulator": opts["simulator"],
+        "backend": primary.backend,
+        "comparison": [{**r.metrics(), "backend": r.backend} for r in runs],
         "comparison_skipped": skipped,
         "warnings": [],
     }

@@ -41,8 +41,8 @@ from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion.tracking import ReferenceTracking, reference_tracking
 from flexopt.evaluate.metrics import outcome_metrics
-from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
-                                simulate_path_following)
+from flexopt import simcore
+from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 from flexopt.plant import TransferFunctionPlant
 from flexopt.studies.min_time import PRINTED
 from flexopt.studies.tables import markdown_table, write_rows
@@ -136,7 +136,9 @@ def _compare(cases, duration, model, yf, speed, progress):
             rt = reference_tracking(plan, arm, model=model, duration=duration, planning_arm=nominal, x0=x0)
             runs[(name, plan_name, model)] = rt
             done.append((TRACKING, plan_name, rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, rt.sim.eta1))
-        pf = simulate_path_following(spec, arm, model, controller=controller, x0=x0)
+        # compiled (CVODES, the scipy route's tolerances, a diverging run rerun on that route): the tip
+        # within ~1e-10 m of the scipy route (tests/test_simcore.py), far below the table's digits
+        pf = simcore.simulate_path_following(spec, arm, model, controller=controller, x0=x0)
         done.append((PATH, "", pf.t, pf.tip, pf.y_d, pf.tau, pf.eta1))
         for method, plan_name, t, y, ref, tau, eta1 in done:
             last = t >= t[-1] - WINDOW_S
