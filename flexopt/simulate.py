@@ -17,6 +17,7 @@ state where it happened; numpy's floating-point warnings never reach the caller:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from bisect import bisect_right
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ __all__ = [
     "SimulationResult",
     "joint_reference",
     "JointReference",
+    "JOINT_REFERENCE_CACHE",
     "output_times",
     "SampledTorque",
     "FeedbackLaw",
@@ -485,7 +487,31 @@ def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
 
     Returns a :class:`JointReference` ``t -> (theta_d, theta_dot_d)`` (cubic Hermite through the
     simulated samples, held at the last value after ``t[-1]``) and the simulation it came from.
+
+    The reference depends on the plan, the arm's linear model and the grid only: for a plan that is a
+    frozen dataclass (a stable-inversion plan) the last :data:`JOINT_REFERENCE_CACHE` results are kept,
+    keyed on the plan object, the arm's ``A, B, C, D`` and the grid, and a repeated call returns the
+    same objects (treat them as read-only), so studies that evaluate one plan on many plants
+    simulate its reference once.
     """
+    t_arr = np.asarray(t, dtype=float)
+    cacheable = dataclasses.is_dataclass(plan) and plan.__dataclass_params__.frozen
+    if cacheable:
+        key = (id(plan), *(np.ascontiguousarray(m, dtype=float).tobytes() for m in (arm.A, arm.B, arm.C, arm.D)),
+               t_arr.shape, t_arr.tobytes())
+        hit = _JOINT_REFERENCES.get(key)
+        if hit is not None and hit[0] is plan:  # the plan is held by the entry: its id is not reused
+            return hit[1]
     f = plan.torque_function()
     sim = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
-    return JointReference(sim.t, sim.theta, sim.x[0]), sim
+    out = JointReference(sim.t, sim.theta, sim.x[0]), sim
+    if cacheable:
+        if len(_JOINT_REFERENCES) >= JOINT_REFERENCE_CACHE:
+            _JOINT_REFERENCES.pop(next(iter(_JOINT_REFERENCES)))
+        _JOINT_REFERENCES[key] = (plan, out)
+    return out
+
+
+#: how many joint references :func:`joint_reference` keeps (oldest dropped first)
+JOINT_REFERENCE_CACHE = 16
+_JOINT_REFERENCES: dict = {}

@@ -286,3 +286,21 @@ def test_robust_mpc_row_runs_the_robust_option(serial):
     assert np.all(rob["peak_command"] != nom["peak_command"])
     assert np.all(rob["peak_command"] <= 1.001 * mc.TORQUE_LIMITS["mpc_robust"])
     assert np.all(rob["status"] == "optimal")
+
+
+def test_designs_are_made_once_per_design_fields():
+    """design_controllers returns the same design objects for configs that differ only outside
+    DESIGN_FIELDS (the plant, the window, the simulator), each with its own config; another
+    tracking plan is a new design."""
+    cfg = dataclasses.replace(mc.FAST, controllers=("tracking",))
+    a = mc.design_controllers(cfg)
+    other = dataclasses.replace(cfg, plant="evaluation", window=0.4, simulator="scipy")
+    b = mc.design_controllers(other)
+    assert b.plan is a.plan and b.joint_reference is a.joint_reference
+    assert a.config == cfg and b.config == other
+    c = mc.design_controllers(dataclasses.replace(cfg, tracking_plan="paper"))
+    assert c.plan is not a.plan and c.plan.peak_torque != a.plan.peak_torque
+    # a study with designs of another config is still refused (run_montecarlo's check)
+    with pytest.raises(InvalidInputError) as e:
+        mc.run_montecarlo(0, 0, config=cfg, designs=c, n_jobs=1, progress=False)
+    assert e.value.field == "designs"

@@ -178,3 +178,27 @@ def test_joint_reference_is_the_cubic_hermite_spline_to_the_bit(arm):
     got = np.array([ref(float(p)) for p in pts])
     assert np.array_equal(got[:, 0], spline(pts)) and np.array_equal(got[:, 1], dspline(pts))
     assert ref(3.2) == (sim.theta[-1], 0.0) and ref(4.0) == (sim.theta[-1], 0.0)
+
+
+def test_joint_reference_is_kept_per_plan_arm_and_grid(arm):
+    """A repeated call (same plan object, same linear model, same grid) returns the first call's
+    objects; the values are those of the linear run itself (bit for bit); another arm or another
+    grid is simulated anew."""
+    from flexopt import FlexibleArm
+    from flexopt.arm import IST_ARM
+    from flexopt.inversion import OutputPlan, stable_inversion
+    from flexopt.plant import TransferFunctionPlant
+    from flexopt.simulate import joint_reference
+
+    plan = stable_inversion(TransferFunctionPlant.from_arm(arm), OutputPlan(tf=2.7, yf=-0.35))
+    t = np.linspace(0.0, 3.0, 3001)
+    ref, sim = joint_reference(plan, arm, t)
+    again = joint_reference(plan, FlexibleArm(), t.copy())  # an equal arm and an equal grid
+    assert again[0] is ref and again[1] is sim
+    f = plan.torque_function()
+    direct = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
+    assert np.array_equal(sim.theta, direct.theta) and np.array_equal(sim.x, direct.x)
+    other_arm = joint_reference(plan, FlexibleArm(IST_ARM.scaled(ei=1.1)), t)
+    other_grid = joint_reference(plan, arm, t[:2001])
+    assert other_arm[0] is not ref and not np.array_equal(other_arm[1].theta, sim.theta)
+    assert other_grid[1].t.size == 2001

@@ -337,8 +337,33 @@ def tracking_reference(plan, duration: float) -> JointReference:
     return ref
 
 
+#: the :class:`StudyConfig` fields the designs depend on (the plant, the window, the model and the
+#: simulator only change how the designs are run)
+DESIGN_FIELDS = ("yf", "tracking_duration", "path_duration", "mpc_duration", "controllers", "tracking_plan")
+#: designs already made in this process, keyed on :data:`DESIGN_FIELDS` (the studies on the design and
+#: on the evaluation plant share them)
+_DESIGNS: dict = {}
+
+
 def design_controllers(config: StudyConfig = FULL) -> Designs:
-    """Design the study's controllers on the nominal IST arm (a few seconds; MPC dominates)."""
+    """Design the study's controllers on the nominal IST arm (a few seconds; MPC dominates).
+
+    The designs are deterministic functions of the config's :data:`DESIGN_FIELDS` (all immutable):
+    a second call with the same values returns the first call's designs (with ``config`` replaced and
+    the first call's ``design_time_s``), so the two plants' studies of one run design once. Tasks never
+    change the designs (each builds its own solver objects).
+    """
+    validate.instance("config", config, StudyConfig)
+    key = tuple(getattr(config, f) for f in DESIGN_FIELDS)
+    if key in _DESIGNS:
+        return dataclasses.replace(_DESIGNS[key], config=config)
+    if len(_DESIGNS) >= 4:  # a few configs per process at most; drop the oldest
+        _DESIGNS.pop(next(iter(_DESIGNS)))
+    _DESIGNS[key] = designs = _design_controllers(config)
+    return designs
+
+
+def _design_controllers(config: StudyConfig) -> Designs:
     t0 = time.perf_counter()
     nominal = FlexibleArm()
     out = {}
