@@ -41,15 +41,17 @@ from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion.tracking import ReferenceTracking, reference_tracking
 from flexopt.evaluate.metrics import outcome_metrics
-from flexopt import simcore
+from flexopt import simcore, validate
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
+from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.plant import TransferFunctionPlant
+from flexopt.simulate import joint_reference
 from flexopt.studies.min_time import PRINTED
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["compare_tracking_and_path", "tracking_causes", "run_study", "MISMATCH_10", "PLANS", "EXACT", "PAPER",
            "COLUMNS", "CAUSE_COLUMNS", "FIG2", "write_comparison", "write_causes", "tip_deflected", "plan_for",
-           "shared_metrics"]
+           "shared_metrics", "track_plan", "SIMULATORS"]
 
 MISMATCH_10 = {"nominal": {}, "EI-10%": {"ei": 0.9}, "EI+10%": {"ei": 1.1}, "rhoA-10%": {"rho_a": 0.9},
                "rhoA+10%": {"rho_a": 1.1}}
@@ -99,6 +101,44 @@ def tip_deflected(arm: FlexibleArm, deflection: float = 1e-3) -> np.ndarray:
     return x0
 
 
+#: the routes of the study's closed loops: ``"compiled"`` (:mod:`flexopt.simcore`, CVODES, the default) or
+#: ``"scipy"`` (``solve_ivp``, :func:`flexopt.inversion.tracking.reference_tracking` and
+#: :func:`flexopt.pathfollow.simulate_path_following`); the same tolerances (tracking rtol 1e-10, atol
+#: 1e-13; path following rtol 1e-9, atol 1e-12), the tips within ``100 (rtol |yf| + atol)`` of each other
+#: (tests/test_simcore.py; ~5e-11 m measured on the exact plan over 5 s, linear and nonlinear). The causes'
+#: numerical floor is then CVODES' (~5e-11 m, DOP853's ~2e-13 m), both far below its 1e-9 m bound
+SIMULATORS = ("compiled", "scipy")
+#: reference tracking's joint PD (22) and output rate, as :func:`~flexopt.inversion.tracking.reference_tracking`
+TRACKING_PD = {"kp": 4.0, "kv": 0.33}
+TRACKING_RATE_HZ = 1000.0
+
+
+def track_plan(plan, arm: FlexibleArm, *, model: str, duration: float, planning_arm: FlexibleArm, x0=None,
+               simulator: str = "compiled") -> ReferenceTracking:
+    """:func:`~flexopt.inversion.tracking.reference_tracking` of ``plan`` on ``arm`` (joint PD (22),
+    Kp = 4, Kv = 0.33, the joint reference on ``planning_arm``'s linear model, 1 kHz output, rtol 1e-10,
+    atol 1e-13), on the route ``simulator`` (:data:`SIMULATORS`): the same run and result, the closed
+    loop compiled by :func:`flexopt.simcore.simulate_tracking` (which reruns a diverging run on the
+    scipy route)."""
+    validate.string("simulator", simulator, SIMULATORS)
+    if simulator == "scipy":
+        return reference_tracking(plan, arm, **TRACKING_PD, model=model, duration=duration,
+                                  rate_hz=TRACKING_RATE_HZ, planning_arm=planning_arm, x0=x0)
+    T = float(duration)
+    t = np.linspace(0.0, T, int(round(T * TRACKING_RATE_HZ)) + 1)  # reference_tracking's grid
+    sim = simcore.simulate_tracking(arm, plan, t, **TRACKING_PD, model=model, reference_arm=planning_arm, x0=x0,
+                                    rtol=1e-10, atol=1e-13)
+    ref, _ = joint_reference(plan, planning_arm, t)
+    y_d = plan.output(t)
+    err = y_d - sim.tip
+    after = t >= plan.tf
+    return ReferenceTracking(sim=sim, y_d=y_d, theta_d=np.array([ref(x)[0] for x in t]), tracking_error=err,
+                             max_tracking_error=float(np.max(np.abs(err))),
+                             final_error=float(abs(sim.tip[-1] - plan.yf)),
+                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))) if after.any()
+                             else float("nan"))
+
+
 def plan_for(plant: TransferFunctionPlant, plan: str, yf: float, tf: float = TF):
     """The stable-inversion plan ``plan`` (a key of :data:`PLANS`) of the task on ``plant``."""
     return stable_inversion(plant, OutputPlan(tf=tf, yf=yf, **PLANS[plan]))
@@ -116,7 +156,7 @@ def _arm(factors) -> FlexibleArm:
     return FlexibleArm(IST_ARM.scaled(**factors) if isinstance(factors, dict) and factors else IST_ARM)
 
 
-def _compare(cases, duration, model, yf, speed, progress):
+def _compare(cases, duration, model, yf, speed, progress, simulator="compiled"):
     """The rows and the reference-tracking runs ``{(case, plan, model): ReferenceTracking}``."""
     cases = dict(MISMATCH_10, **{"tip deflected 1 mm at t=0": "perturbed"}) if cases is None else cases
     nominal = FlexibleArm()
@@ -133,12 +173,11 @@ def _compare(cases, duration, model, yf, speed, progress):
         x0 = tip_deflected(arm) if factors == "perturbed" else None
         done = []
         for plan_name, plan in plans.items():
-            rt = reference_tracking(plan, arm, model=model, duration=duration, planning_arm=nominal, x0=x0)
+            rt = track_plan(plan, arm, model=model, duration=duration, planning_arm=nominal, x0=x0,
+                            simulator=simulator)
             runs[(name, plan_name, model)] = rt
             done.append((TRACKING, plan_name, rt.sim.t, rt.sim.tip, rt.y_d, rt.sim.tau, rt.sim.eta1))
-        # compiled (CVODES, the scipy route's tolerances, a diverging run rerun on that route): the tip
-        # within ~1e-10 m of the scipy route (tests/test_simcore.py), far below the table's digits
-        pf = simcore.simulate_path_following(spec, arm, model, controller=controller, x0=x0)
+        pf = simulate_path(spec, arm, model, controller=controller, x0=x0, simulator=simulator)
         done.append((PATH, "", pf.t, pf.tip, pf.y_d, pf.tau, pf.eta1))
         for method, plan_name, t, y, ref, tau, eta1 in done:
             last = t >= t[-1] - WINDOW_S
@@ -150,13 +189,14 @@ def _compare(cases, duration, model, yf, speed, progress):
 
 
 def compare_tracking_and_path(cases: dict | None = None, duration: float = 5.0, model: str = "nonlinear",
-                              yf: float = -0.35, speed: float = 0.2, progress=None) -> list[dict]:
+                              yf: float = -0.35, speed: float = 0.2, progress=None,
+                              simulator: str = "compiled") -> list[dict]:
     """One row per (case, method, plan), the columns :data:`COLUMNS`.
 
     Reference tracking has two rows per case, the exact plan and the paper's (``plan`` column, keys
-    of :data:`PLANS`); path following one (``plan`` empty).
+    of :data:`PLANS`); path following one (``plan`` empty). ``simulator``: :data:`SIMULATORS`.
     """
-    return _compare(cases, duration, model, yf, speed, progress)[0]
+    return _compare(cases, duration, model, yf, speed, progress, simulator)[0]
 
 
 def _error(rt: ReferenceTracking, n: int) -> np.ndarray:
@@ -173,7 +213,8 @@ def _added(t, e_with, e_against, tf: float) -> dict:
             "final_offset_m": float(np.mean(d[last]))}
 
 
-def tracking_causes(runs: dict | None = None, duration: float = 5.0, yf: float = -0.35, progress=None) -> list[dict]:
+def tracking_causes(runs: dict | None = None, duration: float = 5.0, yf: float = -0.35, progress=None,
+                    simulator: str = "compiled") -> list[dict]:
     """What reference tracking's tip error comes from, one cause at a time (:data:`CAUSE_COLUMNS`).
 
     Every number is of the difference of two runs' tip errors ``e = y - y_d`` (``y_d`` each run's own
@@ -194,7 +235,10 @@ def tracking_causes(runs: dict | None = None, duration: float = 5.0, yf: float =
     runs : dict, optional
         Reference-tracking runs of :func:`run_study` (``{(case, plan, model): ReferenceTracking}``)
         with the same ``duration`` and ``yf``; their nominal and mismatched exact-plan runs on the
-        nonlinear model are reused (else run here: nominal and :data:`MISMATCH_10`).
+        nonlinear model are reused (else run here: nominal and :data:`MISMATCH_10`); they must come
+        from the same ``simulator``.
+    simulator : {"compiled", "scipy"}
+        The route of the runs made here (:data:`SIMULATORS`).
     """
     if not duration > TF:
         raise InvalidInputError("duration", f"must exceed the plan's tf = {TF} s (the causes are measured during "
@@ -208,8 +252,8 @@ def tracking_causes(runs: dict | None = None, duration: float = 5.0, yf: float =
         if key not in cache:
             if progress is not None:
                 progress(f"causes: {plan}, {model}")
-            cache[key] = reference_tracking(plan_for(plant, plan, yf), arm, model=model, duration=T,
-                                            planning_arm=nominal)
+            cache[key] = track_plan(plan_for(plant, plan, yf), arm, model=model, duration=T, planning_arm=nominal,
+                                    simulator=simulator)
         return cache[key]
 
     if runs is None:
@@ -287,14 +331,16 @@ def tracking_causes(runs: dict | None = None, duration: float = 5.0, yf: float =
     return rows
 
 
-def run_study(out_dir, cases: dict | None = None, duration: float = 5.0, yf: float = -0.35, progress=None) -> dict:
-    """The comparison (nonlinear model) and its causes table, written to ``out_dir``.
+def run_study(out_dir, cases: dict | None = None, duration: float = 5.0, yf: float = -0.35, progress=None,
+              simulator: str = "compiled") -> dict:
+    """The comparison (nonlinear model) and its causes table, written to ``out_dir``; every run on the
+    route ``simulator`` (:data:`SIMULATORS`).
 
     Returns ``{"rows", "causes", "paths"}``, ``paths`` = (``tracking_vs_path.csv``, ``.md``,
     ``tracking_causes.csv``, ``.md``).
     """
-    rows, runs = _compare(cases, duration, "nonlinear", yf, 0.2, progress)
-    causes = tracking_causes(runs, duration=duration, yf=yf, progress=progress)
+    rows, runs = _compare(cases, duration, "nonlinear", yf, 0.2, progress, simulator)
+    causes = tracking_causes(runs, duration=duration, yf=yf, progress=progress, simulator=simulator)
     paths = (*write_comparison(rows, out_dir), *write_causes(causes, out_dir))
     return {"rows": rows, "causes": causes, "paths": paths}
 
