@@ -67,18 +67,21 @@ def nominal_scipy():
     return {r["controller"]: r for r in mc.run_montecarlo(0, SEED, config=cfg, n_jobs=1, progress=False).rows()}
 
 
-def test_nominal_sample_reproduces_tracking_vs_path(nominal_scipy):
-    """On the scipy route the study's nominal rows are tracking_vs_path's to round-off (same integrator)."""
+@pytest.mark.parametrize("simulator", ["scipy", "compiled"])
+def test_nominal_sample_reproduces_tracking_vs_path(nominal_scipy, serial, simulator):
+    """On each route the study's nominal rows are tracking_vs_path's on the same route to round-off (the
+    same integrator on the same closed loop and grid)."""
     from flexopt.studies.tracking_vs_path import compare_tracking_and_path
 
     from flexopt.studies.tracking_vs_path import EXACT, PATH, TRACKING
 
-    rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0)
+    ours = nominal_scipy if simulator == "scipy" else {r["controller"]: r for r in serial.rows() if r["nominal"]}
+    rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0, simulator=simulator)
     theirs = {"tracking": next(r for r in rows if r["method"] == TRACKING and r["plan"] == EXACT),  # the default plan
               "path": next(r for r in rows if r["method"] == PATH)}
     for key, row in theirs.items():
         for m in mc.METRICS + ("final_offset_m", "residual_vibration_m", "max_deflection_m"):
-            assert nominal_scipy[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
+            assert ours[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
 
 
 def test_compiled_rows_match_the_scipy_route(serial, nominal_scipy, designs):
