@@ -49,12 +49,54 @@ EXPECTED = [
 ]
 
 
+#: problem files whose full runs are tested on their own (figures, summaries, golden values:
+#: tests/test_inversion_cli.py and the session fixture of conftest.py, tests/test_paper_figures.py,
+#: tests/test_pathfollow_problem.py, tests/test_divergence_and_validity.py); the reproduce test takes
+#: their committed output directories instead of rerunning them (minutes of closed loops)
+COMMITTED_PROBLEMS = ("paper_stable_inversion", "paper_path_following", "paper_path_following_fast")
+
+
+def _cheap_problems(tmp_path) -> Path:
+    """Every problem file of ``problems/``, the MPC showcase trimmed to 0.6 s (its path ends near
+    0.31 s) on its primary model without the baselines (tests/test_mpc_baselines.py), the others as
+    they are."""
+    d = tmp_path / "problems"
+    d.mkdir()
+    for f in sorted((ROOT / "problems").glob("*.toml")):
+        text = f.read_text()
+        if f.stem == "mpc_path_following":
+            for old, new in (("duration = 1.0 ", "duration = 0.6 "), ("duration = 1.5 ", "duration = 0.6 "),
+                             ("window_s = 0.5 ", "window_s = 0.25 "), ("baselines = true", "baselines = false"),
+                             ("both_models = true", "both_models = false")):
+                assert old in text, old  # the file changed: adapt the trimming
+                text = text.replace(old, new)
+        (d / f.name).write_text(text)
+    return d
+
+
 @pytest.mark.slow
-def test_reproduce_fast_writes_every_listed_file(tmp_path):
+def test_reproduce_fast_writes_every_listed_file(tmp_path, monkeypatch):
+    import shutil
+
+    import flexopt.reproduce as rp
     from flexopt.reproduce import STUDIES, STUDY_DIRS, STUDY_OUTPUTS
 
+    real_solve, solved = rp.solve_file, []
+
+    def solve(f, out_dir):
+        f, out_dir = Path(f), Path(out_dir)
+        if f.stem not in COMMITTED_PROBLEMS:
+            solved.append(f.stem)
+            return real_solve(f, out_dir)
+        shutil.copytree(RESULTS / f.stem, out_dir, dirs_exist_ok=True)
+        summary = json.loads((out_dir / "summary.json").read_text())
+        return out_dir, summary, 0
+
+    monkeypatch.setattr(rp, "solve_file", solve)
     out = tmp_path / "results"
-    assert main(["reproduce", "--out", str(out), "--problems", str(ROOT / "problems"), "--fast"]) == 0
+    problems = _cheap_problems(tmp_path)
+    assert main(["reproduce", "--out", str(out), "--problems", str(problems), "--fast"]) == 0
+    assert sorted(solved + list(COMMITTED_PROBLEMS)) == sorted(f.stem for f in problems.glob("*.toml"))
     for rel in EXPECTED:
         f = out / rel
         assert f.is_file() and f.stat().st_size > 200, rel
