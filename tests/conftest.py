@@ -36,3 +36,21 @@ def paper_stable_inversion_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper_stable_inversion") / "run"
     assert main(["solve", str(problem), "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def min_time_fast_rows():
+    """``flexopt.studies.min_time.min_time_table(fast=True)`` once per session (~1 min): the study's test
+    and the reproduce test (which writes and indexes these rows) share it; read only."""
+    from flexopt.studies.min_time import min_time_table
+
+    return min_time_table(fast=True)
+
+
+@pytest.fixture(scope="session")
+def analytic_vs_optimized_fast():
+    """``flexopt.studies.analytic_vs_optimized.analytic_vs_optimized(fast=True)`` once per session: the
+    study's test and the reproduce test share it; read only."""
+    from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized
+
+    return analytic_vs_optimized(fast=True)

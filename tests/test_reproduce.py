@@ -75,7 +75,8 @@ def _cheap_problems(tmp_path) -> Path:
 
 
 @pytest.mark.slow
-def test_reproduce_fast_writes_every_listed_file(tmp_path, monkeypatch):
+def test_reproduce_fast_writes_every_listed_file(tmp_path, monkeypatch, min_time_fast_rows,
+                                                analytic_vs_optimized_fast):
     import shutil
 
     import flexopt.reproduce as rp
@@ -93,6 +94,14 @@ def test_reproduce_fast_writes_every_listed_file(tmp_path, monkeypatch):
         return out_dir, summary, 0
 
     monkeypatch.setattr(rp, "solve_file", solve)
+    # the two design studies' fast tables as their own tests compute them (session fixtures, conftest.py):
+    # the same function and arguments, run once per session
+    import flexopt.studies.analytic_vs_optimized as avo
+    import flexopt.studies.min_time as mt
+
+    monkeypatch.setattr(mt, "min_time_table", lambda fast=False: min_time_fast_rows if fast else pytest.fail("fast"))
+    monkeypatch.setattr(avo, "analytic_vs_optimized",
+                        lambda fast=False: analytic_vs_optimized_fast if fast else pytest.fail("fast"))
     out = tmp_path / "results"
     problems = _cheap_problems(tmp_path)
     assert main(["reproduce", "--out", str(out), "--problems", str(problems), "--fast"]) == 0

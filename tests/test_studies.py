@@ -39,12 +39,12 @@ def test_path_following_removes_what_reference_tracking_leaves(tmp_path):
 
 
 @pytest.mark.slow
-def test_min_time_table_measures_every_row_alike_and_ranks_by_motion_time():
+def test_min_time_table_measures_every_row_alike_and_ranks_by_motion_time(min_time_fast_rows):
     import math
 
-    from flexopt.studies.min_time import exact_case, min_time_table, torque_limit
+    from flexopt.studies.min_time import exact_case, torque_limit
 
-    rows = min_time_table(fast=True)
+    rows = min_time_fast_rows  # min_time_table(fast=True), shared with the reproduce test (conftest.py)
     ex = exact_case()
     assert torque_limit() == ex.peak_torque  # the limit is the exact case's computed peak, not 6.139e-3
     times = [r["motion_time_s"] for r in rows]
@@ -68,12 +68,10 @@ def test_min_time_table_measures_every_row_alike_and_ranks_by_motion_time():
 
 
 @pytest.mark.slow
-def test_analytic_vs_optimized_has_raw_backend_rows_against_the_150_digit_solution():
+def test_analytic_vs_optimized_has_raw_backend_rows_against_the_150_digit_solution(analytic_vs_optimized_fast):
     import math
 
-    from flexopt.studies.analytic_vs_optimized import analytic_vs_optimized
-
-    rows, _ = analytic_vs_optimized(fast=True)
+    rows, _ = analytic_vs_optimized_fast  # analytic_vs_optimized(fast=True), shared (conftest.py)
     for problem in ("exact case (21), p = 12", "minimum energy, p = 20"):
         by = {r["method"]: r for r in rows if r["problem"] == problem}
         assert set(by) == {"analytic", "casadi", "cvxpy", "casadi (precondition = false)",
