@@ -67,18 +67,21 @@ def nominal_scipy():
     return {r["controller"]: r for r in mc.run_montecarlo(0, SEED, config=cfg, n_jobs=1, progress=False).rows()}
 
 
-def test_nominal_sample_reproduces_tracking_vs_path(nominal_scipy):
-    """On the scipy route the study's nominal rows are tracking_vs_path's to round-off (same integrator)."""
+@pytest.mark.parametrize("simulator", ["scipy", "compiled"])
+def test_nominal_sample_reproduces_tracking_vs_path(nominal_scipy, serial, simulator):
+    """On each route the study's nominal rows are tracking_vs_path's on the same route to round-off (the
+    same integrator on the same closed loop and grid)."""
     from flexopt.studies.tracking_vs_path import compare_tracking_and_path
 
     from flexopt.studies.tracking_vs_path import EXACT, PATH, TRACKING
 
-    rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0)
+    ours = nominal_scipy if simulator == "scipy" else {r["controller"]: r for r in serial.rows() if r["nominal"]}
+    rows = compare_tracking_and_path(cases={"nominal": {}}, duration=3.0, simulator=simulator)
     theirs = {"tracking": next(r for r in rows if r["method"] == TRACKING and r["plan"] == EXACT),  # the default plan
               "path": next(r for r in rows if r["method"] == PATH)}
     for key, row in theirs.items():
         for m in mc.METRICS + ("final_offset_m", "residual_vibration_m", "max_deflection_m"):
-            assert nominal_scipy[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
+            assert ours[key][m] == pytest.approx(row[m], rel=1e-12, abs=1e-18), (key, m)
 
 
 def test_compiled_rows_match_the_scipy_route(serial, nominal_scipy, designs):
@@ -286,3 +289,21 @@ def test_robust_mpc_row_runs_the_robust_option(serial):
     assert np.all(rob["peak_command"] != nom["peak_command"])
     assert np.all(rob["peak_command"] <= 1.001 * mc.TORQUE_LIMITS["mpc_robust"])
     assert np.all(rob["status"] == "optimal")
+
+
+def test_designs_are_made_once_per_design_fields():
+    """design_controllers returns the same design objects for configs that differ only outside
+    DESIGN_FIELDS (the plant, the window, the simulator), each with its own config; another
+    tracking plan is a new design."""
+    cfg = dataclasses.replace(mc.FAST, controllers=("tracking",))
+    a = mc.design_controllers(cfg)
+    other = dataclasses.replace(cfg, plant="evaluation", window=0.4, simulator="scipy")
+    b = mc.design_controllers(other)
+    assert b.plan is a.plan and b.joint_reference is a.joint_reference
+    assert a.config == cfg and b.config == other
+    c = mc.design_controllers(dataclasses.replace(cfg, tracking_plan="paper"))
+    assert c.plan is not a.plan and c.plan.peak_torque != a.plan.peak_torque
+    # a study with designs of another config is still refused (run_montecarlo's check)
+    with pytest.raises(InvalidInputError) as e:
+        mc.run_montecarlo(0, 0, config=cfg, designs=c, n_jobs=1, progress=False)
+    assert e.value.field == "designs"

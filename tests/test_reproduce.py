@@ -5,6 +5,7 @@ tolerances)."""
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -48,12 +49,63 @@ EXPECTED = [
 ]
 
 
+#: problem files whose full runs are tested on their own (figures, summaries, golden values:
+#: tests/test_inversion_cli.py and the session fixture of conftest.py, tests/test_paper_figures.py,
+#: tests/test_pathfollow_problem.py, tests/test_divergence_and_validity.py); the reproduce test takes
+#: their committed output directories instead of rerunning them (minutes of closed loops)
+COMMITTED_PROBLEMS = ("paper_stable_inversion", "paper_path_following", "paper_path_following_fast")
+
+
+def _cheap_problems(tmp_path) -> Path:
+    """Every problem file of ``problems/``, the MPC showcase trimmed to 0.6 s (its path ends near
+    0.31 s) on its primary model without the baselines (tests/test_mpc_baselines.py), the others as
+    they are."""
+    d = tmp_path / "problems"
+    d.mkdir()
+    for f in sorted((ROOT / "problems").glob("*.toml")):
+        text = f.read_text()
+        if f.stem == "mpc_path_following":
+            for old, new in (("duration = 1.0 ", "duration = 0.6 "), ("duration = 1.5 ", "duration = 0.6 "),
+                             ("window_s = 0.5 ", "window_s = 0.25 "), ("baselines = true", "baselines = false"),
+                             ("both_models = true", "both_models = false")):
+                assert old in text, old  # the file changed: adapt the trimming
+                text = text.replace(old, new)
+        (d / f.name).write_text(text)
+    return d
+
+
 @pytest.mark.slow
-def test_reproduce_fast_writes_every_listed_file(tmp_path):
+def test_reproduce_fast_writes_every_listed_file(tmp_path, monkeypatch, min_time_fast_rows,
+                                                analytic_vs_optimized_fast):
+    import shutil
+
+    import flexopt.reproduce as rp
     from flexopt.reproduce import STUDIES, STUDY_DIRS, STUDY_OUTPUTS
 
+    real_solve, solved = rp.solve_file, []
+
+    def solve(f, out_dir):
+        f, out_dir = Path(f), Path(out_dir)
+        if f.stem not in COMMITTED_PROBLEMS:
+            solved.append(f.stem)
+            return real_solve(f, out_dir)
+        shutil.copytree(RESULTS / f.stem, out_dir, dirs_exist_ok=True)
+        summary = json.loads((out_dir / "summary.json").read_text())
+        return out_dir, summary, 0
+
+    monkeypatch.setattr(rp, "solve_file", solve)
+    # the two design studies' fast tables as their own tests compute them (session fixtures, conftest.py):
+    # the same function and arguments, run once per session
+    import flexopt.studies.analytic_vs_optimized as avo
+    import flexopt.studies.min_time as mt
+
+    monkeypatch.setattr(mt, "min_time_table", lambda fast=False: min_time_fast_rows if fast else pytest.fail("fast"))
+    monkeypatch.setattr(avo, "analytic_vs_optimized",
+                        lambda fast=False: analytic_vs_optimized_fast if fast else pytest.fail("fast"))
     out = tmp_path / "results"
-    assert main(["reproduce", "--out", str(out), "--problems", str(ROOT / "problems"), "--fast"]) == 0
+    problems = _cheap_problems(tmp_path)
+    assert main(["reproduce", "--out", str(out), "--problems", str(problems), "--fast"]) == 0
+    assert sorted(solved + list(COMMITTED_PROBLEMS)) == sorted(f.stem for f in problems.glob("*.toml"))
     for rel in EXPECTED:
         f = out / rel
         assert f.is_file() and f.stat().st_size > 200, rel
@@ -137,10 +189,20 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     _fake_studies(monkeypatch)
     monkeypatch.setitem(sys.modules, "flexopt.studies.montecarlo", None)  # import raises ImportError
     out = tmp_path / "res"
+    start = time.perf_counter()
     code = main(["reproduce", "--out", str(out), "--problems", str(tmp_path / "none"), "--fast"])
+    wall = time.perf_counter() - start
     assert code != 0
-    assert "montecarlo" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "montecarlo" in err
     entries = json.loads((out / "index.json").read_text())
+    # every entry, failed ones too, has its step's wall time; the steps run one after another inside the
+    # call, so their times (the model step's two entries counted once) sum to at most the call's wall time
+    assert all(isinstance(e["elapsed_s"], float) and e["elapsed_s"] >= 0 for e in entries), entries
+    steps = {(e["study"] if "study" in e else e["section"]): e["elapsed_s"] for e in entries}
+    assert sum(steps.values()) <= wall
+    for name in ("model", *(e["study"] for e in entries if "study" in e)):
+        assert f"flexopt: {'study:' if name != 'model' else ''}{name} took " in err, name
     failed = [e for e in entries if e.get("status") == "failed"]
     # both Monte Carlo studies (design plant, evaluation plant) live in the missing module
     assert [e["study"] for e in failed] == ["montecarlo", "montecarlo_evaluation"]
