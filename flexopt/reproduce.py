@@ -106,8 +106,19 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         rows.append((f"MPC on the evaluation plant ({ev['observer']} observer, inner law at {ev['rate_hz']:g} Hz): "
                      "the command before the amplifier's saturation", ev["peak_command"], ev["saturated_time_s"],
                      ev.get("path_end_time_s")))
-    bl = summary.get("baselines")
+    rc = summary.get("robust_comparison")
     primary = summary.get("model")
+    if isinstance(rc, dict):  # the same design's robust fast form (robust = "disturbance")
+        r = rc.get(primary)
+        if isinstance(r, dict) and r.get("max_torque") is not None:
+            rows.append(("MPC on gamma_ddot, robust option (fast form, mismatch estimate and margins)",
+                         r["max_torque"], r["time_over_limit_s"], r["path_end_time_s"]))
+        rev = rc.get("evaluation")
+        if isinstance(rev, dict) and rev.get("peak_command") is not None and isinstance(ev, dict):
+            rows.append((f"robust MPC on the evaluation plant ({ev['observer']} observer, inner law at "
+                         f"{ev['rate_hz']:g} Hz): the command before the amplifier's saturation", rev["peak_command"],
+                         rev["saturated_time_s"], rev.get("path_end_time_s")))
+    bl = summary.get("baselines")
     if isinstance(bl, dict) and isinstance(bl.get("models"), dict) and primary in bl["models"]:
         # fair baselines on the primary model (flexopt.mpc.baselines)
         b = bl["models"][primary]

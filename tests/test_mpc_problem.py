@@ -111,3 +111,37 @@ def test_diverging_closed_loop_is_diverged_exit_4(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "diverged" and s["problem"] == "mpc"
     assert 0 < s["diverged_at_s"] < 0.3 and len(s["diverged_state"]) == 8
+
+
+def test_compare_robust_needs_the_nominal_mpc(tmp_path, capsys):
+    f = _write(tmp_path, compare_robust="true", robust='"disturbance"')
+    assert main(["solve", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "mpc.compare_robust" in "".join(capsys.readouterr())
+
+
+def test_compare_robust_reports_the_robust_run(tmp_path):
+    """``compare_robust``: the robust fast form of the same design, run on the file's model, is in
+    ``robust_comparison`` with the figures of a direct ``run_mpc`` of it, and holds umax there
+    (1.001: the output grid's resolution of the limit, as everywhere in the MPC tests)."""
+    import tomllib
+
+    import numpy as np
+
+    from flexopt.mpc import FastMPC, ReferenceMPC, design_mpc, run_mpc
+    from flexopt.mpc.problem import read_mpc_problem, run
+
+    f = _write(tmp_path, reference="false", both_models="false", compare_robust="true")
+    doc = tomllib.loads(f.read_text())
+    s = run(doc, f).summary
+    rc = s["robust_comparison"]
+    assert rc["robust"] == "disturbance" and set(rc) == {"robust", "linear"}
+    path_spec, spec, arm, model, opts = read_mpc_problem(doc)
+    design = design_mpc(path_spec, spec, arm)
+    init = ReferenceMPC(design)  # the problem's plan at rest, as run() makes it
+    init.reset()
+    plan = init.step(np.zeros(arm.n_x), path_spec.exosystem.gamma0, 0.0).plan
+    r = run_mpc(design, path_spec.duration, model, fast=FastMPC(design, robust="disturbance"), initial_plan=plan,
+                output_rate=opts["output_rate"], y_final=opts["yf"], path_end_tol=opts["path_end_tol"])
+    assert rc["linear"]["max_torque"] == pytest.approx(float(np.max(np.abs(r.tau))), rel=1e-9)
+    assert rc["linear"]["max_torque"] <= 1.001 * spec.umax
+    assert rc["linear"]["status"] == r.status

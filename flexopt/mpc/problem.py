@@ -19,11 +19,15 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     both_models = true      # also run the other plant model than [path].model
     qp_solver = "daqp"      # fast form's QP solver: "daqp" (dual active set, DAQP) or "osqp"
     robust = "none"         # or "disturbance": the fast form holds umax against a mismatch estimate
-    robust_margin = 0.04    # with robust: margin at the first prediction point [fraction of umax]
-    robust_growth = 0.5     # with robust: what the margin grows by up to the horizon's end [umax]
+    robust_margin = 0.06    # with robust: margin at the first prediction point [fraction of umax]
+    robust_growth = 0.25    # with robust: what the margin grows by up to the horizon's end [umax]
     robust_rate = 5.0       # with robust: largest change of the first move from the last [1/s^2]
+    robust_move_weight = 0.5  # with robust: cost Ts*w*(a_i - a_{i-1})^2 on the moves' changes, >= 0
+    robust_gain = 1.0       # with robust: update gain of the mismatch estimate, (0, 1]; 1 = unfiltered
     baselines = false       # also the fastest smooth law within umax and the offline optimum
                             # (flexopt.mpc.baselines; summary key "baselines"; ~50 s more)
+    compare_robust = false  # also run the robust fast form (robust = "disturbance", the robust_* keys
+                            # above) on every model and the [evaluate] plant (summary "robust_comparison")
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
     [mpc.daqp]              # DAQP settings passed through (iter_limit, primal_tol, ...; names checked)
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
@@ -49,6 +53,14 @@ arrival times); ``mpc_gap_to_optimum`` the MPC's relative gap in path end time o
 ``kinematic_lower_bound_s`` the bound any timing law obeys; ``offline_optimum_variants`` the same
 NLP at the MPC's tightened torque bound and with ``gamma_dot <= v_d`` (arrival times on the linear
 design model), which split the MPC's gap into the margin, the speed its cost asks for, and the rest.
+
+With ``compare_robust = true`` (and ``robust = "none"``, so that the file's MPC is the nominal one)
+the summary gains ``robust_comparison`` (:func:`robust_comparison`): the same design's fast form
+with ``robust = "disturbance"`` run on every model (``max_torque``, ``torque_limit_held``,
+``time_over_limit_s``, ``path_end_time_s``, ``n_softened``, ``n_fallback``, ``status``; a diverging
+run: ``status`` and ``message``) and, with an ``[evaluate]`` table, on the evaluation plant
+(``evaluation``: ``peak_command``, ``saturated_time_s``, ``path_end_time_s``, ``mpc_n_softened``,
+``status``).
 """
 
 from __future__ import annotations
@@ -59,6 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from flexopt.errors import InvalidInputError, SimulationDivergedError, SolverError
+from flexopt.evaluate.design import run_design
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput, diverged_output
@@ -69,14 +82,14 @@ from flexopt.mpc.fast import FastMPC
 from flexopt.mpc.plots import write_figures
 from flexopt.mpc.reference import ReferenceMPC
 from flexopt.mpc.sampled import MPCSampled
-from flexopt.mpc.spec import (QP_SOLVER_NAMES, ROBUST_GROWTH, ROBUST_MARGIN, ROBUST_NAMES, ROBUST_RATE, MPCSpec,
-                              MPCWeights)
+from flexopt.mpc.spec import (QP_SOLVER_NAMES, ROBUST_GAIN, ROBUST_GROWTH, ROBUST_MARGIN, ROBUST_MOVE_WEIGHT,
+                              ROBUST_NAMES, ROBUST_RATE, MPCSpec, MPCWeights)
 from flexopt.pathfollow.problem import read_path_problem
 from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_mpc_problem", "baselines_summary"]
+__all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison"]
 
 #: length of the offline optimum's plan beyond the MPC's path end (it must contain the optimum's
 #: path end; the torque is constrained over all of it, the plan's last sample is 0)
@@ -84,7 +97,7 @@ OFFLINE_PLAN_MARGIN_S = 0.09
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
                 "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp", "robust", "robust_margin",
-                "robust_growth", "robust_rate"}
+                "robust_growth", "robust_rate", "robust_gain", "robust_move_weight"}
 
 
 def _prefixed(exc: InvalidInputError) -> InvalidInputError:
@@ -150,15 +163,21 @@ def read_mpc_problem(doc: dict):
             robust_margin=t.number("robust_margin", ROBUST_MARGIN, nonnegative=True, maximum=0.5),
             robust_growth=t.number("robust_growth", ROBUST_GROWTH, nonnegative=True, maximum=0.5),
             robust_rate=t.number("robust_rate", ROBUST_RATE, positive=True),
+            robust_gain=t.number("robust_gain", ROBUST_GAIN, positive=True, maximum=1.0),
+            robust_move_weight=t.number("robust_move_weight", ROBUST_MOVE_WEIGHT, nonnegative=True),
         )
         opts = {"output_rate": t.number("output_rate", 2000.0, minimum=1000.0),
                 "path_end_tol": t.number("path_end_tol", 1e-3, positive=True, maximum=0.5),
                 "reference": t.boolean("reference", True),
                 "both_models": t.boolean("both_models", True),
-                "baselines": t.boolean("baselines", False)}
+                "baselines": t.boolean("baselines", False),
+                "compare_robust": t.boolean("compare_robust", False)}
         t.finish()
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
+    if opts["compare_robust"] and spec.robust != "none":
+        raise InvalidInputError("mpc.compare_robust", "compares the nominal MPC with the robust one: set robust = "
+                                f"\"none\" (got {spec.robust!r}) or compare_robust = false")
     opts["yf"] = doc["path"].get("yf") if isinstance(doc.get("path"), dict) else None
     opts["simulator"] = path_opts["simulator"]
     req = opts["evaluate"] = path_opts["evaluate"]
@@ -319,6 +338,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
     req = opts["evaluate"]
     sampled = None if req is None else MPCSampled(design, fast, initial_plan, y_final=y_final,
                                                   path_end_tol=opts["path_end_tol"])
+    if opts["compare_robust"]:
+        summary["robust_comparison"] = robust_comparison(design, models, initial_plan, y_final, opts, arm, path_spec)
     extra = run_evaluation(req, sampled, summary, {} if req is None else {
         "kind": "MPC on gamma_ddot at its sample time, the internal-model law sampled at the control rate "
                 "on the design model's state",
@@ -327,6 +348,36 @@ def run(doc: dict, source: Path) -> SolveOutput:
         loop_gain=design.K)
     return SolveOutput(summary=summary, columns=primary.columns(), figures=figures if base is not None else None,
                        extra_tables=extra)
+
+
+def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, arm, path_spec) -> dict:
+    """The robust fast form (``robust = "disturbance"``) of the same design on every model and, when
+    the file has an ``[evaluate]`` table, on its evaluation plant (keys in the module docstring)."""
+    robust = FastMPC(design, robust="disturbance")
+    out: dict = {"robust": robust.robust}
+    for m in models:
+        try:
+            r = run_mpc(design, path_spec.duration, m, fast=robust, initial_plan=initial_plan,
+                        output_rate=opts["output_rate"], y_final=y_final, path_end_tol=opts["path_end_tol"])
+        except SimulationDivergedError as exc:
+            out[m] = {"status": exc.status, "message": str(exc)}
+            continue
+        rm = r.metrics()
+        out[m] = {"max_torque": rm["max_torque"], "torque_limit_held": rm["torque_limit_held"],
+                  "time_over_limit_s": rm["time_over_limit_s"], "path_end_time_s": r.path_end_time,
+                  "n_softened": rm["n_softened"], "n_fallback": rm["n_fallback"], "status": r.status}
+    req = opts["evaluate"]
+    if req is not None:
+        sampled = MPCSampled(design, robust, initial_plan, y_final=y_final, path_end_tol=opts["path_end_tol"])
+        try:
+            ev = run_design(sampled, req.plant, req.duration, window_s=req.window_s,
+                            settle_band_m=req.settle_band_m, planning_arm=arm)
+        except SimulationDivergedError as exc:
+            out["evaluation"] = {"status": exc.status, "message": str(exc)}
+        else:
+            out["evaluation"] = {k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s",
+                                                               "mpc_n_softened", "status")}
+    return out
 
 
 def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opts: dict) -> dict:
