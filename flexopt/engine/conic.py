@@ -377,7 +377,6 @@ def _daqp_least_distance(prog: ConicProgram, options: dict) -> ProgramResult:
 
     settings = {**DENSE_DAQP, **options.get("daqp", {})}
     t0 = time.perf_counter()
-    eq = prog.equalities
     G, xq = _least_distance_map(prog)
     k = G.shape[1]
     if k == 0:  # the equalities fix x: feasible or not

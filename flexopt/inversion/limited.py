@@ -251,9 +251,9 @@ class _LimitedProgram:
     """Constraint rows for one plan and its limits, with the dense verification grids."""
 
     def __init__(self, prep: _Prepared, limits: Limits, arm: FlexibleArm | None):
-        prog, n_points = prep.prog, prep.n_points
+        prog = prep.prog
         self.prep, self.prog, self.limits = prep, prog, limits
-        end = self.end = prep.end
+        self.end = prep.end
         self.t_dense, self.points = prep.t_dense, prep.points
         self.sim = None
         if limits.tip_deflection is not None or limits.joint_speed is not None:
@@ -288,7 +288,7 @@ class _LimitedProgram:
 
     def verify(self, c):
         """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
-        prog, lim = self.prog, self.limits
+        lim = self.limits
         values = {"torque": (np.abs(self.prep.values(c)), self.t_dense),
                   "torque_rate": (np.abs(self.prep.values(c, derivative=1)), self.t_dense)}
         if self.sim is not None:
