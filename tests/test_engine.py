@@ -232,3 +232,32 @@ def test_margin_search_closes_the_bracket_in_fewer_evaluations():
     br = search_minimum_time(feasible, 0.2, hi=0.25, rel_tol=1e-6, check_lo=False, grow=1.6, max_expansions=100,
                              margin=lambda v: math.log(T_STAR / v["t"]))
     assert br.lo < T_STAR <= br.hi and br.hi - br.lo <= 1e-6 * br.hi
+
+
+@pytest.mark.parametrize("bad", [-math.inf, math.nan])
+def test_margin_search_falls_back_to_bisection_on_a_non_finite_margin(bad):
+    """A margin that is -inf or NaN at the feasible end (log of a ratio 0, or of a round-off negative
+    one) must not stop the search with the bracket open: the step falls back to bisection."""
+    feasible, calls = _question()
+    br = search_minimum_time(feasible, 1.0, hi=2.0, rel_tol=1e-6, check_lo=False,
+                             margin=lambda v: bad if v["t"] >= T_STAR else math.log(T_STAR / v["t"]))
+    assert br.lo < T_STAR <= br.hi and br.hi - br.lo <= 1e-6 * br.hi
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_dense_backend_with_an_inequality_the_equalities_imply(seed):
+    """An inequality that is a combination of the equality rows (tight at their value) leaves a
+    round-off row after the elimination: it must be read as the constant it is, not normalised into
+    a spurious unit-norm constraint (which returned a feasible but non-optimal point as optimal).
+    Against CVXPY/Clarabel on the same program; tolerance as in the random-program test above."""
+    qp = _random_program(seed)
+    eq = np.flatnonzero(qp.equalities)
+    assert eq.size >= 2
+    rng = np.random.default_rng(100 + seed)
+    w = rng.normal(size=eq.size)
+    row, val = w @ qp.A[eq], float(w @ qp.lba[eq])
+    implied = ConicProgram(g=qp.g, A=np.vstack([qp.A, row]), lba=np.append(qp.lba, -np.inf),
+                           uba=np.append(qp.uba, val), lbx=qp.lbx, ubx=qp.ubx, R=qp.R, r=qp.r)
+    a, b = solve_program(implied, "cvxpy"), solve_program(implied, "dense")
+    assert a.status is Status.OPTIMAL and b.status is Status.OPTIMAL
+    np.testing.assert_allclose(b.x, a.x, atol=1e-6)

@@ -341,6 +341,11 @@ def _least_distance_map(prog: ConicProgram) -> tuple[np.ndarray, np.ndarray]:
     return G, xq
 
 
+#: a reduced inequality row whose norm is at most this fraction of its original row's is implied by the
+#: equalities (what is left is the elimination's round-off, ~1e-16 relative): treated as constant
+IMPLIED_ROW_RTOL = 1e-12
+
+
 def _reduced_rows(prog: ConicProgram, G: np.ndarray, xq: np.ndarray):
     """The inequality rows and finite variable bounds of ``prog`` in ``w`` of ``x = xq + G w``, each row
     divided by its 2-norm, with bounds clipped to +-1e30: ``(C, lo, hi)``; None when a row that no
@@ -353,8 +358,14 @@ def _reduced_rows(prog: ConicProgram, G: np.ndarray, xq: np.ndarray):
     lo = np.concatenate([prog.lba[ineq] - Ai @ xq, prog.lbx[bounded] - xq[bounded]])
     hi = np.concatenate([prog.uba[ineq] - Ai @ xq, prog.ubx[bounded] - xq[bounded]])
     nrm = np.linalg.norm(C, axis=1)
-    empty = ~(nrm > 0)
-    if np.any(empty & ((lo > 0) | (hi < 0))):
+    # a row the equalities already fix is round-off in w (norm ~1e-16 of the original row's): constant,
+    # checked against its bounds to the substitution's rounding instead of normalised into a spurious
+    # unit-norm constraint
+    orig = np.concatenate([np.linalg.norm(Ai, axis=1), np.ones(int(np.count_nonzero(bounded)))])
+    scale = orig * max(1.0, float(np.linalg.norm(xq)))
+    empty = ~(nrm > IMPLIED_ROW_RTOL * orig)
+    tol = 1e-9 * scale
+    if np.any(empty & ((lo > tol) | (hi < -tol))):
         return None
     keep = ~empty & (np.isfinite(lo) | np.isfinite(hi))
     C, lo, hi, nrm = C[keep], lo[keep], hi[keep], nrm[keep]

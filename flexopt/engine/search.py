@@ -141,7 +141,7 @@ def search_minimum_time(evaluate: Callable[[float], tuple[bool, Any]], lo: float
         mid = 0.5 * (lo + hi)
         if margin is not None and lo_val is not None and hi_val is not None:
             ml, mh = margin(lo_val) * weights[0], margin(hi_val) * weights[1]
-            if ml > 0.0 >= mh and ml > mh:
+            if math.isfinite(ml) and math.isfinite(mh) and ml > 0.0 >= mh and ml > mh:  # else: bisection
                 mid = hi - mh * (hi - lo) / (mh - ml)
             guard = 0.5 * rel_tol * hi
             mid = min(max(mid, lo + guard), hi - guard)

@@ -577,7 +577,7 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
     kw = dict(hi=hi0, hi_max=tf_max if tf_max is not None else 100.0 * hi0, check_lo=bound is None, lo_min=1e-3 * lo)
     try:
         br = search_minimum_time(feasible, lo, rel_tol=rel_tol, grow=1.6, shrink=1.6, max_expansions=10**6,
-                                 margin=lambda s: float(np.log(s)), **kw)
+                                 margin=lambda s: float(np.log(max(s, 1e-300))), **kw)
     except SearchFailed as exc:
         if exc.direction == "down":
             raise InvalidInputError("limits", f"the limits are met at every tf tried down to {exc.last:.3g} s: they "
