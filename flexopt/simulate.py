@@ -491,7 +491,7 @@ def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
     The reference depends on the plan, the arm's linear model and the grid only: for a plan that is a
     frozen dataclass (a stable-inversion plan) the last :data:`JOINT_REFERENCE_CACHE` results are kept,
     keyed on the plan object, the arm's ``A, B, C, D`` and the grid, and a repeated call returns the
-    same objects (treat them as read-only), so studies that evaluate one plan on many plants
+    same objects, their arrays read-only, so studies that evaluate one plan on many plants
     simulate its reference once.
     """
     t_arr = np.asarray(t, dtype=float)
@@ -505,7 +505,11 @@ def joint_reference(plan, arm: FlexibleArm, t: np.ndarray):
     f = plan.torque_function()
     sim = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
     out = JointReference(sim.t, sim.theta, sim.x[0]), sim
-    if cacheable:
+    if cacheable:  # shared by every later hit: its arrays are made read-only
+        for obj in out:
+            for v in vars(obj).values():
+                if isinstance(v, np.ndarray):
+                    v.setflags(write=False)
         if len(_JOINT_REFERENCES) >= JOINT_REFERENCE_CACHE:
             _JOINT_REFERENCES.pop(next(iter(_JOINT_REFERENCES)))
         _JOINT_REFERENCES[key] = (plan, out)

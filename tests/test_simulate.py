@@ -195,6 +195,9 @@ def test_joint_reference_is_kept_per_plan_arm_and_grid(arm):
     ref, sim = joint_reference(plan, arm, t)
     again = joint_reference(plan, FlexibleArm(), t.copy())  # an equal arm and an equal grid
     assert again[0] is ref and again[1] is sim
+    with pytest.raises(ValueError):  # shared by every hit: a caller cannot change what the next one gets
+        sim.theta[:] = 0.0
+    assert not (sim.x.flags.writeable or ref.t.flags.writeable)
     f = plan.torque_function()
     direct = simulate(arm, t, f.scalar, model="linear", breakpoints=[plan.tf], rtol=1e-10, atol=1e-13)
     assert np.array_equal(sim.theta, direct.theta) and np.array_equal(sim.x, direct.x)

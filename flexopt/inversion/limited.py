@@ -206,7 +206,9 @@ class _Prepared:
         t_sim[-1] = min(t_sim[-1], self.t_dense[-1])
         resp = _ArmResponse(arm, float(np.mean(np.diff(t_sim))))
         Phi, phi = prog.torque_matrix(t_sim)
-        sim = resp.outputs(resp.simulate(np.column_stack([Phi, phi * prog.yf])))  # name -> (N, p+1)
+        # name -> (N, p+1), copies: a view would keep the whole (N, n_x, p+1) state array alive in the cache
+        sim = {k: np.ascontiguousarray(v) for k, v in
+               resp.outputs(resp.simulate(np.column_stack([Phi, phi * prog.yf]))).items()}
         for a in (t_sim, *sim.values()):
             a.setflags(write=False)
         out = (t_sim, sim, np.arange(0, t_sim.size, max(1, t_sim.size // n_points)))
@@ -228,6 +230,13 @@ _PREPARED: OrderedDict = OrderedDict()
 _PREPARED_MAX = 4
 
 
+def _read_only(prog) -> None:
+    """Make the arrays ``prog`` holds now read-only (those it computes later on first use stay its own)."""
+    for v in vars(prog).values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+
+
 def _prepare(plant, plan, method, n_points: int) -> _Prepared:
     """The prepared program of ``plan`` on ``plant`` (:class:`_Prepared`), built once and reused.
 
@@ -241,6 +250,7 @@ def _prepare(plant, plan, method, n_points: int) -> _Prepared:
         _PREPARED.move_to_end(key)
         return prep
     prep = _Prepared(_program(plant, plan, method), n_points)
+    _read_only(prep.prog)  # shared by every design on this plant and plan (LimitedDesign.program)
     _PREPARED[key] = prep
     while len(_PREPARED) > _PREPARED_MAX:
         _PREPARED.popitem(last=False)
