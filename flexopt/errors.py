@@ -1,6 +1,6 @@
 """Exception types shared by every part of flexopt.
 
-Failure comes in tiers (see README, "Errors and statuses"):
+Failure comes in tiers (docs/reference/exit-codes.md):
 
 * bad input -> :class:`InvalidInputError` (a ``ValueError``), CLI exit code 2;
 * a well-posed problem without a solution -> :class:`NoSolutionError`, exit 3

@@ -200,7 +200,7 @@ def test_a_study_that_cannot_be_imported_is_an_error_named_in_stderr_and_index(t
     # call, so their times (the model step's two entries counted once) sum to at most the call's wall time
     assert all(isinstance(e["elapsed_s"], float) and e["elapsed_s"] >= 0 for e in entries), entries
     steps = {(e["study"] if "study" in e else e["section"]): e["elapsed_s"] for e in entries}
-    assert sum(steps.values()) <= wall
+    assert sum(steps.values()) <= wall + 5e-4 * len(steps)  # each elapsed_s rounded to 1 ms
     for name in ("model", *(e["study"] for e in entries if "study" in e)):
         assert f"flexopt: {'study:' if name != 'model' else ''}{name} took " in err, name
     failed = [e for e in entries if e.get("status") == "failed"]

@@ -304,9 +304,11 @@ def write_api_pages(out: Path) -> None:
 
     packages = {"flexopt"} | {i.name for i in pkgutil.walk_packages(flexopt.__path__, "flexopt.") if i.ispkg}
     out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("*.rst"):
-        old.unlink()
-    for group, modules in api_modules().items():
+    groups = api_modules()
+    for old in out.glob("*.rst"):  # only the pages of groups that no longer exist: the others are kept
+        if old.stem not in groups:  # when unchanged, so that the incremental build does not re-read them
+            old.unlink()
+    for group, modules in groups.items():
         title = f"``{group}``" if group != "flexopt" else "``flexopt`` (top-level modules)"
         lines = [title, "=" * len(title), ""]
         for mod in modules:

@@ -1,6 +1,6 @@
 """``[direct]`` problem files: parse, design, verify, simulate, report.
 
-Keys (see README, "Direct torque design")::
+Keys (docs/guide/direct.md; the generated table in docs/reference/problem-files.md)::
 
     [plant]     (optional) preset = "ist" or num = [...], den = [...]; default: the [arm]'s own model
     [arm]       (optional) see flexopt.io.problem.read_arm; base of the robust models and mismatch cases

@@ -547,7 +547,9 @@ def minimum_time(plant, plan: OutputPlan, limits: Limits, method: str = "cvxpy",
 
     Each feasibility program minimises ``s`` with every limit scaled by ``s`` (verified densely);
     ``tf`` is feasible when ``s <= 1``. The search starts at the rigid-body bound (infeasible for a
-    flexible plant) and grows an upper bound until feasible, then bisects to ``rel_tol``. Without
+    flexible plant) and grows an upper bound until feasible, then closes the bracket to ``rel_tol`` by
+    regula falsi on ``log(s)`` (Illinois-weighted, each step kept inside the bracket; bisection where
+    the margin is not finite; :func:`flexopt.engine.search.search_minimum_time`). Without
     a torque limit (no rigid-body bound) the starting ``lo`` is checked to be infeasible, and
     lowered until it is. ``plan.tf`` is ignored (any positive value). Returns the energy-optimal
     design at the feasible end of the final bracket.

@@ -1,6 +1,6 @@
 """``[inversion]`` problem files: parse, solve, simulate, report.
 
-Keys (see README, "Problem files")::
+Keys (docs/guide/inversion.md; the generated table in docs/reference/problem-files.md)::
 
     [plant]       preset = "ist"            # or num = [...], den = [...] (highest power first)
     [arm]         (optional) arm for the closed-loop simulation, see flexopt.io.problem.read_arm

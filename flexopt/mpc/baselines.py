@@ -46,6 +46,9 @@ from flexopt.mpc.closedloop import MPCRun, crossing_time, run_mpc, time_over
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import ReplayPlan
 from flexopt.mpc.model import PredictionModel
+# the smooth law's simulators (SIMULATORS): both integrate to rtol 1e-9, atol 1e-12 and agree on the torque to
+# ~1e-8 relative, far inside the bracket K_RTOL the search stops at
+from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow.simulation import PathFollowingResult, design_path_controller, simulate_path_following
 from flexopt.pathfollow.timing import SmoothTiming
 from flexopt.status import IPOPT_STATUS, Status, ipopt_status
@@ -55,11 +58,6 @@ __all__ = ["SmoothLawPoint", "FastestSmoothLaw", "OfflineOptimum", "smooth_law_p
            "offline_optimum", "sampled_smooth_plan", "replay_plan", "kinematic_lower_bound", "K_RTOL",
            "OFFLINE_IPOPT", "SIMULATORS"]
 
-#: the smooth law's simulators: ``"compiled"`` (:func:`flexopt.simcore.simulate_path_following`, CVODES, the
-#: default; it reruns a diverging run on the scipy route) or ``"scipy"``
-#: (:func:`flexopt.pathfollow.simulate_path_following`). Both integrate to rtol 1e-9, atol 1e-12 and agree
-#: on the torque to ~1e-8 relative, far inside the bracket :data:`K_RTOL` the search stops at
-SIMULATORS = ("compiled", "scipy")
 
 #: relative width of the final bisection bracket on ``k``. The smooth law's path end moves by
 #: ``dT/dk ~ 1/k^2`` (``gamma = v_d (t - (1 - exp(-k t)) / k)``), so the bracket costs at most

@@ -34,7 +34,7 @@ step is ``infeasible`` when its plan, predicted with ``du``, breaks ``umax`` som
 forcing and not a torque offset: on the +-10 % mismatch draws the nominal prediction misses the
 torque by up to ~0.4 umax within 2-4 ms of each sample (the loop's fast poles move the measured
 error state towards the nominal model's equilibrium, which the real arm does not have), so a
-torque offset from the last sample lags behind it; the measurements are in the README (``[mpc]``, robust option).
+torque offset from the last sample lags behind it; the measurements are in docs/guide/mpc.md ("The robust option").
 With the default ``robust_gain = 1`` the update is unfiltered: it amounts to
 ``f = Psi_M^-1 (xt_k - xt_nominal)``, the one-sample innovation scaled by ``Psi_M^-1`` (about
 ``1 / Ts``), so a noisy state estimate (a Kalman filter's on a noisy tip sensor) goes into ``f`` with
@@ -48,8 +48,8 @@ filter, residual modes: :class:`~flexopt.mpc.sampled.MPCSampled`) the prediction
 within each sample by up to ~0.2-0.4 umax after a change of the move (the lag and the hold make the
 loop's fastest poles ring at ~160 Hz, which the continuous prediction does not have), the estimate
 reads that as a forcing, and without the weight the moves alternate by ~5 1/s^2 from sample to
-sample; the command then overshoots umax by up to 30 %. The measurements are in the README
-(``[mpc]``, robust option).
+sample; the command then overshoots umax by up to 30 %. The measurements are in docs/guide/mpc.md
+("On the evaluation plant").
 
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);

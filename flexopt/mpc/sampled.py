@@ -13,7 +13,7 @@ an estimate, so its torque differs from the predicted one by the hold (half a co
 delay) and the estimation error — the torque limit the MPC keeps in its prediction is not a limit
 on the command here, and the run's ``peak_command`` says how far it holds. The fast form's robust
 option (``MPCSpec.robust = "disturbance"``, with its move weight) keeps the command within umax on
-the showcase's noise-free evaluation plant and its +-10 % draws (README, ``[mpc]``).
+the showcase's noise-free evaluation plant and its +-10 % draws (docs/guide/mpc.md, "On the evaluation plant").
 """
 
 from __future__ import annotations

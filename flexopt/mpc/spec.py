@@ -25,7 +25,7 @@ QP_SOLVER_NAMES = ("daqp", "osqp")
 #: robust options of the fast form (:class:`MPCSpec` ``robust``)
 ROBUST_NAMES = ("none", "disturbance")
 #: default ``robust_margin`` (fraction of ``umax`` at the first prediction point; the nominal
-#: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (README, "[mpc]", robust option)
+#: ``torque_margin`` still applies): measured on the +-10 % mismatch draws (docs/guide/mpc.md, "The robust option")
 ROBUST_MARGIN = 0.06
 #: default ``robust_growth`` (fraction of ``umax`` added linearly up to the horizon's end), measured likewise
 #: (0.5 without the move weight; 0.25 with it holds the limit on the sampled evaluation plant too)
@@ -37,7 +37,7 @@ ROBUST_GAIN = 1.0
 #: default ``robust_move_weight`` [cost s^3 per (1/s^2)^2 change, as ``weights.accel``]: on the sampled evaluation
 #: plant (1 kHz inner law, 200 Hz amplifier, Kalman filter, residual modes) the unweighted moves alternate by
 #: ~5 1/s^2 from sample to sample and the command overshoots the prediction by up to 0.3 umax; 0.5 keeps
-#: the command within umax on the +-10 % draws (README, "[mpc]", robust option)
+#: the command within umax on the +-10 % draws (docs/guide/mpc.md, "The robust option")
 ROBUST_MOVE_WEIGHT = 0.5
 #: keys of ``daqp.Model.settings`` (DAQP 0.11)
 DAQP_SETTING_NAMES = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol", "iter_limit",
@@ -123,7 +123,7 @@ class MPCSpec:
     robust_growth : float
         With ``robust = "disturbance"``: what the margin grows by, linearly, up to the horizon's end, a
         fraction of ``umax`` in ``[0, 0.5]`` (default :data:`ROBUST_GROWTH`; without the move weight the error of the corrected
-        prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, README, "[mpc]").
+        prediction grows to ~0.3-0.8 umax at 160 ms on the +-10 % draws, docs/guide/mpc.md, "The robust option").
     robust_rate : float
         With ``robust = "disturbance"``: the largest change of the first move from the last one
         applied [1/s^2 per sample], > 0 (default :data:`ROBUST_RATE`): the prediction error of the

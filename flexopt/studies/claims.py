@@ -270,7 +270,7 @@ def claims(tables: Path) -> list[dict]:
 
     # flexopt's own: the MPC on the path speed keeps the torque limit
     quote = ("flexopt: the MPC decides gamma_ddot so that \"|u| <= umax\" holds over a receding horizon; it \"keeps "
-             "its torque limit in its prediction (the continuous law on the true state)\" (README, [mpc], [evaluate])")
+             "its torque limit in its prediction (the continuous law on the true state)\" (docs/guide/mpc.md, docs/guide/evaluation.md)")
     runs = [("continuous law, design model", _find(pc, section="motion", controller=MPC, plant=MPC_CONTINUOUS)),
             ("sampled, design model", _find(pc, section="motion", controller=MPC, case="design model")),
             ("sampled, evaluation plant", _find(pc, section="motion", controller=MPC, case="evaluation plant"))]

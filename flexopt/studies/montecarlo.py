@@ -20,7 +20,7 @@ and :class:`NormalMismatch`) and simulates, on the **nonlinear** model of that a
   from the IPOPT reference form, computed once on the nominal design.
 * ``"mpc_robust"``: the same MPC design with the fast form's robust option
   (``robust = "disturbance"``: an offset-free estimate of the mismatch's effect on the torque and a
-  margin growing over the horizon, README ``[mpc]``); same task as ``"mpc"``.
+  margin growing over the horizon, docs/guide/mpc.md); same task as ``"mpc"``.
 
 Metrics per (sample, controller), all in SI units (tip position in metres, also for the MPC):
 
@@ -84,6 +84,7 @@ from flexopt.evaluate import (DEFAULT_SETTLE_BAND_M, DEFAULT_VELOCITY_FILTER_HZ,
                               outcome_metrics, run_design)
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc, run_mpc
+from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
                                 simulate_path_following)
 from flexopt.plant import TransferFunctionPlant
@@ -123,8 +124,6 @@ OUTCOME_COLUMNS = ("final_offset_m", "residual_vibration_m", "settle_time_s", "p
                    "max_deflection_m")
 #: the plants a study runs on (:class:`StudyConfig`)
 PLANTS = ("design", "evaluation")
-#: the design plant's simulators of tracking and path following (:class:`StudyConfig`)
-SIMULATORS = ("compiled", "scipy")
 #: reference tracking's plan forms (:class:`StudyConfig`): (cancellation, initial_conditions)
 TRACKING_PLANS = {"paper": ("laplace", "torque"), "exact": ("finite", "rest")}
 #: table labels of the shared metrics (the study's own metrics are labelled by their names)
@@ -517,7 +516,7 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
     return {**row, "status": str(ev.status), "fallbacks": int(ev.metrics.get("mpc_n_fallback", 0))}
 
 
-#: the fast form's robust option per MPC row (:class:`~flexopt.mpc.FastMPC`, README ``[mpc]``)
+#: the fast form's robust option per MPC row (:class:`~flexopt.mpc.FastMPC`, docs/guide/mpc.md)
 MPC_ROBUST = {"mpc": "none", "mpc_robust": "disturbance"}
 
 _RUNNERS = {"tracking": _run_tracking, "path": _run_path, "mpc": _run_mpc,

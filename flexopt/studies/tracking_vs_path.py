@@ -43,6 +43,12 @@ from flexopt.inversion.tracking import ReferenceTracking, reference_tracking
 from flexopt.evaluate.metrics import outcome_metrics
 from flexopt import simcore, validate
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
+# the closed loops' routes (SIMULATORS): "compiled" (flexopt.simcore, CVODES, the default) or "scipy"
+# (solve_ivp), at the same tolerances (tracking rtol 1e-10, atol 1e-13; path following rtol 1e-9, atol
+# 1e-12), the tips within 100 (rtol |yf| + atol) of each other (tests/test_simcore.py; ~5e-11 m measured on
+# the exact plan over 5 s). The causes' numerical floor is then CVODES' (~5e-11 m, DOP853's ~2e-13 m), both
+# far below its 1e-9 m bound
+from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.plant import TransferFunctionPlant
 from flexopt.simulate import joint_reference
@@ -101,13 +107,6 @@ def tip_deflected(arm: FlexibleArm, deflection: float = 1e-3) -> np.ndarray:
     return x0
 
 
-#: the routes of the study's closed loops: ``"compiled"`` (:mod:`flexopt.simcore`, CVODES, the default) or
-#: ``"scipy"`` (``solve_ivp``, :func:`flexopt.inversion.tracking.reference_tracking` and
-#: :func:`flexopt.pathfollow.simulate_path_following`); the same tolerances (tracking rtol 1e-10, atol
-#: 1e-13; path following rtol 1e-9, atol 1e-12), the tips within ``100 (rtol |yf| + atol)`` of each other
-#: (tests/test_simcore.py; ~5e-11 m measured on the exact plan over 5 s, linear and nonlinear). The causes'
-#: numerical floor is then CVODES' (~5e-11 m, DOP853's ~2e-13 m), both far below its 1e-9 m bound
-SIMULATORS = ("compiled", "scipy")
 #: reference tracking's joint PD (22) and output rate, as :func:`~flexopt.inversion.tracking.reference_tracking`
 TRACKING_PD = {"kp": 4.0, "kv": 0.33}
 TRACKING_RATE_HZ = 1000.0
