@@ -101,14 +101,20 @@ def test_dense_limited_design_matches_cvxpy(objective):
     assert b.violations["torque"] <= 1e-3 and b.solves == b.iterations >= 1
 
 
-def test_minimum_time_search_counts_every_solve_and_stays_within_20():
+def test_minimum_time_search_counts_every_solve_and_stays_within_20(monkeypatch):
     """The paper's task (p = 24, finite form): each solve counted (the feasibility LPs with their
-    refinement rounds and the final energy design); the regula falsi search needs at most 20. Both
-    methods' answers lie within one bracket of rel_tol = 1e-3 of each other."""
+    refinement rounds and the final energy design) -- against a count of the engine's solve calls
+    themselves; the regula falsi search needs at most 20. Both methods' answers lie within one
+    bracket of rel_tol = 1e-3 of each other."""
+    import flexopt.inversion.limited as limited
+
+    calls = []
+    real = limited.solve_program
+    monkeypatch.setattr(limited, "solve_program", lambda *a, **k: calls.append(1) or real(*a, **k))
     pl = TransferFunctionPlant(NUM, DEN)
     plan = OutputPlan(tf=2.0, yf=-0.35, coefficients=24, initial_conditions="rest", cancellation="finite")
     r = minimum_time(pl, plan, Limits(torque=TAU), method="dense")
-    assert r.solves == sum(h["solves"] for h in r.history) + r.iterations
+    assert r.solves == len(calls) == sum(h["solves"] for h in r.history) + r.iterations
     assert 1 <= r.solves <= 20
     lo, hi = r.bracket
     assert lo < hi == r.tf and hi - lo <= 1e-3 * hi
