@@ -6,8 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexopt import simcore, validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.inversion.result import InversionResult
+from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.simulate import JointPD, SimulationResult, joint_reference, simulate
 
 __all__ = ["ReferenceTracking", "reference_tracking", "joint_reference"]
@@ -43,7 +45,8 @@ class ReferenceTracking:
 
 def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *, kp: float = 4.0, kv: float = 0.33,
                        model: str = "nonlinear", duration: float | None = None, rate_hz: float = 1000.0,
-                       planning_arm: FlexibleArm | None = None, x0=None) -> ReferenceTracking:
+                       planning_arm: FlexibleArm | None = None, x0=None,
+                       simulator: str = "scipy") -> ReferenceTracking:
     """Simulate the plan's torque with the joint PD (22) around the planned joint trajectory.
 
     Parameters
@@ -61,15 +64,23 @@ def reference_tracking(plan: InversionResult, arm: FlexibleArm | None = None, *,
         The model the joint reference is computed on (default: ``arm``'s nominal, IST).
     x0 : array_like, shape (n_x,), optional
         Initial state of the simulated arm (a perturbation; its ``state_names``); default rest.
+    simulator : {"scipy", "compiled"}
+        The closed loop's route (``SIMULATORS``): ``solve_ivp`` (default) or
+        :func:`flexopt.simcore.simulate_tracking` (CVODES at the same tolerances, the tip within
+        ``100 (rtol |yf| + atol)``; a diverging compiled run is rerun on the scipy route).
     """
     arm = arm if arm is not None else FlexibleArm()
     planning_arm = planning_arm if planning_arm is not None else FlexibleArm()
     T = plan.tf + 1.0 if duration is None else float(duration)
     t = np.linspace(0.0, T, int(round(T * rate_hz)) + 1)
     ref, _ = joint_reference(plan, planning_arm, t)
-    f = plan.torque_function()
-    law = JointPD(kp, kv, ref)
-    sim = simulate(arm, t, f.scalar, law, model=model, breakpoints=[plan.tf], rtol=1e-10, atol=1e-13, x0=x0)
+    if validate.string("simulator", simulator, SIMULATORS) == "compiled":
+        sim = simcore.simulate_tracking(arm, plan, t, kp=kp, kv=kv, model=model, reference_arm=planning_arm, x0=x0,
+                                        rtol=1e-10, atol=1e-13)
+    else:
+        law = JointPD(kp, kv, ref)
+        sim = simulate(arm, t, plan.torque_function().scalar, law, model=model, breakpoints=[plan.tf], rtol=1e-10,
+                       atol=1e-13, x0=x0)
     y_d = plan.output(t)
     err = y_d - sim.tip
     after = t >= plan.tf

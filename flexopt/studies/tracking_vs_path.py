@@ -41,7 +41,6 @@ from flexopt.evaluate.spec import DEFAULT_SETTLE_BAND_M
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion.tracking import ReferenceTracking, reference_tracking
 from flexopt.evaluate.metrics import outcome_metrics
-from flexopt import simcore, validate
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 # the closed loops' routes (SIMULATORS): "compiled" (flexopt.simcore, CVODES, the default) or "scipy"
 # (solve_ivp), at the same tolerances (tracking rtol 1e-10, atol 1e-13; path following rtol 1e-9, atol
@@ -51,7 +50,6 @@ from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, desig
 from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.plant import TransferFunctionPlant
-from flexopt.simulate import joint_reference
 from flexopt.studies.min_time import PRINTED
 from flexopt.studies.tables import markdown_table, write_rows
 
@@ -119,23 +117,8 @@ def track_plan(plan, arm: FlexibleArm, *, model: str, duration: float, planning_
     atol 1e-13), on the route ``simulator`` (:data:`SIMULATORS`): the same run and result, the closed
     loop compiled by :func:`flexopt.simcore.simulate_tracking` (which reruns a diverging run on the
     scipy route)."""
-    validate.string("simulator", simulator, SIMULATORS)
-    if simulator == "scipy":
-        return reference_tracking(plan, arm, **TRACKING_PD, model=model, duration=duration,
-                                  rate_hz=TRACKING_RATE_HZ, planning_arm=planning_arm, x0=x0)
-    T = float(duration)
-    t = np.linspace(0.0, T, int(round(T * TRACKING_RATE_HZ)) + 1)  # reference_tracking's grid
-    sim = simcore.simulate_tracking(arm, plan, t, **TRACKING_PD, model=model, reference_arm=planning_arm, x0=x0,
-                                    rtol=1e-10, atol=1e-13)
-    ref, _ = joint_reference(plan, planning_arm, t)
-    y_d = plan.output(t)
-    err = y_d - sim.tip
-    after = t >= plan.tf
-    return ReferenceTracking(sim=sim, y_d=y_d, theta_d=np.array([ref(x)[0] for x in t]), tracking_error=err,
-                             max_tracking_error=float(np.max(np.abs(err))),
-                             final_error=float(abs(sim.tip[-1] - plan.yf)),
-                             residual_vibration=float(np.max(np.abs(sim.tip[after] - plan.yf))) if after.any()
-                             else float("nan"))
+    return reference_tracking(plan, arm, **TRACKING_PD, model=model, duration=duration, rate_hz=TRACKING_RATE_HZ,
+                              planning_arm=planning_arm, x0=x0, simulator=simulator)
 
 
 def plan_for(plant: TransferFunctionPlant, plan: str, yf: float, tf: float = TF):
