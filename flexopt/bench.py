@@ -196,8 +196,6 @@ def bench_minimum_time(repeats: int) -> list[BenchRow]:
 
 def bench_mpc(duration: float) -> list[BenchRow]:
     """MPC closed loop on the nonlinear arm: the fast (RTI, DAQP) step against the IPOPT reference form's."""
-    import numpy as np
-
     # deferred: the MPC stack (Numba kernels, DAQP, CasADi) loads only when this benchmark runs
     from flexopt.arm import FlexibleArm
     # deferred: as above
@@ -209,8 +207,7 @@ def bench_mpc(duration: float) -> list[BenchRow]:
     ps = PathSpec(decaying_step_path(yf, 20.0), SmoothTiming(2.0, 10.0), duration=duration)
     d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0, qp_solver="daqp"), FlexibleArm())
     fast, ref = FastMPC(d), ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ref.plan_at_rest()
     run = run_mpc(d, duration, "nonlinear", fast=fast, reference=ref, initial_plan=plan0, y_final=yf)
     m = run.metrics()
     n = m["n_steps"] - 1

@@ -137,9 +137,7 @@ def test_compare_robust_reports_the_robust_run(tmp_path):
     assert rc["robust"] == "disturbance" and set(rc) == {"robust", "linear"}
     path_spec, spec, arm, model, opts = read_mpc_problem(doc)
     design = design_mpc(path_spec, spec, arm)
-    init = ReferenceMPC(design)  # the problem's plan at rest, as run() makes it
-    init.reset()
-    plan = init.step(np.zeros(arm.n_x), path_spec.exosystem.gamma0, 0.0).plan
+    plan = ReferenceMPC(design).plan_at_rest()  # the problem's first plan, as run() makes it
     r = run_mpc(design, path_spec.duration, model, fast=FastMPC(design, robust="disturbance"), initial_plan=plan,
                 output_rate=opts["output_rate"], y_final=opts["yf"], path_end_tol=opts["path_end_tol"])
     assert rc["linear"]["max_torque"] == pytest.approx(float(np.max(np.abs(r.tau))), rel=1e-9)

@@ -15,11 +15,10 @@ from scipy.linalg import expm
 from flexopt import FlexibleArm
 from flexopt.arm import IST_ARM
 from flexopt.errors import InvalidInputError
-from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, design_mpc, run_mpc
+from flexopt.mpc import FastMPC, ReferenceMPC, run_mpc
 from flexopt.mpc.problem import read_mpc_problem
-from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
 from flexopt.status import Status
-from flexopt.studies.montecarlo import MPC_SHOWCASE, PARAMETERS, draw_samples
+from flexopt.studies.montecarlo import MPC_SHOWCASE, PARAMETERS, draw_samples, showcase_mpc_design, showcase_mpc_spec
 
 UMAX = MPC_SHOWCASE["umax"]
 #: the limit on the inner-loop output grid (2 kHz): 0.1 % above umax, the tolerance the task states
@@ -30,24 +29,11 @@ WORST_DRAWS = (18, 33, 2)
 DURATION = 1.0  # s: the path ends near 0.33 s; the Monte Carlo's fast configuration runs the MPC 1 s
 
 
-def _spec(**kw):
-    s = MPC_SHOWCASE
-    return MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"], sample_time=s["sample_time"],
-                   **kw)
-
-
 @pytest.fixture(scope="module")
 def designs():
-    s = MPC_SHOWCASE
-    ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]), timing=SmoothTiming(speed=s["speed"], k=s["k"]),
-                  lqr="eq30", duration=DURATION, output="tip_angle")
-    arm = FlexibleArm()
-    nominal = design_mpc(ps, _spec(), arm)
-    robust = design_mpc(ps, _spec(robust="disturbance"), arm)
-    ref = ReferenceMPC(nominal)
-    ref.reset()
-    plan0 = ref.step(np.zeros(arm.n_x), ps.exosystem.gamma0, 0.0).plan
-    return nominal, robust, plan0
+    nominal = showcase_mpc_design(DURATION)
+    robust = showcase_mpc_design(DURATION, robust="disturbance")
+    return nominal, robust, ReferenceMPC(nominal).plan_at_rest()
 
 
 def _arm(index):
@@ -56,14 +42,14 @@ def _arm(index):
 
 
 def test_default_is_nominal_and_inputs_checked(designs):
-    assert _spec().robust == "none" and FastMPC(designs[0]).robust == "none"
+    assert showcase_mpc_spec().robust == "none" and FastMPC(designs[0]).robust == "none"
     with pytest.raises(InvalidInputError) as exc:
         FastMPC(designs[0], robust="tube")
     assert exc.value.field == "robust"
     for kw, field in (({"robust": "tube"}, "robust"), ({"robust_margin": -0.1}, "robust_margin"),
                       ({"robust_growth": 0.6}, "robust_growth"), ({"robust_rate": 0.0}, "robust_rate")):
         with pytest.raises(InvalidInputError) as exc:
-            _spec(**kw)
+            showcase_mpc_spec(**kw)
         assert exc.value.field == field
 
 

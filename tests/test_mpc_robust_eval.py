@@ -17,10 +17,9 @@ from flexopt import FlexibleArm
 from flexopt.arm import IST_ARM
 from flexopt.errors import InvalidInputError
 from flexopt.evaluate import LabSetup, run_design
-from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc
-from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
+from flexopt.mpc import FastMPC, MPCSampled, ReferenceMPC, design_mpc
 from flexopt.status import Status
-from flexopt.studies.montecarlo import MPC_SHOWCASE, PARAMETERS, draw_samples
+from flexopt.studies.montecarlo import MPC_SHOWCASE, PARAMETERS, draw_samples, showcase_mpc_design, showcase_mpc_spec
 
 UMAX = MPC_SHOWCASE["umax"]
 #: the limit on the inner-loop output grid (1 kHz command samples): 0.1 % above umax, the stated tolerance
@@ -35,23 +34,10 @@ DRAWS = (0, 4, 10, 16)
 DURATION = 0.4
 
 
-def _spec(**kw):
-    s = MPC_SHOWCASE
-    return MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"], sample_time=s["sample_time"],
-                   **kw)
-
-
 @pytest.fixture(scope="module")
 def designs():
-    s = MPC_SHOWCASE
-    ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]), timing=SmoothTiming(speed=s["speed"], k=s["k"]),
-                  lqr="eq30", duration=DURATION, output="tip_angle")
-    arm = FlexibleArm()
-    robust = design_mpc(ps, _spec(robust="disturbance"), arm)
-    ref = ReferenceMPC(robust)
-    ref.reset()
-    plan0 = ref.step(np.zeros(arm.n_x), ps.exosystem.gamma0, 0.0).plan
-    return robust, plan0
+    robust = showcase_mpc_design(DURATION, robust="disturbance")
+    return robust, ReferenceMPC(robust).plan_at_rest()
 
 
 def _run(design, fast, plan0, index):
@@ -63,11 +49,11 @@ def _run(design, fast, plan0, index):
 
 
 def test_new_keys_checked():
-    assert _spec().robust_move_weight > 0 and _spec().robust_gain == 1.0
+    assert showcase_mpc_spec().robust_move_weight > 0 and showcase_mpc_spec().robust_gain == 1.0
     for kw, field in (({"robust_move_weight": -1.0}, "robust_move_weight"), ({"robust_gain": 0.0}, "robust_gain"),
                       ({"robust_gain": 1.5}, "robust_gain")):
         with pytest.raises(InvalidInputError) as exc:
-            _spec(**kw)
+            showcase_mpc_spec(**kw)
         assert exc.value.field == field
 
 
@@ -90,7 +76,7 @@ def test_nominal_and_unweighted_robust_break_it(designs):
     ev, _ = _run(robust, FastMPC(robust, robust="none"), plan0, DRAWS[1])
     assert np.max(np.abs(ev.tau_cmd)) > 1.5 * UMAX
     # the option's settings before the move weight (margin 0.04, growth 0.5)
-    unweighted = design_mpc(robust.path_spec, _spec(robust="disturbance", robust_move_weight=0.0, robust_margin=0.04,
+    unweighted = design_mpc(robust.path_spec, showcase_mpc_spec(robust="disturbance", robust_move_weight=0.0, robust_margin=0.04,
                                                     robust_growth=0.5), FlexibleArm())
     ev, _ = _run(unweighted, FastMPC(unweighted), plan0, DRAWS[0])
     assert np.max(np.abs(ev.tau_cmd)) > 1.05 * UMAX

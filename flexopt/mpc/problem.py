@@ -206,9 +206,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
     models = [model] + ([m for m in ("linear", "nonlinear") if m != model] if opts["both_models"] else [])
     runs, baselines = {}, {}
     # plan at rest (the RTI linearisation around a zero plan is degenerate there), computed once
-    init = reference if reference is not None else ReferenceMPC(design)
-    init.reset()
-    initial_plan = init.step(np.zeros(arm.n_x), exo.gamma0, 0.0).plan
+    initial_plan = (reference if reference is not None else ReferenceMPC(design)).plan_at_rest()
     diverged = []  # runs other than the primary MPC run that diverged: left out, with a warning
     for i, m in enumerate(models):
         try:

@@ -159,6 +159,13 @@ class ReferenceMPC:
     def plan(self) -> np.ndarray:
         return self._plan.copy()
 
+    def plan_at_rest(self) -> np.ndarray:
+        """The plan of a fresh solve at rest (zero state, ``gamma0``, ``gamma_dot = 0``): the first
+        plan the fast form starts from (the RTI's linearisation around a zero plan is degenerate
+        there). Resets the solver first."""
+        self.reset()
+        return self.step(np.zeros(self.design.arm.n_x), self.design.path_spec.exosystem.gamma0, 0.0).plan
+
     def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
         """Solve the NLP at this state; reports and falls back like :meth:`FastMPC.step`."""
         t_start = time.perf_counter()

@@ -94,6 +94,8 @@ from flexopt.simulate import MODELS, JointPD, JointReference, joint_reference, s
 from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = [
+    "showcase_mpc_design",
+    "showcase_mpc_spec",
     "UniformMismatch",
     "NormalMismatch",
     "StudyConfig",
@@ -378,18 +380,27 @@ def _design_controllers(config: StudyConfig) -> Designs:
         out["path_spec"] = spec
         out["path_controller"] = design_path_controller(spec, nominal)
     if {"mpc", "mpc_robust"} & set(config.controllers):  # one design: the robust option is the fast form's
-        s = MPC_SHOWCASE
-        ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]),
-                      timing=SmoothTiming(speed=s["speed"], k=s["k"]), lqr="eq30", duration=config.mpc_duration,
-                      output="tip_angle")
-        spec = MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"],
-                       sample_time=s["sample_time"])
-        design = design_mpc(ps, spec, nominal)
-        ref = ReferenceMPC(design)
-        ref.reset()
-        out["mpc_design"] = design
-        out["mpc_initial_plan"] = ref.step(np.zeros(nominal.n_x), ps.exosystem.gamma0, 0.0).plan
+        out["mpc_design"] = design = showcase_mpc_design(config.mpc_duration, nominal)
+        out["mpc_initial_plan"] = ReferenceMPC(design).plan_at_rest()
     return Designs(config=config, design_time_s=time.perf_counter() - t0, **out)
+
+
+def showcase_mpc_spec(**spec) -> MPCSpec:
+    """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time); ``spec``
+    sets further fields (e.g. ``robust``)."""
+    s = MPC_SHOWCASE
+    return MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"], sample_time=s["sample_time"],
+                   **spec)
+
+
+def showcase_mpc_design(duration: float, arm: FlexibleArm | None = None, **spec):
+    """The MPC of :data:`MPC_SHOWCASE` on ``arm`` (default IST) over ``duration`` [s]: its path (tip
+    angle), the smooth law's ``v_d`` and ``k``, the gain (30) preset; ``spec`` sets further
+    :class:`~flexopt.mpc.MPCSpec` fields (e.g. ``robust``)."""
+    s = MPC_SHOWCASE
+    ps = PathSpec(exosystem=decaying_step_path(s["yf"], s["omega_d"]), timing=SmoothTiming(speed=s["speed"], k=s["k"]),
+                  lqr="eq30", duration=duration, output="tip_angle")
+    return design_mpc(ps, showcase_mpc_spec(**spec), FlexibleArm() if arm is None else arm)
 
 
 def draw_samples(n_samples: int, seed, distribution=None, include_nominal: bool = True) -> np.ndarray:

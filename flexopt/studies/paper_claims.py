@@ -145,9 +145,7 @@ def task_mpc(limit: float, arm: FlexibleArm | None = None):
     arm = FlexibleArm() if arm is None else arm
     ps = path_spec(MPC_SPEED)
     design = design_mpc(ps, MPCSpec(umax=limit, vmax=MPC_VMAX, amax=MPC_AMAX), arm)
-    ref = ReferenceMPC(design)
-    ref.reset()
-    return design, ref.step(np.zeros(arm.n_x), ps.exosystem.gamma0, 0.0).plan
+    return design, ReferenceMPC(design).plan_at_rest()
 
 
 def fastest_speed(limit: float, arm: FlexibleArm | None = None, *, k: float = TIMING_K, lo: float = 0.3,
