@@ -11,15 +11,13 @@ BLAS on one thread (as ``flexopt bench``), the load average printed.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy  # noqa: F401  (loaded before the BLAS limit in main, so that it reaches numpy's BLAS)
 import scipy.linalg  # noqa: F401
-from threadpoolctl import threadpool_limits
 
 from flexopt.arm import FlexibleArm
-from flexopt.bench import median_time
+from flexopt.bench import median_time, run_one_blas_thread
 from flexopt.baselines import collocation_design, flatness_min_time, shaped_bang_bang
 from flexopt.direct import DirectSpec, RobustSet, direct_design
 from flexopt.inversion import OutputPlan, stable_inversion
@@ -36,12 +34,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--no-table", action="store_true")
     args = ap.parse_args()
-    load0 = os.getloadavg()
-    with threadpool_limits(limits=1, user_api="blas"):
-        run(args)
-    load1 = os.getloadavg()
-    print(f"load average (1/5/15 min) before {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, after "
-          f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} cores; BLAS on one thread")
+    print(run_one_blas_thread(lambda: run(args))[1])
 
 
 def run(args) -> None:

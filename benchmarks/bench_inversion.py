@@ -16,14 +16,13 @@ measured in the same run (no timed assertions anywhere; BLAS on one thread, as `
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import time
 
 import numpy  # noqa: F401  (loaded before the BLAS limit below, so that it reaches numpy's BLAS)
 import scipy.linalg  # noqa: F401
-from threadpoolctl import threadpool_limits
 
+from flexopt.bench import run_one_blas_thread
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.plant import TransferFunctionPlant
 
@@ -111,14 +110,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--no-limits", action="store_true")
     args = ap.parse_args()
-    load0 = os.getloadavg()
-    with threadpool_limits(limits=1, user_api="blas"):
+    def both():
         exact(args.repeat)
         if not args.no_limits:
             limited(args.repeat)
-    load1 = os.getloadavg()
-    print(f"load average (1/5/15 min) before {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, after "
-          f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} cores; BLAS on one thread")
+
+    print(run_one_blas_thread(both)[1])
 
 
 if __name__ == "__main__":

@@ -78,6 +78,20 @@ def median_time(fun, repeats: int, warm_up: bool = True):
     return statistics.median(ts), out
 
 
+def run_one_blas_thread(fun):
+    """``fun()`` with BLAS on one thread, as :func:`run_bench` runs; returns its result and a line
+    stating the load average before and after (the benchmark scripts print it under their figures).
+    Load numpy and scipy before calling, so that the limit reaches their BLAS."""
+    from threadpoolctl import threadpool_limits  # deferred: only the benchmark scripts need it
+
+    load0 = os.getloadavg()
+    with threadpool_limits(limits=1, user_api="blas"):
+        out = fun()
+    load1 = os.getloadavg()
+    return out, (f"load average (1/5/15 min) before {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, after "
+                 f"{load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} cores; BLAS on one thread")
+
+
 def _row(name, what, t, baseline, tb, repeats, note) -> BenchRow:
     return BenchRow(name, what, float(t), baseline, float(tb), float(tb) / float(t), int(repeats), note)
 
