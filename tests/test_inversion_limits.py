@@ -82,12 +82,15 @@ def test_peak_objective_lowers_the_peak():
     _check_plan_independently(d.result)
 
 
-def test_rate_and_deflection_limits_hold_on_dense_verification():
+@pytest.mark.parametrize("method", ["cvxpy", "dense"])
+def test_rate_and_deflection_limits_hold_on_dense_verification(method):
+    """The limits on the design's own verification grid, and the tip deflection of its torque simulated
+    through the arm (both solvers: DAQP on the reduced program as well as Clarabel)."""
     from flexopt import FlexibleArm, simulate
 
     plan = OutputPlan(tf=2.7, yf=-0.35, coefficients=18)
     lim = Limits(torque_rate=0.02, tip_deflection=0.9e-3)
-    d = design_with_limits(PLANT, plan, lim, "energy", "cvxpy")
+    d = design_with_limits(PLANT, plan, lim, "energy", method)
     assert all(v <= LIMIT_TOLERANCE for v in d.violations.values())
     res = d.result
     t = np.linspace(0.0, np.nextafter(2.7, 0), 100_001)
