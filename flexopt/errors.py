@@ -52,7 +52,12 @@ class InvalidInputError(FlexoptError, ValueError):
 
 
 class NoSolutionError(FlexoptError):
-    """A well-posed problem has no solution (e.g. infeasible limits, singular equations).
+    """A well-posed problem has no solution: limits no design meets (a move time below the
+    rigid-body bound, a torque limit no plan of the given freedom respects), or a search that finds
+    no feasible point in its range.
+
+    Numerically singular equations are not this error but :class:`SingularConditionsError` (a
+    :class:`SolverError`: the problem may have a solution the numerics cannot reach).
 
     ``status`` is a :class:`flexopt.status.Status` value; ``bound`` optionally holds a
     number that tells the user what would be feasible (e.g. the rigid-body time bound).

@@ -105,10 +105,13 @@ def test_rate_and_deflection_limits_hold_on_dense_verification(method):
 
 
 @pytest.mark.slow
-def test_minimum_time_polynomial_24():
-    """A well-conditioned 24-coefficient polynomial design reaches ~1.83 s (docs/design-notes.md §1)."""
+@pytest.mark.parametrize("method", ["cvxpy", "dense"])
+def test_minimum_time_polynomial_24(method):
+    """A well-conditioned 24-coefficient polynomial design reaches ~1.83 s (docs/design-notes.md §1),
+    on both conic routes; each minimum-time plan checked from its coefficients alone and simulated
+    through the plant (``_check_plan_independently``)."""
     d = minimum_time(PLANT, OutputPlan(tf=1.0, yf=-0.35, coefficients=24, initial_conditions="rest"),
-                     Limits(torque=TAU_MAX))
+                     Limits(torque=TAU_MAX), method=method)
     lo, hi = d.bracket
     assert lo < hi <= lo * 1.001 + 1e-12
     assert d.tf == pytest.approx(1.83, abs=0.01)
