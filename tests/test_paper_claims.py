@@ -89,7 +89,10 @@ def test_state_feedback_loop_matrix(ev_arm):
     K = lqr_gain(nom.A, nom.B, LQRWeights.eq30(nom)).K
     sen = Sensing(1000.0, 2**20, 1e-5, observer="kalman")
     rho = least_stable_mode(state_feedback_loop_matrix(ev_arm, nom, K, sen), sen.dt)["spectral_radius"]
-    assert rho == sampled_loop_spectral_radius(ev_arm, nom, K, sen)
+    # the same matrix, its eigenvalues computed once with and once without eigenvectors (LAPACK
+    # geev on two paths): the moduli agree to a few ulps of this simple eigenvalue, not bit for bit
+    # on every CPU/BLAS build (the two differed in the last bit on one machine)
+    assert rho == pytest.approx(sampled_loop_spectral_radius(ev_arm, nom, K, sen), rel=1e-12)
     act = Actuator(None, 200.0, 2e-5)
     sen0 = Sensing(1000.0, None, 0.0, observer="kalman")
     x0 = tip_deflected(ev_arm)
