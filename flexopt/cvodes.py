@@ -1,12 +1,14 @@
 """The core of the compiled closed loops: a CasADi expression of the loop integrated by CVODES.
 
-Shared by :mod:`flexopt.simcore` (reference tracking) and :mod:`flexopt.pathfollow.compiled` (path
-following); the module docstring of :mod:`flexopt.simcore` describes the method, the tolerances,
-the breakpoints and how divergence is detected. Here: :func:`integrate` (one CVODES integrator per
-segment between breakpoints, the states on the output grid, the domain check), the input checks
-shared by both loops (:func:`check_common`), the nonlinear model's domain margin as a function of
-the output block (:func:`margin_fn`) and as a CasADi expression (:func:`symbolic_margin`), and the
-error raised on divergence (:func:`raise_diverged`).
+Shared by :mod:`flexopt.simcore` (reference tracking), :mod:`flexopt.pathfollow.compiled` (path
+following) and :mod:`flexopt.mpc.closedloop` (the MPC's closed loop); the module docstring of
+:mod:`flexopt.simcore` describes the method, the tolerances, the breakpoints and how divergence is
+detected. Here: :func:`integrate` (one CVODES integrator per segment between breakpoints, the
+states on the output grid, the domain check), its built-once twin for a loop sampled by an outer
+controller (:class:`IntervalIntegrator`, the held output a parameter), the input checks shared by
+the loops (:func:`check_common`), the nonlinear model's domain margin as a function of the output
+block (:func:`margin_fn`) and as a CasADi expression (:func:`symbolic_margin`), and the error
+raised on divergence (:func:`raise_diverged`).
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.simulate import DOMAIN_MARGIN, MODELS
 
-__all__ = ["BACKEND", "MAX_NUM_STEPS", "Diverged", "integrate", "check_common", "margin_fn", "symbolic_margin",
-           "raise_diverged"]
+__all__ = ["BACKEND", "MAX_NUM_STEPS", "Diverged", "integrate", "IntervalIntegrator", "check_common", "margin_fn",
+           "symbolic_margin", "raise_diverged"]
 
 #: the backend recorded on the results of the compiled loops
 BACKEND = "casadi.cvodes"
@@ -44,15 +46,48 @@ def _segments(t_eval, breakpoints):
         yield float(a), float(b), mask
 
 
+def _check_block(block, t_block, margin):
+    """Raise :class:`Diverged` at the first output sample of ``block`` (times ``t_block``) that is not finite
+    (the sample before it is reported) or, with ``margin``, outside the nonlinear model's domain."""
+    bad = np.nonzero(~np.all(np.isfinite(block), axis=0))[0]
+    if bad.size:
+        j = max(int(bad[0]) - 1, 0)
+        raise Diverged("non-finite state", t_block[j], block[:, j], "nan")
+    if margin is not None:
+        # the frozen state's margin is DOMAIN_MARGIN to the polarised margin's round-off (<= 1e-12)
+        low = np.nonzero(~(margin(block) > DOMAIN_MARGIN * (1.0 + 1e-3)))[0]
+        if low.size:
+            j = int(low[0])
+            raise Diverged(f"it left the model's domain, its mass matrix is singular (margin {DOMAIN_MARGIN:g} "
+                           "of the undeformed arm's reached by this output time)", t_block[j], block[:, j],
+                           "left_domain")
+
+
+def _frozen(ode, margin_sym):
+    import casadi as ca  # deferred: casadi only on the compiled route
+
+    if margin_sym is None:
+        return ode
+    # frozen outside the domain: CVODES does not stall at the singularity
+    return ca.if_else(margin_sym > DOMAIN_MARGIN, ode, ca.DM.zeros(ode.shape))
+
+
+def _options(rtol, atol):
+    return {"abstol": float(atol), "reltol": float(rtol), "max_num_steps": MAX_NUM_STEPS}
+
+
+def _stopped(exc) -> str:
+    return (f"the integrator stopped ({str(exc).splitlines()[-1][:200]}; the solution blows up or is "
+            "too stiff)")
+
+
 def integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=None, margin_sym=None):
     """States on ``t_eval`` (time along the last axis) and CVODES' right-hand-side evaluations; raises
     :class:`Diverged`."""
     import casadi as ca  # deferred: casadi only on the compiled route
 
-    if margin_sym is not None:  # frozen outside the domain: CVODES does not stall at the singularity
-        ode = ca.if_else(margin_sym > DOMAIN_MARGIN, ode, ca.DM.zeros(ode.shape))
-    dae = {"x": s_sym, "t": t_sym, "ode": ode}
-    opts = {"abstol": float(atol), "reltol": float(rtol), "max_num_steps": MAX_NUM_STEPS}
+    dae = {"x": s_sym, "t": t_sym, "ode": _frozen(ode, margin_sym)}
+    opts = _options(rtol, atol)
     states = np.empty((s0.size, t_eval.size))
     s, filled, nfev = np.asarray(s0, dtype=float), 0, 0
     for a, b, mask in _segments(t_eval, breakpoints):
@@ -61,27 +96,62 @@ def integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=Non
         try:
             out = np.asarray(integ(x0=s)["xf"], dtype=float)
         except RuntimeError as exc:
-            raise Diverged(f"the integrator stopped ({str(exc).splitlines()[-1][:200]}; the solution blows up or is "
-                            "too stiff)", a, s, "cvodes_failed") from None
+            raise Diverged(_stopped(exc), a, s, "cvodes_failed") from None
         nfev += int(integ.stats().get("nfevals", 0))
         k = int(mask.sum())
         block = out[:, :k]
-        bad = np.nonzero(~np.all(np.isfinite(block), axis=0))[0]
-        if bad.size:
-            j = max(int(bad[0]) - 1, 0)
-            raise Diverged("non-finite state", t_eval[filled + j], block[:, j], "nan")
-        if margin is not None:
-            # the frozen state's margin is DOMAIN_MARGIN to the polarised margin's round-off (<= 1e-12)
-            low = np.nonzero(~(margin(block) > DOMAIN_MARGIN * (1.0 + 1e-3)))[0]
-            if low.size:
-                j = int(low[0])
-                raise Diverged(f"it left the model's domain, its mass matrix is singular (margin {DOMAIN_MARGIN:g} "
-                                "of the undeformed arm's reached by this output time)",
-                                t_eval[filled + j], block[:, j], "left_domain")
+        _check_block(block, t_eval[filled:filled + k], margin)
         states[:, filled:filled + k] = block
         filled += k
         s = out[:, -1]
     return states, nfev
+
+
+class IntervalIntegrator:
+    """CVODES for an autonomous loop with a parameter, built once and called once per interval.
+
+    ``d s / dt = ode(s, p)`` (no explicit time) integrated from ``s0`` over ``grid`` (increasing, starting at
+    0: the output times relative to the interval's start) with the parameter ``p`` held: the loop
+    between two samples of a sampled outer controller whose output is ``p``. The integrator is
+    built here, once (the ``casadi.integrator`` construction costs ~100 times a call); each call
+    re-initialises CVODES at ``s0`` (nothing carries over between calls). Tolerances, the frozen
+    right-hand side outside the nonlinear model's domain (``margin_sym``) and the checks on the
+    output grid (``margin``) are those of :func:`integrate`.
+
+    Parameters
+    ----------
+    s_sym, p_sym : casadi.SX
+        The state and parameter symbols.
+    ode : casadi.SX
+        The right-hand side, a function of ``s_sym`` and ``p_sym``.
+    grid : array_like, shape (G,)
+        Output times relative to the interval's start, ``grid[0] = 0``.
+    rtol, atol : float
+    margin, margin_sym : optional
+        As :func:`integrate` (:func:`margin_fn`, :func:`symbolic_margin`).
+    """
+
+    def __init__(self, s_sym, p_sym, ode, grid, rtol, atol, margin=None, margin_sym=None):
+        import casadi as ca  # deferred: casadi only on the compiled route
+
+        self.grid = np.asarray(grid, dtype=float)
+        if self.grid.ndim != 1 or self.grid.size < 2 or self.grid[0] != 0.0 or np.any(np.diff(self.grid) <= 0):
+            raise InvalidInputError("grid", f"must increase from 0 with at least two times, got {grid!r}")
+        dae = {"x": s_sym, "p": p_sym, "ode": _frozen(ode, margin_sym)}
+        self._f = ca.integrator("interval", "cvodes", dae, 0.0, self.grid[1:].tolist(), _options(rtol, atol))
+        self._margin = margin
+
+    def __call__(self, s0, p, t0: float = 0.0) -> np.ndarray:
+        """The states on ``t0 + grid`` (shape (n_s, G), the first column ``s0``); raises :class:`Diverged`
+        with the absolute time (``t0`` plus the relative one)."""
+        s0 = np.asarray(s0, dtype=float)
+        try:
+            out = np.asarray(self._f(x0=s0, p=p)["xf"], dtype=float)
+        except RuntimeError as exc:
+            raise Diverged(_stopped(exc), t0, s0, "cvodes_failed") from None
+        states = np.hstack([s0[:, None], out.reshape(s0.size, -1)])
+        _check_block(states, t0 + self.grid, self._margin)
+        return states
 
 
 def check_common(arm, model, x0):

@@ -540,8 +540,11 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
 
 
 def replay_plan(design: MPCDesign, plan, model: str = "linear", *, duration: float | None = None,
-                output_rate: float = 2000.0, y_final: float | None = None, path_end_tol: float = 1e-3) -> MPCRun:
+                output_rate: float = 2000.0, y_final: float | None = None, path_end_tol: float = 1e-3,
+                simulator: str = "compiled") -> MPCRun:
     """The fixed plan (entry ``k`` over the ``k``-th MPC sample, the last one held) through the plant
-    by :func:`~flexopt.mpc.closedloop.run_mpc` with :class:`~flexopt.mpc.fast.ReplayPlan`."""
+    by :func:`~flexopt.mpc.closedloop.run_mpc` with :class:`~flexopt.mpc.fast.ReplayPlan`, on its route
+    ``simulator``."""
     return run_mpc(design, design.path_spec.duration if duration is None else duration, model,
-                   fast=ReplayPlan(design, plan), output_rate=output_rate, y_final=y_final, path_end_tol=path_end_tol)
+                   fast=ReplayPlan(design, plan), output_rate=output_rate, y_final=y_final, path_end_tol=path_end_tol,
+                   simulator=simulator)

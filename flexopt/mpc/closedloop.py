@@ -1,10 +1,24 @@
 """Closed loop: the MPC at its sample rate, the inner law in continuous time, through the plant.
 
 Between MPC samples ``gamma_ddot`` is held (zero-order hold) and the inner law
-``u = K x + L(gamma_dot) omega(gamma)`` acts continuously: each sample interval is integrated by
-:func:`flexopt.simulate.simulate` (DOP853, rtol 1e-9) with the law's states ``z = [gamma, gamma_dot]``,
-and the torque is recorded at the inner-loop output rate (default 2 kHz) — the rate at which
-the torque limit is checked.
+``u = K x + L(gamma_dot) omega(gamma)`` acts continuously, with the law's states
+``z = [gamma, gamma_dot]``; the torque is recorded at the inner-loop output rate (default 2 kHz) —
+the rate at which the torque limit is checked. Each sample interval is integrated on one of two
+routes (``simulator``, the names of :data:`flexopt.pathfollow.compiled.SIMULATORS`), both at
+rtol 1e-9, atol 1e-12, on the same output times:
+
+* ``"compiled"`` (default): the loop between samples as one CasADi expression
+  (:func:`flexopt.pathfollow.compiled.inner_loop`, the expression of the compiled path-following
+  route: the gain schedule's clamped Chebyshev series, ``d omega / dt = gamma_dot S omega``) with
+  the held ``gamma_ddot`` as CVODES' parameter, built once per run
+  (:class:`flexopt.cvodes.IntervalIntegrator`) and called once per interval. ``omega`` is reset to
+  ``exo.omega(gamma)`` at every sample, so the integrated ``omega`` never drifts from the scipy
+  route's (which evaluates ``omega(gamma)`` at every right-hand side) by more than one interval's
+  integration error. The torque is the law's evaluated on the integrated states afterwards by the
+  same functions as :meth:`MPCLaw.torque` (``design.gain``, ``exo.omega``), vectorised.
+* ``"scipy"``: :func:`flexopt.simulate.simulate` (DOP853) with the Python law :class:`MPCLaw`,
+  the oracle of the compiled route (tests/test_mpc_compiled.py) and its benchmark baseline
+  (benchmarks/bench_mpc_closedloop.py).
 
 *Path end*: the time at which ``gamma`` reaches ``gamma_end``, the smallest path value after which
 ``|y_d(gamma) - y_final| <= path_end_tol |y_final|`` (default ``1e-3``; for the path (29)
@@ -13,7 +27,9 @@ the torque limit is checked.
 *Divergence*: a plant simulation that diverges or leaves the model's domain inside a sample
 interval stops the loop with :class:`~flexopt.errors.SimulationDivergedError` (status
 ``"diverged"``; its time is the absolute time of the run, its state the plant's then ``gamma,
-gamma_dot``).
+gamma_dot``). On the compiled route an interval in which CVODES fails or leaves the domain on the
+output grid is rerun on the scipy route, which raises with the exact time of the event (or, if it
+does not diverge, gives that interval's states, and the loop goes on).
 
 *BLAS threads*: the loop runs inside ``threadpoolctl.threadpool_limits(limits=1, user_api="blas")``,
 entered once per run (an entry costs more than a step). The MPC's and the integrator's products
@@ -30,17 +46,20 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from flexopt import validate
 from flexopt.arm.model import FlexibleArm
+from flexopt.cvodes import BACKEND, Diverged, IntervalIntegrator, margin_fn, symbolic_margin
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC
+from flexopt.pathfollow.compiled import SIMULATORS, inner_loop
 from flexopt.pathfollow.simulation import check_gain_fits, crossing_time, path_end_gamma, state_names
 from flexopt.simulate import MODELS, simulate
 from flexopt.status import Status
 from flexopt.validity import deflection_fields
 
-__all__ = ["MPCLaw", "MPCRun", "run_mpc", "path_end_gamma", "crossing_time", "time_over", "worst_step_status",
-           "STEP_STATUS_ORDER"]
+__all__ = ["MPCLaw", "MPCRun", "run_mpc", "law_torques", "path_end_gamma", "crossing_time", "time_over",
+           "worst_step_status", "STEP_STATUS_ORDER", "SIMULATORS"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +77,36 @@ class MPCLaw:
 
     def dz(self, t, x, z) -> np.ndarray:
         return np.array([z[1], self.accel])
+
+
+def law_torques(design: MPCDesign, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """:meth:`MPCLaw.torque` at many states: ``K x + L(gamma_dot) omega(gamma)``, shape (T,).
+
+    ``x`` shape (n_x, T), ``z = [gamma; gamma_dot]`` shape (2, T). The same functions as the scalar
+    law (``design.gain``, clamped, and ``exosystem.omega``); the gain's series is summed by the
+    Chebyshev matrix there (:func:`flexopt.chebyshev.vander`) instead of ``cos(k t)``, equal to round-off.
+    """
+    L = design.gain(np.asarray(z[1], dtype=float))[:, 0, :]  # (T, q)
+    w = design.path_spec.exosystem.omega_many(z[0])  # (q, T)
+    return design.K[0] @ x + np.einsum("tq,qt->t", L, w)
+
+
+class _CompiledInterval:
+    """The inner loop over one MPC sample through CVODES, built once per run; ``omega`` reset at each call."""
+
+    def __init__(self, design: MPCDesign, arm: FlexibleArm, model: str, grid: np.ndarray):
+        import casadi as ca  # deferred: casadi only on the compiled route
+
+        p = ca.SX.sym("gamma_ddot")  # the held move
+        self._exo = design.path_spec.exosystem
+        loop = inner_loop(arm, model, design.K, design.gain, self._exo, lambda z: p)
+        self._integ = IntervalIntegrator(loop.s, p, loop.ode, grid, 1e-9, 1e-12, margin_fn(arm, model),
+                                         symbolic_margin(arm, loop.x) if model == "nonlinear" else None)
+        self._nx = arm.n_x
+
+    def __call__(self, t0: float, x: np.ndarray, gamma: float, gdot: float, accel: float):
+        s = self._integ(np.concatenate([x, [gamma, gdot], self._exo.omega(gamma)]), accel, t0)
+        return s[:self._nx], s[self._nx:self._nx + 2]
 
 
 #: the MPC steps' statuses, best first (a run's status is the worst met)
@@ -99,6 +148,12 @@ class MPCRun:
     wall_time_s : float
     arm : FlexibleArm or None
         The simulated plant (its link length scales ``deflection_ratio``).
+    backend : str or None
+        The intervals' integrator, ``"casadi.cvodes"`` (compiled route; ``+scipy`` when an interval
+        was rerun on the scipy route) or ``"scipy.solve_ivp[DOP853]"``.
+    integration_time_s : float or None
+        Wall time of the intervals' integration within ``wall_time_s`` [s] (the rest is the MPC steps
+        and the loop's bookkeeping).
     """
 
     design: MPCDesign
@@ -118,6 +173,8 @@ class MPCRun:
     gamma_end: float
     wall_time_s: float
     arm: FlexibleArm | None = field(default=None, repr=False)
+    backend: str | None = None
+    integration_time_s: float | None = None
 
     @property
     def max_torque(self) -> float:
@@ -233,7 +290,7 @@ class MPCRun:
 
 def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: FlexibleArm | None = None,
             fast: FastMPC | None = None, reference=None, initial_plan=None, output_rate: float = 2000.0,
-            y_final: float | None = None, path_end_tol: float = 1e-3) -> MPCRun:
+            y_final: float | None = None, path_end_tol: float = 1e-3, simulator: str = "compiled") -> MPCRun:
     """Run the fast MPC in closed loop from rest through the plant.
 
     Parameters
@@ -257,18 +314,23 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     y_final : float, optional
         Final value of the path for the path-end definition; default ``y_d`` at a large ``gamma``.
     path_end_tol : float
+    simulator : {"compiled", "scipy"}
+        The route of the sample intervals' integration (module docstring): CVODES on the loop
+        compiled once per run, or scipy's DOP853 on the Python law.
 
     Raises
     ------
     SimulationDivergedError
         When the plant simulation diverges or leaves the model's domain (module docstring).
     InvalidInputError
-        An ``arm`` with another number of states than the design arm (field ``arm``).
+        An ``arm`` with another number of states than the design arm (field ``arm``); an unknown
+        ``simulator`` (field ``simulator``).
     """
     if model not in MODELS:
         raise InvalidInputError("model", f"must be one of {', '.join(MODELS)}, got {model!r}")
     if not (isinstance(output_rate, (int, float)) and output_rate >= 1000):
         raise InvalidInputError("output_rate", f"must be >= 1000 Hz, got {output_rate!r}")
+    validate.string("simulator", simulator, SIMULATORS)
     spec = design.spec
     Ts = spec.sample_time
     n_steps = int(math.ceil(duration / Ts - 1e-9))
@@ -279,6 +341,8 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     if y_final is None:
         y_final = float(exo.y_d([exo.gamma0 + 1e3])[0, 0])
     gamma_end = path_end_gamma(exo, y_final, path_end_tol)
+    grid = Ts * np.arange(sub + 1) / sub  # one interval's output times, relative to its sample
+    compiled = _CompiledInterval(design, plant_arm, model, grid) if simulator == "compiled" else None
     fast = FastMPC(design) if fast is None else fast
     if initial_plan is None and reference is not None:
         reference.reset()
@@ -290,6 +354,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     gamma, gdot = exo.gamma0, 0.0
     T, X, TAU, Z, ACC = [], [], [], [], []
     steps, ref_steps, states = [], [], []
+    backends, t_int = set(), 0.0
     start = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):  # held around the whole loop (see module doc)
         for k in range(n_steps):
@@ -299,17 +364,30 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
             steps.append(res)
             if reference is not None:
                 states.append((x, gamma, gdot, omega))
-            law = MPCLaw(design, np.array([gamma, gdot]), res.accel)
-            t_eval = t0 + Ts * np.arange(sub + 1) / sub
-            sim = simulate(plant_arm, t_eval, None, law, model=model, x0=x)
+            t_eval = t0 + grid
+            tic = time.perf_counter()
+            xb = None
+            if compiled is not None:
+                try:
+                    xb, zb = compiled(t0, x, gamma, gdot, res.accel)
+                    backends.add(BACKEND)
+                except Diverged:  # rerun on the scipy route, which raises at the event's exact time
+                    pass
+            if xb is None:
+                sim = simulate(plant_arm, t_eval, None, MPCLaw(design, np.array([gamma, gdot]), res.accel),
+                               model=model, x0=x)
+                xb, zb = sim.x, sim.z
+                backends.add(sim.backend)
+                if compiled is None:  # the scipy route's own torque column
+                    TAU.append(sim.tau if k == n_steps - 1 else sim.tau[:-1])
+            t_int += time.perf_counter() - tic
             keep = slice(None) if k == n_steps - 1 else slice(0, -1)
-            T.append(sim.t[keep])
-            X.append(sim.x[:, keep])
-            TAU.append(sim.tau[keep])
-            Z.append(sim.z[:, keep])
-            ACC.append(np.full(sim.t[keep].size, res.accel))
-            x = sim.x[:, -1]
-            gamma, gdot = float(sim.z[0, -1]), float(sim.z[1, -1])
+            T.append(t_eval[keep])
+            X.append(xb[:, keep])
+            Z.append(zb[:, keep])
+            ACC.append(np.full(T[-1].size, res.accel))
+            x = xb[:, -1]
+            gamma, gdot = float(zb[0, -1]), float(zb[1, -1])
         wall = time.perf_counter() - start
         # the reference form on the same states, in the same order (it warm-starts from its own previous
         # solution), after the loop: interleaved, its solves evict the fast form's data from the caches
@@ -319,9 +397,11 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     t = np.concatenate(T)
     xs = np.concatenate(X, axis=1)
     z = np.concatenate(Z, axis=1)
+    tau = np.concatenate(TAU) if compiled is None else law_torques(design, xs, z)
     y = design.baseline.plant.output_of(xs)[0]
     y_d = exo.y_d(z[0])[0]
     eta1 = plant_arm.output_matrix("eta1") @ xs  # the tip deflection, for any number of elastic coordinates
-    return MPCRun(design=design, model=model, t=t, x=xs, tau=np.concatenate(TAU), y=y, y_d=y_d, error=y - y_d,
+    return MPCRun(design=design, model=model, t=t, x=xs, tau=tau, y=y, y_d=y_d, error=y - y_d,
                   gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=eta1, steps=steps,
-                  reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall, arm=plant_arm)
+                  reference_steps=ref_steps, gamma_end=gamma_end, wall_time_s=wall, arm=plant_arm,
+                  backend="+".join(sorted(backends)), integration_time_s=t_int)

@@ -2,7 +2,8 @@
 
 The file carries a ``[path]`` table (read by :func:`flexopt.pathfollow.problem.read_path_problem`:
 path, ``speed`` = v_d, ``duration``, ``model``, LQR; its ``[path.timing]`` is the *baseline* timing
-law, simulated in the same run) and an ``[mpc]`` table (every key checked, errors name it)::
+law, simulated in the same run; its ``simulator`` is the route of every simulation of the run, the
+MPC's sample intervals included) and an ``[mpc]`` table (every key checked, errors name it)::
 
     [mpc]
     umax = 0.2              # torque limit [N m], > 0
@@ -212,7 +213,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         try:
             runs[m] = run_mpc(design, path_spec.duration, m, fast=fast, reference=reference if i == 0 else None,
                               initial_plan=initial_plan, output_rate=opts["output_rate"], y_final=y_final,
-                              path_end_tol=opts["path_end_tol"])
+                              path_end_tol=opts["path_end_tol"], simulator=opts["simulator"])
         except SimulationDivergedError as exc:
             if i == 0:
                 return diverged_output(exc, {"problem": "mpc", "source": str(source), "model": model,
@@ -356,7 +357,8 @@ def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, 
     for m in models:
         try:
             r = run_mpc(design, path_spec.duration, m, fast=robust, initial_plan=initial_plan,
-                        output_rate=opts["output_rate"], y_final=y_final, path_end_tol=opts["path_end_tol"])
+                        output_rate=opts["output_rate"], y_final=y_final, path_end_tol=opts["path_end_tol"],
+                        simulator=opts.get("simulator", "compiled"))
         except SimulationDivergedError as exc:
             out[m] = {"status": exc.status, "message": str(exc)}
             continue
@@ -443,7 +445,7 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
                                                      "message": str(exc)}
     for m, r in runs.items():
         rep = mpc_baselines.replay_plan(design, opt.plan, m, output_rate=opts["output_rate"], y_final=y_final,
-                                        path_end_tol=opts["path_end_tol"])
+                                        path_end_tol=opts["path_end_tol"], simulator=opts.get("simulator", "compiled"))
         with np.errstate(invalid="ignore", divide="ignore"):  # a replay has no QP times (share_outside_qp)
             rm = rep.metrics()
         b = smooth_runs.get(m)

@@ -246,8 +246,9 @@ class StudyConfig:
         The design plant's tracking and path-following runs: the closed loop compiled into one
         CasADi expression and integrated by CVODES (:mod:`flexopt.simcore`, the default; the same
         tolerances, 100-300 times faster, the tip within ~1e-10 m of the other route), or scipy's
-        ``solve_ivp`` on the Python right-hand side (:func:`flexopt.simulate.simulate`). The MPC
-        and the evaluation plant always run their own sampled loops.
+        ``solve_ivp`` on the Python right-hand side (:func:`flexopt.simulate.simulate`); the MPC's
+        sample intervals on the same route (:func:`flexopt.mpc.run_mpc`'s ``simulator``). The
+        evaluation plant always runs its own sampled loop.
     """
 
     yf: float = -0.35
@@ -486,7 +487,7 @@ def _run_mpc(d: Designs, arm: FlexibleArm, robust: str = "none") -> dict:
     c = d.config
     # a fresh solver per task: no warm-start state crosses tasks, so results do not depend on scheduling
     run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design, robust=robust),
-                  initial_plan=d.mpc_initial_plan)
+                  initial_plan=d.mpc_initial_plan, simulator=c.simulator)
     p = arm.params
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
     tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
