@@ -54,7 +54,10 @@ def _equilibrate(K, sweeps=20):
 
 
 def _tolerance(P, q, A, x, y, polished, active, lam):
-    if polished:
+    # the polished bound needs OSQP's polished active set (its nonzero multipliers) to be DAQP's: with a
+    # weakly active row more (a degenerate KKT system, met on the compiled closed loop's states at step 2)
+    # the residual bound below holds instead (the polish is kept only when it meets the residuals)
+    if polished and np.array_equal(np.flatnonzero(y), active):
         # rounding of the active-set KKT solve, componentwise: in the equilibrated variables the error is
         # <= ROUNDOFF cond(D K D) |v / d|_inf (v = [x; multipliers]), and x_0 = d_0 (v / d)_0 (the raw
         # cond(K) ~ 1e10 only measures the spread of the scales: slack curvature 1.6e5, accelerations 0.4)

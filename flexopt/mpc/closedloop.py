@@ -79,16 +79,32 @@ class MPCLaw:
         return np.array([z[1], self.accel])
 
 
-def law_torques(design: MPCDesign, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+def law_torques(design: MPCDesign, x: np.ndarray, z: np.ndarray, omega: np.ndarray | None = None) -> np.ndarray:
     """:meth:`MPCLaw.torque` at many states: ``K x + L(gamma_dot) omega(gamma)``, shape (T,).
 
-    ``x`` shape (n_x, T), ``z = [gamma; gamma_dot]`` shape (2, T). The same functions as the scalar
-    law (``design.gain``, clamped, and ``exosystem.omega``); the gain's series is summed by the
-    Chebyshev matrix there (:func:`flexopt.chebyshev.vander`) instead of ``cos(k t)``, equal to round-off.
+    ``x`` shape (n_x, T), ``z = [gamma; gamma_dot]`` shape (2, T); ``omega`` (shape (q, T)), if given,
+    is ``exosystem.omega_many(z[0])``. The same functions as the scalar law (``design.gain``, clamped,
+    and ``exosystem.omega``); the gain's series is summed by the Chebyshev matrix there
+    (:func:`flexopt.chebyshev.vander`) instead of ``cos(k t)``, equal to round-off.
     """
     L = design.gain(np.asarray(z[1], dtype=float))[:, 0, :]  # (T, q)
-    w = design.path_spec.exosystem.omega_many(z[0])  # (q, T)
+    w = design.path_spec.exosystem.omega_many(z[0]) if omega is None else omega  # (q, T)
     return design.K[0] @ x + np.einsum("tq,qt->t", L, w)
+
+
+#: path_end_gamma by content of its arguments (a Monte Carlo study calls run_mpc with one design per draw; the
+#: grid search costs ~30 ms, a third of a compiled 2 s run)
+_GAMMA_END: dict = {}
+
+
+def _gamma_end(exo, y_final: float, tol: float) -> float:
+    key = tuple((a.shape, a.tobytes()) for a in (exo.S, exo.Q, exo.omega0)) + (exo.gamma0, exo.closed_form,
+                                                                              float(y_final), float(tol))
+    if key not in _GAMMA_END:
+        if len(_GAMMA_END) >= 32:  # a few paths per process at most; drop the oldest
+            _GAMMA_END.pop(next(iter(_GAMMA_END)))
+        _GAMMA_END[key] = path_end_gamma(exo, y_final, tol)
+    return _GAMMA_END[key]
 
 
 class _CompiledInterval:
@@ -340,7 +356,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     exo = design.path_spec.exosystem
     if y_final is None:
         y_final = float(exo.y_d([exo.gamma0 + 1e3])[0, 0])
-    gamma_end = path_end_gamma(exo, y_final, path_end_tol)
+    gamma_end = _gamma_end(exo, y_final, path_end_tol)
     grid = Ts * np.arange(sub + 1) / sub  # one interval's output times, relative to its sample
     compiled = _CompiledInterval(design, plant_arm, model, grid) if simulator == "compiled" else None
     fast = FastMPC(design) if fast is None else fast
@@ -397,9 +413,10 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
     t = np.concatenate(T)
     xs = np.concatenate(X, axis=1)
     z = np.concatenate(Z, axis=1)
-    tau = np.concatenate(TAU) if compiled is None else law_torques(design, xs, z)
+    w = exo.omega_many(z[0])
+    tau = np.concatenate(TAU) if compiled is None else law_torques(design, xs, z, w)
     y = design.baseline.plant.output_of(xs)[0]
-    y_d = exo.y_d(z[0])[0]
+    y_d = (exo.Q @ w)[0]  # exo.y_d(z[0])
     eta1 = plant_arm.output_matrix("eta1") @ xs  # the tip deflection, for any number of elastic coordinates
     return MPCRun(design=design, model=model, t=t, x=xs, tau=tau, y=y, y_d=y_d, error=y - y_d,
                   gamma=z[0], gamma_dot=z[1], accel=np.concatenate(ACC), eta1=eta1, steps=steps,
