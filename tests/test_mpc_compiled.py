@@ -17,9 +17,13 @@ differ by at most ``10 * 100 * rtol = 1e-6`` relative: :data:`LOOP_TOL` for ``ga
 ``y`` (relative to their largest value), the moves (to ``amax``) and the torque (to ``sum_i |K_i|
 max|x_i|``, the scale of its state bound).
 
-The bounds see a wrong loop: the schedule evaluated unclamped outside ``[0, vmax]``
-(test_gain_expression_is_the_clamped_schedule), ``omega`` restarted from ``omega(gamma0)`` instead of
-``omega(gamma)`` at each sample (every comparison below fails by orders of magnitude).
+The bounds see a wrong loop: ``omega`` restarted from ``omega(gamma0)`` instead of ``omega(gamma)`` at
+each sample fails every comparison by orders of magnitude; the schedule evaluated unclamped outside
+``[0, vmax]`` fails test_gain_expression_is_the_clamped_schedule (the runs themselves keep
+``gamma_dot`` within ``[0, vmax]`` to ~1e-9, where the clamp changes nothing measurable). ``omega``
+carried from one interval to the next instead of reset passes, as it should: ``omega' = gamma_dot S
+omega`` is the derivative of ``omega(gamma(t))``, so the integrated ``omega`` stays within the
+integration error of ``omega(gamma)``; the reset keeps that error to one interval's.
 """
 
 import dataclasses
@@ -126,7 +130,8 @@ def test_closed_loop_agrees_with_the_scipy_oracle(showcase, drawn_arm, model, ar
     assert np.max(np.abs(moves[1] - moves[0])) <= LOOP_TOL * d.spec.amax
     assert [s.status for s in a.steps] == [s.status for s in b.steps]
     # the torque column is the law's on the compiled states, as the scipy route evaluates it (one sample at a
-    # time: the vectorised schedule sums the same series by the Chebyshev matrix, equal to rounding)
+    # time: the vectorised schedule sums the same series by the Chebyshev matrix, equal to rounding, ~degree^2
+    # eps = 4e-13 relative, the bound of the gain test)
     law = [MPCLaw(d, np.zeros(2), 0.0).torque(t, b.x[:, i], [b.gamma[i], b.gamma_dot[i]]) for i, t in enumerate(b.t)]
     assert np.max(np.abs(b.tau - np.array(law))) <= 1e-12 * _torque_scale(d, b)
     assert b.metrics()["torque_limit_held"] == a.metrics()["torque_limit_held"]
