@@ -36,13 +36,12 @@ from flexopt import FlexibleArm
 from flexopt.arm.params import IST_ARM
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.mpc import FastMPC, MPCSpec, ReferenceMPC, ReplayPlan, design_mpc, run_mpc
-from flexopt.mpc.closedloop import SIMULATORS, MPCLaw, law_torques
+from flexopt.mpc.closedloop import ATOL, RTOL, SIMULATORS, MPCLaw, law_torques
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path
 from flexopt.pathfollow.compiled import gain_expression
 from flexopt.studies.montecarlo import draw_samples, showcase_mpc_design
 from flexopt.studies import montecarlo as mc
 
-RTOL, ATOL = 1e-9, 1e-12
 GLOBAL_OVER_LOCAL = 100.0
 #: the two closed loops' relative difference (module docstring)
 LOOP_TOL = 10 * GLOBAL_OVER_LOCAL * RTOL

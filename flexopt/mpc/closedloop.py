@@ -5,7 +5,7 @@ Between MPC samples ``gamma_ddot`` is held (zero-order hold) and the inner law
 ``z = [gamma, gamma_dot]``; the torque is recorded at the inner-loop output rate (default 2 kHz) —
 the rate at which the torque limit is checked. Each sample interval is integrated on one of two
 routes (``simulator``, the names of :data:`flexopt.pathfollow.compiled.SIMULATORS`), both at
-rtol 1e-9, atol 1e-12, on the same output times:
+rtol 1e-9, atol 1e-12 (:data:`RTOL`, :data:`ATOL`), on the same output times:
 
 * ``"compiled"`` (default): the loop between samples as one CasADi expression
   (:func:`flexopt.pathfollow.compiled.inner_loop`, the expression of the compiled path-following
@@ -59,7 +59,11 @@ from flexopt.status import Status
 from flexopt.validity import deflection_fields
 
 __all__ = ["MPCLaw", "MPCRun", "run_mpc", "law_torques", "path_end_gamma", "crossing_time", "time_over",
-           "worst_step_status", "STEP_STATUS_ORDER", "SIMULATORS"]
+           "worst_step_status", "STEP_STATUS_ORDER", "SIMULATORS", "RTOL", "ATOL"]
+
+
+#: the sample intervals' integration tolerances, on both routes
+RTOL, ATOL = 1e-9, 1e-12
 
 
 @dataclass(frozen=True)
@@ -116,7 +120,7 @@ class _CompiledInterval:
         p = ca.SX.sym("gamma_ddot")  # the held move
         self._exo = design.path_spec.exosystem
         loop = inner_loop(arm, model, design.K, design.gain, self._exo, lambda z: p)
-        self._integ = IntervalIntegrator(loop.s, p, loop.ode, grid, 1e-9, 1e-12, margin_fn(arm, model),
+        self._integ = IntervalIntegrator(loop.s, p, loop.ode, grid, RTOL, ATOL, margin_fn(arm, model),
                                          symbolic_margin(arm, loop.x) if model == "nonlinear" else None)
         self._nx = arm.n_x
 
@@ -391,7 +395,7 @@ def run_mpc(design: MPCDesign, duration: float, model: str = "linear", *, arm: F
                     pass
             if xb is None:
                 sim = simulate(plant_arm, t_eval, None, MPCLaw(design, np.array([gamma, gdot]), res.accel),
-                               model=model, x0=x)
+                               model=model, x0=x, rtol=RTOL, atol=ATOL)
                 xb, zb = sim.x, sim.z
                 backends.add(sim.backend)
                 if compiled is None:  # the scipy route's own torque column
