@@ -123,12 +123,15 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         # fair baselines on the primary model (flexopt.mpc.baselines)
         b = bl["models"][primary]
         fs, oo = b["smooth_fastest"], b["offline_optimum"]
-        rows.append((f"fastest smooth timing law within the limit (k = {fs['k']:.4g}, bracketed to "
+        aim = "" if fs.get("speed") is None else f"v = {fs['speed']:g}, the MPC's speed target, "
+        rows.append((f"fastest smooth timing law within the limit ({aim}k = {fs['k']:.4g}, bracketed to "
                      f"{fs['k_rtol']:g} relative)", fs["max_torque"], fs["time_over_limit_s"], fs["path_end_time_s"]))
         rows.append(("offline optimum (IPOPT over the whole motion on the linear design model, local optimum), "
                      f"replayed on the {primary} plant", oo["max_torque"], oo["time_over_limit_s"],
                      oo["path_end_time_s"]))
-    lines = [f"Torque limit {summary['torque_limit']:g} N m, v_d = {summary.get('speed', '?')}; "
+    target = summary.get("speed_target")
+    aim = "" if target is None else f", MPC speed target {target:g}"
+    lines = [f"Torque limit {summary['torque_limit']:g} N m, v_d = {summary.get('speed', '?')}{aim}; "
              f"fast step median {summary['step_time_median_s'] * 1e6:.0f} µs, p99 "
              f"{summary['step_time_p99_s'] * 1e6:.0f} µs; IPOPT reference step median "
              f"{summary['reference_step_time_median_s'] * 1e3:.1f} ms; fallbacks {summary.get('n_fallback', '?')}.", "",
@@ -137,20 +140,32 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         end_s = "not reached" if end is None else f"{end:.4f}"
         lines.append(f"| {name} | {tau:.4f} | {over * 1e3:.1f} | {end_s} |")
     if isinstance(bl, dict) and isinstance(bl.get("models"), dict):
-        lines += ["", "| model | smooth k = {k} [s] | fastest smooth within limit [s] | MPC [s] | offline optimum [s] "
-                      "| MPC gap to the optimum | bound from vmax, amax [s] |".format(
-                          k=next((m["smooth_file_k"]["k"] for m in bl["models"].values() if m.get("smooth_file_k")),
-                                 "?")),
-                  "|---|---|---|---|---|---|---|"]
+        # the robust columns only when the summary has the robust MPC beside the baselines (compare_robust)
+        robust = any("mpc_robust" in b for b in bl["models"].values())
+        k_file = next((m["smooth_file_k"]["k"] for m in bl["models"].values() if m.get("smooth_file_k")), "?")
+        v_file = next((m["smooth_file_k"].get("speed") for m in bl["models"].values() if m.get("smooth_file_k")), None)
+        v_fast = next((m["smooth_fastest"].get("speed") for m in bl["models"].values()), None)
+        head = ["model", f"smooth k = {k_file}" + ("" if v_file is None else f", v = {v_file:g}") + " [s]",
+                "fastest smooth within limit" + ("" if v_fast is None else f", v = {v_fast:g}") + " [s]", "MPC [s]"]
+        head += ["robust MPC [s]"] * robust + ["offline optimum [s]", "MPC gap to the optimum"]
+        head += ["robust MPC gap to the optimum"] * robust + ["bound from vmax, amax [s]"]
+        lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
         def _s(v, fmt="{:.4f}"):
             return "not reached" if v is None else fmt.format(v)
 
         for m, b in bl["models"].items():
             sk = b.get("smooth_file_k") or {}
-            lines.append(f"| {m} | {_s(sk.get('path_end_time_s'))} | {_s(b['smooth_fastest']['path_end_time_s'])} | "
-                         f"{_s(b['mpc']['path_end_time_s'])} | {_s(b['offline_optimum']['path_end_time_s'])} | "
-                         f"{_s(b.get('mpc_gap_to_optimum'), '{:.1%}')} | {_s(bl.get('kinematic_lower_bound_s'))} |")
+            rb = b.get("mpc_robust") or {}
+            cells = [m, _s(sk.get("path_end_time_s")), _s(b["smooth_fastest"]["path_end_time_s"]),
+                     _s(b["mpc"]["path_end_time_s"])]
+            cells += [_s(rb.get("path_end_time_s"))] * robust
+            cells += [_s(b["offline_optimum"]["path_end_time_s"]), _s(b.get("mpc_gap_to_optimum"), "{:.1%}")]
+            cells += [_s(b.get("mpc_robust_gap_to_optimum"), "{:.1%}")] * robust
+            cells += [_s(bl.get("kinematic_lower_bound_s"))]
+            lines.append("| " + " | ".join(cells) + " |")
+        if bl.get("comparison"):
+            lines += ["", f"Equal top speed: {bl['comparison']}."]
         oo = bl.get("offline_optimum", {})
         lines += ["", f"Offline optimum: IPOPT {oo.get('ipopt_status')} in {oo.get('iterations')} iterations "
                       f"({oo.get('solve_time_s', float('nan')):.1f} s over {len(oo.get('starts', {}))} warm starts, "
@@ -160,7 +175,8 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         var = bl.get("offline_optimum_variants") or {}
         parts = []
         for key, what in (("at_mpc_torque_bound", "at the MPC's tightened torque bound"),
-                          ("speed_at_most_v_d", "with gamma_dot <= v_d (the speed the MPC's cost pulls towards)")):
+                          ("speed_at_most_v_d", "with gamma_dot <= v_d (the path's speed)"),
+                          ("speed_at_most_target", "with gamma_dot <= the MPC's speed target")):
             v = var.get(key)
             if isinstance(v, dict) and v.get("arrival_time_s") is not None:
                 parts.append(f"{what}: {v['arrival_time_s']:.4f} s")

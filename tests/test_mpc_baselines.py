@@ -47,14 +47,15 @@ def offline(setup, fastest):
     init = ref.step(np.zeros(design.arm.n_x), exo.gamma0, 0.0).plan
     mpc = run_mpc(design, 0.6, "linear", fast=FastMPC(design), initial_plan=init, y_final=opts["yf"])
     warm = {"mpc": np.array([s.accel for s in mpc.steps]),
-            "smooth_fastest": B.sampled_smooth_plan(fastest.k, design.speed, design.spec.sample_time, 60)}
+            "smooth_fastest": B.sampled_smooth_plan(fastest.k, fastest.speed, design.spec.sample_time, 60)}
     opt = B.offline_optimum(design, gamma_end=gamma_end, plan_duration=0.4, warm_starts=warm, subdivisions=20)
     return opt, mpc, warm
 
 
 def _smooth_peak(design, k):
-    """Peak torque of the smooth law at rate k, by the path-following route alone (its own design)."""
-    spec = dataclasses.replace(design.path_spec, timing=SmoothTiming(design.speed, k), duration=0.6)
+    """Peak torque of the smooth law at rate k aiming at the MPC's speed target, by the path-following
+    route alone (its own design, scheduled on [0, target])."""
+    spec = dataclasses.replace(design.path_spec, timing=SmoothTiming(design.speed_target, k), duration=0.6)
     res = simulate_path_following(spec, design.arm, "linear", controller=design_path_controller(spec, design.arm))
     return float(np.max(np.abs(res.tau)))
 
@@ -68,8 +69,11 @@ def test_fastest_k_is_the_limit(setup, fastest):
     assert _smooth_peak(design, fastest.k) <= umax
     assert _smooth_peak(design, fastest.k * (1.0 + fastest.rtol)) > umax
     assert fastest.monotone
-    # the smooth law's gamma_ddot peaks at k v_d: within amax
-    assert fastest.k * design.speed <= design.spec.amax
+    # the law aims at the MPC's speed target (the showcase's 2.2 = vmax, not v_d = 2.0): equal top speeds
+    assert fastest.speed == design.speed_target == design.spec.vmax != design.speed
+    assert fastest.summary()["speed"] == fastest.speed
+    # the smooth law's gamma_ddot peaks at k v: within amax
+    assert fastest.k * fastest.speed <= design.spec.amax
 
 
 def test_offline_constraints_on_its_grid(setup, offline):
@@ -190,3 +194,31 @@ def test_table_rows(tmp_path):
                 "fastest smooth timing law within the limit (k = 7", "offline optimum"):
         assert row in text
     assert "7.6%" in text  # 0.31 / 0.288 - 1
+
+
+def test_table_speed_target_and_robust_columns(tmp_path):
+    """The table says which speed each law aims at, and puts the robust MPC beside the nominal one."""
+    law = {"max_torque": 0.2, "time_over_limit_s": 0.0, "path_end_time_s": 0.35}
+    summary = {"model": "linear", "torque_limit": 0.2, "speed": 2.0, "speed_target": 2.2, "step_time_median_s": 1e-3,
+               "step_time_p99_s": 2e-3, "reference_step_time_median_s": 0.1, "n_fallback": 0,
+               "baseline_max_torque": 0.3, "baseline_time_over_limit_s": 0.02, "baseline_path_end_time_s": 0.327,
+               "max_torque": 0.199, "time_over_limit_s": 0.0, "path_end_time_s": 0.292, "torque_bound_in_mpc": 0.196,
+               "baselines": {"kinematic_lower_bound_s": 0.23, "comparison": "equal top speeds",
+                             "offline_optimum": {"ipopt_status": "Solve_Succeeded"},
+                             "offline_optimum_variants": {"speed_at_most_target": {"arrival_time_s": 0.29}},
+                             "models": {"linear": {
+                                 "smooth_file_k": {**law, "k": 10.0, "speed": 2.0, "path_end_time_s": 0.327},
+                                 "smooth_fastest": {**law, "k": 6.26, "k_rtol": 1e-3, "speed": 2.2},
+                                 "mpc": {**law, "path_end_time_s": 0.292},
+                                 "mpc_robust": {**law, "path_end_time_s": 0.329},
+                                 "offline_optimum": {**law, "path_end_time_s": 0.288},
+                                 "mpc_gap_to_optimum": 0.292 / 0.288 - 1,
+                                 "mpc_robust_gap_to_optimum": 0.329 / 0.288 - 1}}}}
+    text = _mpc_table(summary, tmp_path).read_text()
+    assert "MPC speed target 2.2" in text
+    assert "fastest smooth timing law within the limit (v = 2.2, the MPC's speed target, k = 6.26" in text
+    assert "smooth k = 10.0, v = 2 [s]" in text and "fastest smooth within limit, v = 2.2 [s]" in text
+    assert "| robust MPC [s] |" in text and "| robust MPC gap to the optimum |" in text
+    assert "| 1.4% | 14.2% |" in text  # 0.292 / 0.288 - 1, 0.329 / 0.288 - 1
+    assert "with gamma_dot <= the MPC's speed target: 0.2900 s" in text
+    assert "Equal top speed: equal top speeds." in text

@@ -4,12 +4,14 @@ The MPC (:mod:`flexopt.mpc.fast`) keeps ``|u| <= umax`` for the inner law ``u = 
 omega(gamma)``. Two timing laws put its path end time in context:
 
 * :func:`fastest_smooth_law`: the largest rate ``k`` of the smooth law ``gamma_ddot = -k (gamma_dot -
-  v_d)`` (same ``v_d``) whose torque stays within ``umax`` on the plant, found by a bracketing search
+  v)`` whose torque stays within ``umax`` on the plant, ``v`` the MPC's speed target
+  (:attr:`~flexopt.mpc.design.MPCDesign.speed_target`, default the path's ``v_d``: the law aims at the
+  same top speed as the MPC's cost, so the comparison is of the timing, not of the target), found by a bracketing search
   on ``k`` (bisection safeguarding false-position steps; both bracket ends are simulated) stopped at a
   bracket width of :data:`K_RTOL` relative. The torque is checked on the inner-loop output grid (the
   grid of the MPC's ``max_torque`` and ``time_over_limit_s``). The peak grows with ``k``; this is
   checked on a few points (``monotone``), not assumed. The smooth law's largest ``|gamma_ddot|`` is
-  ``k v_d``, so ``k`` is also kept at or below ``amax / v_d``.
+  ``k v``, so ``k`` is also kept at or below ``amax / v``.
 * :func:`offline_optimum`: the plan of path accelerations (held over each MPC sample) with the
   earliest path end, from rest, subject to ``|u| <= umax`` at every point of a grid as fine as the
   inner-loop output, ``0 <= gamma_dot <= vmax`` and ``|gamma_ddot| <= amax``, solved once over the
@@ -106,6 +108,8 @@ class FastestSmoothLaw:
     rtol : float
     capped_by_amax : bool
     model : str
+    speed : float or None
+        The law's ``v`` (its final speed).
     """
 
     k: float
@@ -116,12 +120,13 @@ class FastestSmoothLaw:
     rtol: float
     capped_by_amax: bool
     model: str
+    speed: float | None = None
 
     def summary(self) -> dict:
         """JSON-able figures of the law."""
         p = self.point
         return {"kind": "smooth timing law, the largest k within the torque limit (bracketing search on k)",
-                "k": self.k,
+                "k": self.k, "speed": self.speed,
                 "k_over_limit": self.k_over, "k_rtol": self.rtol, "capped_by_amax": self.capped_by_amax,
                 "max_torque": p.max_torque, "time_over_limit_s": p.time_over_limit_s,
                 "path_end_time_s": p.path_end_time_s, "monotone_in_k": self.monotone,
@@ -180,20 +185,27 @@ def kinematic_lower_bound(gamma_end: float, gamma0: float, vmax: float, amax: fl
     return vmax / amax + (d - d_acc) / vmax
 
 
-def _smooth_controller(design: MPCDesign):
-    """The path-following controller with a gain schedule on ``[0, v_d]`` (the design's baseline if it
-    is scheduled, else one designed for the smooth law)."""
+def _smooth_controller(design: MPCDesign, speed: float):
+    """The path-following controller with a gain schedule on ``[0, speed]`` (the design's baseline if it
+    is scheduled on that range, else one designed for the smooth law at ``speed``)."""
     base = design.baseline
-    if base.scheduled_gain is not None:
+    if base.scheduled_gain is not None and speed == design.speed:
         return base
-    spec = dataclasses.replace(design.path_spec, timing=SmoothTiming(design.speed, 10.0))
+    spec = dataclasses.replace(design.path_spec, timing=SmoothTiming(speed, 10.0))
     return design_path_controller(spec, design.arm)
+
+
+def _law_speed(design: MPCDesign, speed: float | None) -> float:
+    """The smooth law's ``v``: ``speed`` checked against ``(0, vmax]``, default the MPC's speed target."""
+    if speed is None:
+        return design.speed_target
+    return number("speed", speed, positive=True, maximum=design.spec.vmax)
 
 
 def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamma_end: float,
                      output_rate: float = 2000.0, duration: float | None = None, controller=None,
-                     simulator: str = "compiled") -> SmoothLawPoint:
-    """Simulate the smooth law ``gamma_ddot = -k (gamma_dot - v_d)`` through the plant (design arm).
+                     simulator: str = "compiled", speed: float | None = None) -> SmoothLawPoint:
+    """Simulate the smooth law ``gamma_ddot = -k (gamma_dot - v)`` through the plant (design arm).
 
     Parameters
     ----------
@@ -208,15 +220,19 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
     duration : float, optional
         Default the path spec's.
     controller : PathController, optional
-        A scheduled controller of the design (default built by the function).
+        A controller of the design scheduled on ``[0, v]`` (default built by the function).
     simulator : {"compiled", "scipy"}
         :data:`SIMULATORS`.
+    speed : float, optional
+        The law's ``v``, ``0 < v <= vmax``; default the MPC's speed target
+        (:attr:`~flexopt.mpc.design.MPCDesign.speed_target`).
 
     Raises
     ------
     InvalidInputError
         ``k`` not positive (field ``k``), ``output_rate`` below 2000 Hz (field ``output_rate``),
-        ``simulator`` not one of :data:`SIMULATORS` (field ``simulator``).
+        ``simulator`` not one of :data:`SIMULATORS` (field ``simulator``), ``speed`` outside ``(0, vmax]``
+        (field ``speed``).
     SimulationDivergedError
         From the simulation.
     """
@@ -224,8 +240,9 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
     output_rate = number("output_rate", output_rate, minimum=2000.0)
     simulate = simcore.simulate_path_following if string("simulator", simulator, SIMULATORS) == "compiled" \
         else simulate_path_following
-    ctrl = _smooth_controller(design) if controller is None else controller
-    spec = dataclasses.replace(ctrl.spec, timing=SmoothTiming(design.speed, k), sample_rate=output_rate,
+    speed = _law_speed(design, speed)
+    ctrl = _smooth_controller(design, speed) if controller is None else controller
+    spec = dataclasses.replace(ctrl.spec, timing=SmoothTiming(speed, k), sample_rate=output_rate,
                                duration=design.path_spec.duration if duration is None else duration)
     res = simulate(spec, design.arm, model, controller=dataclasses.replace(ctrl, spec=spec))
     umax = design.spec.umax
@@ -236,11 +253,13 @@ def smooth_law_point(design: MPCDesign, k: float, model: str = "linear", *, gamm
 
 def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: float, output_rate: float = 2000.0,
                        k_start: float = 10.0, widen: float = 2.0, rtol: float = K_RTOL,
-                       n_checks: int = 2, simulator: str = "compiled") -> FastestSmoothLaw:
+                       n_checks: int = 2, simulator: str = "compiled", speed: float | None = None) -> FastestSmoothLaw:
     """Largest ``k`` of the smooth law whose torque stays within ``umax`` on the plant (bracketing search).
 
+    The law is ``gamma_ddot = -k (gamma_dot - v)``, ``v = speed`` (default the MPC's speed target,
+    :attr:`~flexopt.mpc.design.MPCDesign.speed_target`: the same top speed as the MPC aims at).
     A bracket ``k_lo`` (peak within ``umax``) ``< k_hi`` (peak above) is found from ``k_start`` by
-    factors of ``widen`` (``k <= amax / v_d`` always), then narrowed until ``k_hi - k_lo <= rtol k_lo``
+    factors of ``widen`` (``k <= amax / v`` always), then narrowed until ``k_hi - k_lo <= rtol k_lo``
     (:data:`K_RTOL`: the path end it leaves open is ``~ rtol / k`` s). Each narrowing step evaluates
     the false-position estimate of the crossing ``peak(k) = umax`` and the point ``rtol k / 2`` past it
     on the far side (the peak is nearly linear in ``k`` near the crossing, so the pair usually closes
@@ -254,7 +273,7 @@ def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: f
     InvalidInputError
         ``rtol`` outside ``(0, 0.5]`` (field ``rtol``), ``n_checks`` < 0 (``n_checks``), ``k_start``
         not positive (``k_start``), ``widen`` not above 1 (``widen``), ``simulator`` not one of
-        :data:`SIMULATORS` (``simulator``).
+        :data:`SIMULATORS` (``simulator``), ``speed`` outside ``(0, vmax]`` (``speed``).
     SolverError
         No ``k`` down to 1e-6 keeps the limit (status ``infeasible``).
     """
@@ -262,16 +281,17 @@ def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: f
     n_checks = integer("n_checks", n_checks, minimum=0)
     widen = number("widen", widen, minimum=1.0 + 1e-9)
     simulator = string("simulator", simulator, SIMULATORS)
-    k_cap = design.spec.amax / design.speed
+    speed = _law_speed(design, speed)
+    k_cap = design.spec.amax / speed
     k_start = min(number("k_start", k_start, positive=True), k_cap)
-    ctrl = _smooth_controller(design)
+    ctrl = _smooth_controller(design, speed)
     umax = design.spec.umax
     seen: dict[float, SmoothLawPoint] = {}
 
     def over(k):
         if k not in seen:
             seen[k] = smooth_law_point(design, k, model, gamma_end=gamma_end, output_rate=output_rate, controller=ctrl,
-                                       simulator=simulator)
+                                       simulator=simulator, speed=speed)
         return seen[k].max_torque - umax
 
     capped = False
@@ -319,11 +339,11 @@ def fastest_smooth_law(design: MPCDesign, model: str = "linear", *, gamma_end: f
     peaks = [seen[k].max_torque for k in ks]
     monotone = bool(np.all(np.diff(peaks) >= -1e-9 * umax))  # rounding of the integrator's rtol 1e-9
     return FastestSmoothLaw(k=lo, k_over=hi, point=seen[lo], monotone=monotone, checks=list(zip(ks, peaks)),
-                            rtol=rtol, capped_by_amax=capped, model=model)
+                            rtol=rtol, capped_by_amax=capped, model=model, speed=speed)
 
 
 def sampled_smooth_plan(k: float, speed: float, sample_time: float, n: int) -> np.ndarray:
-    """The smooth law as a plan held over each sample: the mean of ``gamma_ddot = k v_d exp(-k t)`` over
+    """The smooth law as a plan held over each sample: the mean of ``gamma_ddot = k v exp(-k t)`` over
     each interval, so that ``gamma_dot`` matches the law at every sample (shape (n,))."""
     t = sample_time * np.arange(n + 1)
     return speed * (np.exp(-k * t[:-1]) - np.exp(-k * t[1:])) / sample_time
@@ -447,8 +467,8 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
         Torque bound of the NLP (default the design's limit ``spec.umax``; e.g. the MPC's tightened
         ``spec.torque_bound`` to compare at equal bounds).
     vmax : float, optional
-        Largest ``gamma_dot`` of the NLP (default ``spec.vmax``; e.g. ``v_d``, the speed the MPC's
-        cost pulls towards), ``0 < vmax <= spec.vmax`` (the schedule's range).
+        Largest ``gamma_dot`` of the NLP (default ``spec.vmax``; e.g. the path's ``v_d``, or the
+        speed the MPC's cost pulls towards), ``0 < vmax <= spec.vmax`` (the schedule's range).
 
     Raises
     ------

@@ -54,7 +54,14 @@ class MPCDesign:
 
     @property
     def speed(self) -> float:
+        """The path's requested speed ``v_d`` (its smooth law's)."""
         return self.path_spec.speed
+
+    @property
+    def speed_target(self) -> float:
+        """The speed the MPC's cost pulls ``gamma_dot`` towards: ``spec.speed_target``, or ``v_d``
+        (:attr:`speed`) when that is None."""
+        return self.path_spec.speed if self.spec.speed_target is None else self.spec.speed_target
 
     @property
     def K(self) -> np.ndarray:

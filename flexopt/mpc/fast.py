@@ -322,7 +322,7 @@ class FastMPC:
         if m.kernel != "numba":
             return self._qp_numpy(lin, gamma_dot, a_bar)
         par = self._kpar
-        par[5] = gamma_dot - self.design.speed
+        par[5] = gamma_dot - self.design.speed_target
         par[7] = gamma_dot
         ok = qp_data_kernel(lin.u, lin.du_da, lin.e, lin.de_da, self._abar_lin, par, self._P_const, self._Gv_colsum,
                             self._P, self._q, self._A, self._l, self._u)
@@ -342,7 +342,7 @@ class FastMPC:
         P[:N, :N] += (2.0 * self._we * cs) * (Je.T @ Je)
         q = self._q
         q[:N] = (2.0 * cs) * (self._we * (Je.T @ ec)
-                              + self._wv * am * (gamma_dot - self.design.speed) * self._Gv_colsum)
+                              + self._wv * am * (gamma_dot - self.design.speed_target) * self._Gv_colsum)
         A = self._A
         A[g:g + nf, :N] = Ju
         A[g + nf:g + 2 * nf, :N] = Ju

@@ -10,12 +10,15 @@ __all__ = ["plot_speed", "plot_torque", "plot_path_error", "write_figures"]
 
 
 def plot_speed(run, baseline, path) -> Path:
-    """``gamma_dot(t)`` of the MPC and the baseline against ``v_d``, ``vmax`` and the singular speed."""
+    """``gamma_dot(t)`` of the MPC and the baseline against ``v_d``, the MPC's speed target (when it
+    differs from ``v_d``), ``vmax`` and the singular speed."""
     d = run.design
     fig, ax = figure()
     ax.plot(run.t, run.gamma_dot, label="MPC")
     ax.plot(baseline.t, baseline.gamma_dot, "--", label=f"baseline ({baseline.spec.timing.kind})")
     ax.axhline(d.speed, color="k", lw=0.8, ls=":", label=f"$v_d$ = {d.speed:g}")
+    if d.speed_target != d.speed:
+        ax.axhline(d.speed_target, color="C2", lw=0.8, ls="-.", label=f"MPC speed target = {d.speed_target:g}")
     ax.axhline(d.spec.vmax, color="C3", lw=0.8, ls="--", label=f"vmax = {d.spec.vmax:g}")
     ax.axhline(d.first_singular_speed, color="C3", lw=1.2, label=f"singular speed {d.first_singular_speed:.4g}")
     ax.set(xlabel="time [s]", ylabel="path speed $\\dot\\gamma$", title=f"path speed ({run.model} plant)")

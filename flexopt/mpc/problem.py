@@ -8,6 +8,8 @@ law, simulated in the same run) and an ``[mpc]`` table (every key checked, error
     umax = 0.2              # torque limit [N m], > 0
     vmax = 2.2              # largest gamma_dot, 0 < vmax <= (1 - singular_margin) * first singular speed, >= v_d
     amax = 50.0             # largest |gamma_ddot| [1/s^2], > 0
+    speed_target = 2.2      # the speed the cost w_speed (gamma_dot - speed_target)^2 pulls towards,
+                            # 0 < speed_target <= vmax; default the path's v_d ([path] speed)
     horizon = 0.16          # [s], > 0 and >= one period of the slowest flexible mode (0.128 s)
     sample_time = 0.01      # MPC sample [s]
     subdivisions = 5        # prediction points per sample (torque constrained every sample_time/subdivisions)
@@ -52,7 +54,13 @@ plant, and the MPC itself, each with ``max_torque``, ``time_over_limit_s``, ``pa
 arrival times); ``mpc_gap_to_optimum`` the MPC's relative gap in path end time on each model;
 ``kinematic_lower_bound_s`` the bound any timing law obeys; ``offline_optimum_variants`` the same
 NLP at the MPC's tightened torque bound and with ``gamma_dot <= v_d`` (arrival times on the linear
-design model), which split the MPC's gap into the margin, the speed its cost asks for, and the rest.
+design model; ``speed_at_most_target`` with ``gamma_dot <=`` the MPC's ``speed_target`` when it lies
+strictly between ``v_d`` and ``vmax``), which split the MPC's gap into the margin, the speed its cost
+asks for, and the rest. The comparison is at equal top speed (``comparison``): the fastest smooth law
+aims at the MPC's speed target (``smooth_fastest.speed``), the file's smooth law at ``v_d``, the
+offline optimum keeps ``0 <= gamma_dot <= vmax`` as the MPC does; ``speed`` (v_d), ``speed_target``
+and ``vmax`` are repeated there. With ``compare_robust = true`` too, every model's entry also has
+``mpc_robust`` and ``mpc_robust_gap_to_optimum`` (:func:`add_robust_gaps`).
 
 With ``compare_robust = true`` (and ``robust = "none"``, so that the file's MPC is the nominal one)
 the summary gains ``robust_comparison`` (:func:`robust_comparison`): the same design's fast form
@@ -89,7 +97,7 @@ from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison"]
+__all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison", "add_robust_gaps"]
 
 #: length of the offline optimum's plan beyond the MPC's path end (it must contain the optimum's
 #: path end; the torque is constrained over all of it, the plan's last sample is 0)
@@ -97,7 +105,7 @@ OFFLINE_PLAN_MARGIN_S = 0.09
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
                 "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp", "robust", "robust_margin",
-                "robust_growth", "robust_rate", "robust_gain", "robust_move_weight"}
+                "robust_growth", "robust_rate", "robust_gain", "robust_move_weight", "speed_target"}
 
 
 def _prefixed(exc: InvalidInputError) -> InvalidInputError:
@@ -165,6 +173,7 @@ def read_mpc_problem(doc: dict):
             robust_rate=t.number("robust_rate", ROBUST_RATE, positive=True),
             robust_gain=t.number("robust_gain", ROBUST_GAIN, positive=True, maximum=1.0),
             robust_move_weight=t.number("robust_move_weight", ROBUST_MOVE_WEIGHT, nonnegative=True),
+            speed_target=t.number("speed_target", None, positive=True),
         )
         opts = {"output_rate": t.number("output_rate", 2000.0, minimum=1000.0),
                 "path_end_tol": t.number("path_end_tol", 1e-3, positive=True, maximum=0.5),
@@ -277,6 +286,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "baseline_final_tracking_error": of_base(lambda b: b.final_tracking_error),
         "max_tracking_error": pm["max_tracking_error"],
         "speed": path_spec.speed,
+        "speed_target": design.speed_target,
         "vmax": spec.vmax,
         "vmax_rule": f"vmax <= (1 - singular_margin) * first singular speed = {(1 - spec.singular_margin):g} * "
                      f"{design.first_singular_speed:.6g}",
@@ -338,6 +348,8 @@ def run(doc: dict, source: Path) -> SolveOutput:
                                                   path_end_tol=opts["path_end_tol"])
     if opts["compare_robust"]:
         summary["robust_comparison"] = robust_comparison(design, models, initial_plan, y_final, opts, arm, path_spec)
+        if "baselines" in summary:
+            add_robust_gaps(summary["baselines"], summary["robust_comparison"])
     extra = run_evaluation(req, sampled, summary, {} if req is None else {
         "kind": "MPC on gamma_ddot at its sample time, the internal-model law sampled at the control rate "
                 "on the design model's state",
@@ -378,6 +390,22 @@ def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, 
     return out
 
 
+def add_robust_gaps(baselines: dict, comparison: dict) -> None:
+    """Put the robust MPC of ``comparison`` (:func:`robust_comparison`) beside the nominal one in
+    ``baselines`` (:func:`baselines_summary`), per model: ``mpc_robust`` (``max_torque``,
+    ``time_over_limit_s``, ``path_end_time_s``, ``status``) and ``mpc_robust_gap_to_optimum`` (relative to
+    the replayed offline optimum on that model; None when either path end is missing)."""
+    for m, entry in baselines.get("models", {}).items():
+        r = comparison.get(m)
+        if not isinstance(r, dict) or "max_torque" not in r:
+            continue
+        entry["mpc_robust"] = {"kind": "MPC on gamma_ddot, robust option (fast form)", "max_torque": r["max_torque"],
+                               "time_over_limit_s": r["time_over_limit_s"], "path_end_time_s": r["path_end_time_s"],
+                               "status": "within limit" if r["torque_limit_held"] else "limit broken"}
+        end_r, end_opt = r["path_end_time_s"], entry["offline_optimum"]["path_end_time_s"]
+        entry["mpc_robust_gap_to_optimum"] = None if end_r is None or end_opt is None else end_r / end_opt - 1.0
+
+
 def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opts: dict) -> dict:
     """The ``baselines`` entry of ``summary.json``: the MPC against the fastest smooth law within the
     limit and against the offline optimum (:mod:`flexopt.mpc.baselines`), on each model run.
@@ -397,6 +425,11 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
     gamma_end = next(iter(runs.values())).gamma_end
     out = {"torque_limit": spec.umax, "gamma_end": gamma_end,
            "kinematic_lower_bound_s": mpc_baselines.kinematic_lower_bound(gamma_end, exo.gamma0, spec.vmax, spec.amax),
+           "speed": design.speed, "speed_target": design.speed_target, "vmax": spec.vmax,
+           "comparison": f"the fastest smooth law within the limit aims at the MPC's speed target "
+                         f"{design.speed_target:g} (the same top speed as the MPC's cost); the smooth law at the "
+                         f"file's k at the path's v_d = {design.speed:g}; the offline optimum and the MPC keep "
+                         f"0 <= gamma_dot <= vmax = {spec.vmax:g}",
            "models": {}}
     fastest = {}
     k_start = design.path_spec.timing.params().get("k", 10.0)
@@ -408,8 +441,8 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
             k_start=k_start if prev is None else prev.k, widen=2.0 if prev is None else 1.02,
             n_checks=2 if prev is None else 0, simulator=opts.get("simulator", "compiled"))
     mpc_lin = runs.get("linear")
-    warm = {"smooth_fastest": mpc_baselines.sampled_smooth_plan(
-        fastest[next(iter(fastest))].k, design.speed, spec.sample_time, 200)}
+    first = fastest[next(iter(fastest))]
+    warm = {"smooth_fastest": mpc_baselines.sampled_smooth_plan(first.k, first.speed, spec.sample_time, 200)}
     ends = [r.path_end_time for r in runs.values() if r.path_end_time is not None]
     if mpc_lin is not None:
         warm = {"mpc": np.array([s.accel for s in mpc_lin.steps]), **warm}
@@ -424,10 +457,14 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         "best_start": opt.best_start, "starts": opt.starts, "max_torque_on_grid": opt.max_torque_grid,
         "plan_duration_s": opt.model.N * opt.model.Ts, "grid_step_s": opt.model.dt,
         "plan": opt.plan.tolist()}
-    # where the MPC's gap comes from: the same NLP at the MPC's tightened torque bound, and with
-    # gamma_dot <= v_d (the speed the MPC's cost pulls towards), each from the optimum scaled down
+    # where the MPC's gap comes from: the same NLP at the MPC's tightened torque bound, with gamma_dot <= v_d
+    # (the path's speed, the MPC's target when speed_target is unset) and, when the target lies strictly
+    # between v_d and vmax, with gamma_dot <= the target (at target = vmax it is the optimum itself, at
+    # target = v_d the v_d variant); each from the optimum scaled down
     variants = {"at_mpc_torque_bound": {"umax": spec.torque_bound, "vmax": spec.vmax},
                 "speed_at_most_v_d": {"umax": spec.umax, "vmax": min(design.speed, spec.vmax)}}
+    if design.speed_target < spec.vmax and design.speed_target != design.speed:
+        variants["speed_at_most_target"] = {"umax": spec.umax, "vmax": design.speed_target}
     out["offline_optimum_variants"] = {}
     for name, lim in variants.items():
         scale = min(lim["umax"] / spec.umax, lim["vmax"] / spec.vmax)
@@ -450,14 +487,16 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         fs = fastest[m]
         entry = {
             "smooth_file_k": None if b is None else {
-                "kind": "smooth timing law of the problem file", "k": k_start, "max_torque": b.peak_torque,
+                "kind": "smooth timing law of the problem file", "k": k_start, "speed": design.speed,
+                "max_torque": b.peak_torque,
                 "time_over_limit_s": time_over(b.t, b.tau, spec.umax),
                 "path_end_time_s": crossing_time(b.t, b.gamma, gamma_end),
                 "status": "within limit" if b.peak_torque <= spec.umax else "limit broken"},
             "smooth_fastest": {**fs.summary(), "status": ("within limit" if fs.point.max_torque <= spec.umax
                                                           else "limit broken") + ("" if fs.monotone else
                                                                                   ", peak not monotone in k")},
-            "mpc": {"kind": "MPC on gamma_ddot (fast form)", "max_torque": r.max_torque,
+            "mpc": {"kind": "MPC on gamma_ddot (fast form)", "speed_target": design.speed_target,
+                    "max_torque": r.max_torque,
                     "time_over_limit_s": time_over(r.t, r.tau, spec.umax),
                     "path_end_time_s": r.path_end_time,
                     "status": "within limit" if r.max_torque <= spec.umax else "limit broken"},

@@ -126,7 +126,7 @@ class ReferenceMPC:
         u, e = ue[:nf], ue[nf:]
         v = p + ca.mtimes(ca.DM(m.Gv[1:]), a)
         wts = spec.weights
-        J = wts.error * m.dt * ca.sumsqr(e) + wts.speed * m.dt * ca.sumsqr(v - design.speed) \
+        J = wts.error * m.dt * ca.sumsqr(e) + wts.speed * m.dt * ca.sumsqr(v - design.speed_target) \
             + wts.accel * m.Ts * ca.sumsqr(a) + SLACK_PENALTY * (s1 + s2) + slack_quadratic(spec.umax) * (s1**2 + s2**2)
         Ms = M
         g = ca.vertcat(u[:Ms] - s1, u[:Ms] + s1, u[Ms:] - s2, u[Ms:] + s2, p + ca.mtimes(ca.DM(m.Gk), a))

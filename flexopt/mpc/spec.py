@@ -4,15 +4,17 @@ The MPC decides the path acceleration ``gamma_ddot`` (held constant over each MP
 inner law ``u = K x + L(gamma_dot) omega(gamma)`` of :mod:`flexopt.pathfollow`. Its cost over the
 horizon ``[t_k, t_k + H]`` is::
 
-    int w_error (y - y_d(gamma))^2 + w_speed (gamma_dot - v_d)^2 dt + sum_i Ts w_accel gamma_ddot_i^2
+    int w_error (y - y_d(gamma))^2 + w_speed (gamma_dot - v_t)^2 dt + sum_i Ts w_accel gamma_ddot_i^2
 
-(the integral as a rectangle sum on the prediction grid), subject at every prediction point to
+(the integral as a rectangle sum on the prediction grid), ``v_t`` the speed target (:class:`MPCSpec`
+``speed_target``, default the path's ``v_d``), subject at every prediction point to
 ``|u| <= (1 - torque_margin) umax``, ``0 <= gamma_dot <= vmax`` and ``|gamma_ddot| <= amax``.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 from flexopt.errors import InvalidInputError
@@ -54,7 +56,7 @@ class MPCWeights:
     error : float
         Weight on the path error ``(y - y_d(gamma))^2`` [1/(rad^2 s)] (tip angle output).
     speed : float
-        Weight on ``(gamma_dot - v_d)^2``.
+        Weight on ``(gamma_dot - v_t)^2``, ``v_t`` the speed target (:class:`MPCSpec` ``speed_target``).
     accel : float
         Weight on ``gamma_ddot^2`` (the internal-model law is exact only at constant speed).
     """
@@ -137,6 +139,11 @@ class MPCSpec:
         over the plan (``a_{-1}`` the last move applied, 0 after a reset), >= 0 (default
         :data:`ROBUST_MOVE_WEIGHT`): it damps the sample-to-sample alternation of the moves that the
         unfiltered estimate and a sampled, lagged inner loop otherwise set up.
+    speed_target : float or None
+        The speed ``v_t`` the cost's ``w_speed (gamma_dot - v_t)^2`` pulls ``gamma_dot`` towards, ``0 <
+        speed_target <= vmax``; None (default) is the path's ``v_d`` (:attr:`MPCDesign.speed_target
+        <flexopt.mpc.design.MPCDesign.speed_target>`). At ``v_d < vmax`` the cost holds the MPC back from
+        the speeds up to ``vmax`` that the torque limit allows (and that the offline optimum uses).
     """
 
     umax: float
@@ -158,6 +165,7 @@ class MPCSpec:
     robust_rate: float = ROBUST_RATE
     robust_gain: float = ROBUST_GAIN
     robust_move_weight: float = ROBUST_MOVE_WEIGHT
+    speed_target: float | None = None
 
     def __post_init__(self):
         for name in ("umax", "vmax", "amax", "horizon", "sample_time"):
@@ -182,6 +190,14 @@ class MPCSpec:
         object.__setattr__(self, "robust_gain", number("robust_gain", self.robust_gain, positive=True, maximum=1.0))
         object.__setattr__(self, "robust_move_weight", number("robust_move_weight", self.robust_move_weight,
                                                               nonnegative=True))
+        if self.speed_target is not None:
+            ok = isinstance(self.speed_target, numbers.Real) and not isinstance(self.speed_target, bool) \
+                and math.isfinite(self.speed_target) and 0.0 < self.speed_target <= self.vmax
+            if not ok:
+                raise InvalidInputError("speed_target", f"must be a finite speed with 0 < speed_target <= vmax = "
+                                                        f"{self.vmax:g}, got {self.speed_target!r}: lower it to at "
+                                                        "most vmax, or leave it out for the path's v_d")
+            object.__setattr__(self, "speed_target", float(self.speed_target))
         unknown = set(self.daqp) - set(DAQP_SETTING_NAMES)
         if unknown:
             raise InvalidInputError(f"daqp.{sorted(unknown)[0]}",

@@ -139,9 +139,10 @@ PERCENTILES = (5.0, 25.0, 50.0, 75.0, 95.0)
 #: seconds an idle loky worker stays alive (reused by a following study within that time)
 LOKY_IDLE_TIMEOUT = 20
 
-#: the MPC showcase (``problems/mpc_path_following.toml``): path, speed, limits
+#: the MPC showcase (``problems/mpc_path_following.toml``): path, speed (the smooth law's v_d), limits, and
+#: the speed the MPC's cost pulls towards (``speed_target`` = vmax, as in the problem file)
 MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "umax": 0.2, "vmax": 2.2,
-                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01}
+                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2}
 
 
 #: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
@@ -386,11 +387,11 @@ def _design_controllers(config: StudyConfig) -> Designs:
 
 
 def showcase_mpc_spec(**spec) -> MPCSpec:
-    """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time); ``spec``
-    sets further fields (e.g. ``robust``)."""
+    """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time, speed
+    target); ``spec`` sets further fields (e.g. ``robust``)."""
     s = MPC_SHOWCASE
-    return MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"], sample_time=s["sample_time"],
-                   **spec)
+    return MPCSpec(**{"umax": s["umax"], "vmax": s["vmax"], "amax": s["amax"], "horizon": s["horizon"],
+                      "sample_time": s["sample_time"], "speed_target": s["speed_target"], **spec})
 
 
 def showcase_mpc_design(duration: float, arm: FlexibleArm | None = None, **spec):
