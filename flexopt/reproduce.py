@@ -146,8 +146,11 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
         v_file = next((m["smooth_file_k"].get("speed") for m in bl["models"].values() if m.get("smooth_file_k")), None)
         v_fast = next((m["smooth_fastest"].get("speed") for m in bl["models"].values()), None)
         head = ["model", f"smooth k = {k_file}" + ("" if v_file is None else f", v = {v_file:g}") + " [s]",
-                "fastest smooth within limit" + ("" if v_fast is None else f", v = {v_fast:g}") + " [s]", "MPC [s]"]
-        head += ["robust MPC [s]"] * robust + ["offline optimum [s]", "MPC gap to the optimum"]
+                "fastest smooth within limit" + ("" if v_fast is None else f", v = {v_fast:g}") + " [s]",
+                "MPC" + ("" if target is None else f", v = {target:g}") + " [s]"]
+        v_rob = next((m["mpc_robust"].get("speed_target") for m in bl["models"].values() if "mpc_robust" in m), None)
+        head += ["robust MPC" + ("" if v_rob is None else f", v = {v_rob:g}") + " [s]"] * robust
+        head += ["offline optimum [s]", "MPC gap to the optimum"]
         head += ["robust MPC gap to the optimum"] * robust + ["bound from vmax, amax [s]"]
         lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 

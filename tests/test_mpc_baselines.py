@@ -210,7 +210,7 @@ def test_table_speed_target_and_robust_columns(tmp_path):
                                  "smooth_file_k": {**law, "k": 10.0, "speed": 2.0, "path_end_time_s": 0.327},
                                  "smooth_fastest": {**law, "k": 6.26, "k_rtol": 1e-3, "speed": 2.2},
                                  "mpc": {**law, "path_end_time_s": 0.292},
-                                 "mpc_robust": {**law, "path_end_time_s": 0.329},
+                                 "mpc_robust": {**law, "path_end_time_s": 0.329, "speed_target": 2.0},
                                  "offline_optimum": {**law, "path_end_time_s": 0.288},
                                  "mpc_gap_to_optimum": 0.292 / 0.288 - 1,
                                  "mpc_robust_gap_to_optimum": 0.329 / 0.288 - 1}}}}
@@ -218,7 +218,7 @@ def test_table_speed_target_and_robust_columns(tmp_path):
     assert "MPC speed target 2.2" in text
     assert "fastest smooth timing law within the limit (v = 2.2, the MPC's speed target, k = 6.26" in text
     assert "smooth k = 10.0, v = 2 [s]" in text and "fastest smooth within limit, v = 2.2 [s]" in text
-    assert "| robust MPC [s] |" in text and "| robust MPC gap to the optimum |" in text
+    assert "| MPC, v = 2.2 [s] | robust MPC, v = 2 [s] |" in text and "| robust MPC gap to the optimum |" in text
     assert "| 1.4% | 14.2% |" in text  # 0.292 / 0.288 - 1, 0.329 / 0.288 - 1
     assert "with gamma_dot <= the MPC's speed target: 0.2900 s" in text
     assert "Equal top speed: equal top speeds." in text

@@ -33,7 +33,8 @@ DURATION = 1.0  # s: the path ends near 0.33 s; the Monte Carlo's fast configura
 def designs():
     nominal = showcase_mpc_design(DURATION)
     robust = showcase_mpc_design(DURATION, robust="disturbance")
-    return nominal, robust, ReferenceMPC(nominal).plan_at_rest()
+    # the two aim at different speeds (MPC_SHOWCASE's speed_target, robust_speed_target): each its own plan at rest
+    return nominal, robust, ReferenceMPC(nominal).plan_at_rest(), ReferenceMPC(robust).plan_at_rest()
 
 
 def _arm(index):
@@ -94,7 +95,7 @@ def test_state_after_sample_matches_kernel_torque(designs):
 def test_estimate_vanishes_on_the_design_model(designs):
     """On the linear design plant the prediction is exact up to its discretisation (< 0.1 % of umax,
     tests/test_mpc_closed_loop.py), so the disturbance's torque stays at that level."""
-    _, robust, plan0 = designs
+    _, robust, _, plan0 = designs
     run = run_mpc(robust, 0.4, "linear", fast=FastMPC(robust), initial_plan=plan0)
     du = np.array([s.info["disturbance"] for s in run.steps])
     assert np.max(np.abs(du)) <= 2e-3 * UMAX
@@ -103,9 +104,11 @@ def test_estimate_vanishes_on_the_design_model(designs):
 
 @pytest.mark.parametrize("index", WORST_DRAWS)
 def test_robust_holds_the_limit_on_the_worst_draws(designs, index):
-    nominal, robust, plan0 = designs
-    # the last draw through the option of FastMPC on the nominal design (what a study running both uses)
-    design, fast = (nominal, FastMPC(nominal, robust="disturbance")) if index == WORST_DRAWS[-1] else \
+    nominal, robust, _, plan0 = designs
+    # the last draw through the option of FastMPC on the nominal design at the robust option's speed target
+    # (what the Monte Carlo, running both, uses)
+    at_target = nominal.with_speed_target(MPC_SHOWCASE["robust_speed_target"])
+    design, fast = (at_target, FastMPC(at_target, robust="disturbance")) if index == WORST_DRAWS[-1] else \
         (robust, FastMPC(robust))
     run = run_mpc(design, DURATION, "nonlinear", arm=_arm(index), fast=fast, initial_plan=plan0)
     assert np.median(np.diff(run.t)) <= 0.5e-3 + 1e-12  # checked on the 2 kHz output grid
@@ -118,7 +121,7 @@ def test_robust_holds_the_limit_on_the_worst_draws(designs, index):
 
 def test_nominal_breaks_the_limit_on_a_worst_draw(designs):
     """Without the option the same draw breaks the limit (so the test above can fail)."""
-    nominal, _, plan0 = designs
+    nominal, _, plan0, _ = designs
     run = run_mpc(nominal, 0.5, "nonlinear", arm=_arm(WORST_DRAWS[0]), fast=FastMPC(nominal), initial_plan=plan0)
     assert run.max_torque > 1.1 * UMAX
 
@@ -128,7 +131,7 @@ def test_reset_restores_the_first_moves_own_bounds(designs):
     ``reset()`` (no last move) a reused solver must plan as a fresh one does (the move weight's term,
     which starts from a last move of 0, as well). The reused solver first runs at speed 1 with the arm
     at rest (the MPC brakes hard: its last move far from the first move at rest)."""
-    _, robust, _ = designs
+    _, robust, _, _ = designs
     x0 = np.zeros(robust.arm.n_x)
     g0 = robust.path_spec.exosystem.gamma0
     first = FastMPC(robust).step(x0, g0, 0.0).plan

@@ -113,3 +113,22 @@ def test_smooth_law_aims_at_the_target(designs):
     with pytest.raises(InvalidInputError) as e:
         B.smooth_law_point(design, k, gamma_end=gamma_end, speed=2.5)
     assert e.value.field == "speed"
+
+
+def test_showcase_targets_and_the_robust_rule(designs):
+    """The showcase's nominal MPC aims at vmax, its robust option at v_d (where its margins are measured),
+    in the Monte Carlo's spec and in the problem's robust comparison alike."""
+    from flexopt.mpc.problem import robust_speed_target
+    from flexopt.studies.montecarlo import MPC_SHOWCASE, showcase_mpc_spec
+
+    assert showcase_mpc_spec().speed_target == MPC_SHOWCASE["speed_target"] == 2.2
+    assert showcase_mpc_spec(robust="disturbance").speed_target is None
+    assert showcase_mpc_spec(robust="disturbance", speed_target=2.1).speed_target == 2.1
+    d, _ = designs
+    assert robust_speed_target(d["vmax"]) is None and robust_speed_target(d["unset"]) is None
+    assert robust_speed_target(d["vmax"].with_speed_target(1.5)) == 1.5  # a target below v_d is kept
+    moved = d["vmax"].with_speed_target(None)
+    assert moved.speed_target == 2.0 and moved.model is d["vmax"].model  # the cost only: nothing rebuilt
+    with pytest.raises(InvalidInputError) as e:
+        d["vmax"].with_speed_target(3.0)
+    assert e.value.field == "speed_target"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -66,6 +67,19 @@ class MPCDesign:
     @property
     def K(self) -> np.ndarray:
         return self.baseline.K
+
+    def with_speed_target(self, speed_target: float | None) -> "MPCDesign":
+        """The same design with another speed target (``spec.speed_target``; None: ``v_d``).
+
+        The target enters only the MPC's cost, not the prediction model or the gain schedule, so
+        nothing is rebuilt (the model keeps the spec it was built with, which differs in that field only).
+
+        Raises
+        ------
+        InvalidInputError
+            ``speed_target`` not finite or outside ``(0, vmax]`` (field ``speed_target``).
+        """
+        return dataclasses.replace(self, spec=dataclasses.replace(self.spec, speed_target=speed_target))
 
 
 def design_mpc(path_spec: PathSpec, spec: MPCSpec, arm: FlexibleArm) -> MPCDesign:

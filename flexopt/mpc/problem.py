@@ -64,7 +64,8 @@ and ``vmax`` are repeated there. With ``compare_robust = true`` too, every model
 
 With ``compare_robust = true`` (and ``robust = "none"``, so that the file's MPC is the nominal one)
 the summary gains ``robust_comparison`` (:func:`robust_comparison`): the same design's fast form
-with ``robust = "disturbance"`` run on every model (``max_torque``, ``torque_limit_held``,
+with ``robust = "disturbance"``, aiming at ``min(speed_target, v_d)`` (``speed_target`` there: the
+robust option's margins are measured at ``v_d``, :func:`robust_speed_target`), run on every model (``max_torque``, ``torque_limit_held``,
 ``time_over_limit_s``, ``path_end_time_s``, ``n_softened``, ``n_fallback``, ``status``; a diverging
 run: ``status`` and ``message``) and, with an ``[evaluate]`` table, on the evaluation plant
 (``evaluation``: ``peak_command``, ``saturated_time_s``, ``path_end_time_s``, ``mpc_n_softened``,
@@ -97,7 +98,8 @@ from flexopt.pathfollow.compiled import simulate as simulate_path
 from flexopt.status import Status
 from flexopt.validity import add_warning
 
-__all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison", "add_robust_gaps"]
+__all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison", "robust_speed_target",
+           "add_robust_gaps"]
 
 #: length of the offline optimum's plan beyond the MPC's path end (it must contain the optimum's
 #: path end; the torque is constrained over all of it, the plan's last sample is 0)
@@ -360,11 +362,30 @@ def run(doc: dict, source: Path) -> SolveOutput:
                        extra_tables=extra)
 
 
+def robust_speed_target(design) -> float | None:
+    """The speed target of the robust form in :func:`robust_comparison`: ``min(speed_target, v_d)``
+    (None, the design's default, when that is ``v_d``).
+
+    The robust option's defaults (:data:`~flexopt.mpc.spec.ROBUST_MARGIN` and the others) are measured
+    at the path's ``v_d``; above it they do not hold the command on the sampled evaluation plant (on the
+    showcase's +-10 % draws, 1 % damping, noise-free: 0.98 umax at most at target 2.0, 1.014 umax on 2 of
+    64 draws at 2.1 and 1.017 at 2.2, for 0.8 % earlier path ends; docs/guide/mpc.md).
+    """
+    target = design.speed_target
+    return None if target >= design.speed else target
+
+
 def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, arm, path_spec) -> dict:
     """The robust fast form (``robust = "disturbance"``) of the same design on every model and, when
-    the file has an ``[evaluate]`` table, on its evaluation plant (keys in the module docstring)."""
+    the file has an ``[evaluate]`` table, on its evaluation plant (keys in the module docstring); it
+    aims at :func:`robust_speed_target` (``speed_target`` in the result), from its own plan at rest when
+    that differs from the design's target (``initial_plan`` otherwise)."""
+    target = robust_speed_target(design)
+    if (design.speed if target is None else target) != design.speed_target:
+        design = design.with_speed_target(target)
+        initial_plan = ReferenceMPC(design).plan_at_rest()
     robust = FastMPC(design, robust="disturbance")
-    out: dict = {"robust": robust.robust}
+    out: dict = {"robust": robust.robust, "speed_target": design.speed_target}
     for m in models:
         try:
             r = run_mpc(design, path_spec.duration, m, fast=robust, initial_plan=initial_plan,
@@ -392,14 +413,20 @@ def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, 
 
 def add_robust_gaps(baselines: dict, comparison: dict) -> None:
     """Put the robust MPC of ``comparison`` (:func:`robust_comparison`) beside the nominal one in
-    ``baselines`` (:func:`baselines_summary`), per model: ``mpc_robust`` (``max_torque``,
+    ``baselines`` (:func:`baselines_summary`), per model: ``mpc_robust`` (``speed_target``, ``max_torque``,
     ``time_over_limit_s``, ``path_end_time_s``, ``status``) and ``mpc_robust_gap_to_optimum`` (relative to
-    the replayed offline optimum on that model; None when either path end is missing)."""
+    the replayed offline optimum on that model; None when either path end is missing); ``comparison``
+    says the robust MPC's speed target."""
+    target = comparison.get("speed_target")
+    if target is not None and baselines.get("comparison"):
+        baselines["comparison"] += (f"; the robust MPC aims at {target:g} (min(speed_target, v_d): the robust "
+                                    "option's margins are measured at v_d)")
     for m, entry in baselines.get("models", {}).items():
         r = comparison.get(m)
         if not isinstance(r, dict) or "max_torque" not in r:
             continue
-        entry["mpc_robust"] = {"kind": "MPC on gamma_ddot, robust option (fast form)", "max_torque": r["max_torque"],
+        entry["mpc_robust"] = {"kind": "MPC on gamma_ddot, robust option (fast form)",
+                               "speed_target": comparison.get("speed_target"), "max_torque": r["max_torque"],
                                "time_over_limit_s": r["time_over_limit_s"], "path_end_time_s": r["path_end_time_s"],
                                "status": "within limit" if r["torque_limit_held"] else "limit broken"}
         end_r, end_opt = r["path_end_time_s"], entry["offline_optimum"]["path_end_time_s"]

@@ -140,9 +140,11 @@ PERCENTILES = (5.0, 25.0, 50.0, 75.0, 95.0)
 LOKY_IDLE_TIMEOUT = 20
 
 #: the MPC showcase (``problems/mpc_path_following.toml``): path, speed (the smooth law's v_d), limits, and
-#: the speed the MPC's cost pulls towards (``speed_target`` = vmax, as in the problem file)
+#: the speed the MPC's cost pulls towards: ``speed_target`` = vmax for the nominal MPC (as in the problem
+#: file), ``robust_speed_target`` for the robust option (None: v_d, where its margins are measured; as the
+#: problem's ``compare_robust``, :func:`flexopt.mpc.problem.robust_speed_target`)
 MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "umax": 0.2, "vmax": 2.2,
-                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2}
+                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2, "robust_speed_target": None}
 
 
 #: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
@@ -306,6 +308,11 @@ class Designs:
     mpc_design : MPCDesign or None
     mpc_initial_plan : ndarray, shape (N,), or None
         The IPOPT reference form's plan at rest (the RTI's first linearisation point).
+    mpc_robust_design : MPCDesign or None
+        The design of the robust option's runs: ``mpc_design`` at the speed target
+        ``MPC_SHOWCASE["robust_speed_target"]``.
+    mpc_robust_initial_plan : ndarray, shape (N,), or None
+        Its plan at rest.
     design_time_s : float
     joint_reference : JointReference or None
         Reference tracking's joint trajectory, planned once on the nominal linear model over
@@ -318,6 +325,8 @@ class Designs:
     path_controller: object = None
     mpc_design: object = None
     mpc_initial_plan: np.ndarray | None = None
+    mpc_robust_design: object = None
+    mpc_robust_initial_plan: np.ndarray | None = None
     design_time_s: float = 0.0
     joint_reference: object = None
 
@@ -383,15 +392,20 @@ def _design_controllers(config: StudyConfig) -> Designs:
     if {"mpc", "mpc_robust"} & set(config.controllers):  # one design: the robust option is the fast form's
         out["mpc_design"] = design = showcase_mpc_design(config.mpc_duration, nominal)
         out["mpc_initial_plan"] = ReferenceMPC(design).plan_at_rest()
+        # the robust option at its own speed target (the cost only: no rebuild), from its own plan at rest
+        out["mpc_robust_design"] = robust = design.with_speed_target(MPC_SHOWCASE["robust_speed_target"])
+        out["mpc_robust_initial_plan"] = ReferenceMPC(robust).plan_at_rest()
     return Designs(config=config, design_time_s=time.perf_counter() - t0, **out)
 
 
 def showcase_mpc_spec(**spec) -> MPCSpec:
     """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time, speed
-    target); ``spec`` sets further fields (e.g. ``robust``)."""
+    target: ``speed_target``, or ``robust_speed_target`` when ``spec`` sets ``robust = "disturbance"``);
+    ``spec`` sets further fields (e.g. ``robust``, or the target itself)."""
     s = MPC_SHOWCASE
+    target = s["speed_target"] if spec.get("robust", "none") == "none" else s["robust_speed_target"]
     return MPCSpec(**{"umax": s["umax"], "vmax": s["vmax"], "amax": s["amax"], "horizon": s["horizon"],
-                      "sample_time": s["sample_time"], "speed_target": s["speed_target"], **spec})
+                      "sample_time": s["sample_time"], "speed_target": target, **spec})
 
 
 def showcase_mpc_design(duration: float, arm: FlexibleArm | None = None, **spec):
@@ -483,11 +497,18 @@ def _run_path(d: Designs, arm: FlexibleArm) -> dict:
             "status": str(pf.status), "fallbacks": 0}
 
 
+def _mpc_design(d: Designs, robust: str):
+    """The MPC design and its plan at rest for the option ``robust`` ("none": the nominal MPC's)."""
+    if robust == "none" or d.mpc_robust_design is None:
+        return d.mpc_design, d.mpc_initial_plan
+    return d.mpc_robust_design, d.mpc_robust_initial_plan
+
+
 def _run_mpc(d: Designs, arm: FlexibleArm, robust: str = "none") -> dict:
     c = d.config
     # a fresh solver per task: no warm-start state crosses tasks, so results do not depend on scheduling
-    run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design, robust=robust),
-                  initial_plan=d.mpc_initial_plan)
+    design, plan0 = _mpc_design(d, robust)
+    run = run_mpc(design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(design, robust=robust), initial_plan=plan0)
     p = arm.params
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
     tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
@@ -509,8 +530,8 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
     else:  # a fresh solver per task, as on the design plant
         p = nominal.params
         robust = MPC_ROBUST[controller]
-        design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design, robust=robust), d.mpc_initial_plan,
-                            y_final=MPC_SHOWCASE["yf"])
+        mpc, plan0 = _mpc_design(d, robust)
+        design = MPCSampled(mpc, FastMPC(mpc, robust=robust), plan0, y_final=MPC_SHOWCASE["yf"])
         duration, y_final = c.mpc_duration, (p.hub_radius + p.link_length) * MPC_SHOWCASE["yf"]
     try:
         if controller == "tracking":  # run_design's reference tracking, the joint reference planned once
