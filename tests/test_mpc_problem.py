@@ -134,9 +134,10 @@ def test_compare_robust_reports_the_robust_run(tmp_path):
     doc = tomllib.loads(f.read_text())
     s = run(doc, f).summary
     rc = s["robust_comparison"]
-    assert rc["robust"] == "disturbance" and set(rc) == {"robust", "linear"}
+    assert rc["robust"] == "disturbance" and set(rc) == {"robust", "speed_target", "linear"}
     path_spec, spec, arm, model, opts = read_mpc_problem(doc)
     design = design_mpc(path_spec, spec, arm)
+    assert rc["speed_target"] == design.speed_target == path_spec.speed  # no speed_target in the file: v_d
     plan = ReferenceMPC(design).plan_at_rest()  # the problem's first plan, as run() makes it
     r = run_mpc(design, path_spec.duration, model, fast=FastMPC(design, robust="disturbance"), initial_plan=plan,
                 output_rate=opts["output_rate"], y_final=opts["yf"], path_end_tol=opts["path_end_tol"])

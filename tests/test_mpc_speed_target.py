@@ -132,3 +132,30 @@ def test_showcase_targets_and_the_robust_rule(designs):
     with pytest.raises(InvalidInputError) as e:
         d["vmax"].with_speed_target(3.0)
     assert e.value.field == "speed_target"
+
+
+def test_problem_summary_reports_the_targets(tmp_path):
+    """run(): ``speed`` stays v_d, ``speed_target`` is the file's; compare_robust's robust form aims at
+    v_d, from its own plan at rest (the same run as the robust design at v_d, rebuilt here)."""
+    from flexopt.mpc.problem import run
+
+    doc = _doc(speed_target=2.2, reference=False, both_models=False, baselines=False, compare_robust=True)
+    doc["path"]["model"] = "linear"
+    doc.pop("evaluate", None)
+    s = run(doc, tmp_path / "m.toml").summary
+    assert s["speed"] == 2.0 and s["speed_target"] == 2.2
+    assert s["gamma_dot_max"] == pytest.approx(2.2, abs=0.01)  # the MPC reaches its target (see above)
+    rc = s["robust_comparison"]
+    assert rc["speed_target"] == 2.0
+    path_spec, spec, arm, _, opts = read_mpc_problem(doc)
+    robust = design_mpc(path_spec, dataclasses.replace(spec, speed_target=None), arm)
+    r = run_mpc(robust, DURATION, "linear", fast=FastMPC(robust, robust="disturbance"),
+                initial_plan=ReferenceMPC(robust).plan_at_rest(), output_rate=opts["output_rate"], y_final=opts["yf"],
+                path_end_tol=opts["path_end_tol"])
+    # the same computation twice (IPOPT's plan at rest converged to tol 1e-10 each time)
+    assert rc["linear"]["max_torque"] == pytest.approx(r.max_torque, rel=1e-9)
+    assert rc["linear"]["path_end_time_s"] == pytest.approx(r.path_end_time, rel=1e-9)
+    # at v_d the robust form overshoots to ~2.10 catching up on the path after its torque-limited phase and
+    # settles back to 2.0 only by ~1 s; at the file's 2.2 it would sit at 2.2 from ~0.4 s on: the two are told
+    # apart by a band well inside that 0.1 difference
+    assert np.max(r.gamma_dot) < 2.2 - 0.05
