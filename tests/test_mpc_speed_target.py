@@ -159,3 +159,27 @@ def test_problem_summary_reports_the_targets(tmp_path):
     # settles back to 2.0 only by ~1 s; at the file's 2.2 it would sit at 2.2 from ~0.4 s on: the two are told
     # apart by a band well inside that 0.1 difference
     assert np.max(r.gamma_dot) < 2.2 - 0.05
+
+
+def test_baselines_at_a_target_between_v_d_and_vmax(tmp_path):
+    """A target strictly between v_d and vmax: the fastest smooth law aims at it, and the offline optimum
+    gains the variant gamma_dot <= target, between the optimum (<= vmax) and the v_d variant."""
+    from flexopt.mpc.problem import run
+
+    doc = _doc(speed_target=2.1, reference=False, both_models=False, baselines=True, compare_robust=False)
+    doc["path"]["model"] = "linear"
+    doc["path"]["duration"] = 0.6
+    doc.pop("evaluate", None)
+    b = run(doc, tmp_path / "m.toml").summary["baselines"]
+    assert b["speed"] == 2.0 and b["speed_target"] == 2.1 and "2.1" in b["comparison"]
+    lin = b["models"]["linear"]
+    assert lin["smooth_fastest"]["speed"] == 2.1 and lin["smooth_file_k"]["speed"] == 2.0
+    assert lin["mpc"]["speed_target"] == 2.1 and lin["mpc_gap_to_optimum"] is not None
+    var = b["offline_optimum_variants"]
+    assert var["speed_at_most_target"]["vmax"] == 2.1
+    # nested feasible sets (gamma_dot <= 2.0 within <= 2.1 within <= 2.2): each a local optimum from the
+    # optimum's scaled plan, ordered as the sets are (IPOPT's tol 1e-8 on the arrival time)
+    t_opt, t_target, t_vd = (b["offline_optimum"]["arrival_time_s"], var["speed_at_most_target"]["arrival_time_s"],
+                             var["speed_at_most_v_d"]["arrival_time_s"])
+    assert t_opt - 1e-8 <= t_target <= t_vd + 1e-8
+    assert t_target > t_opt + 1e-4  # the bound binds: the optimum runs at vmax = 2.2 for most of the motion

@@ -497,6 +497,11 @@ def _run_path(d: Designs, arm: FlexibleArm) -> dict:
             "status": str(pf.status), "fallbacks": 0}
 
 
+def _target(v) -> str:
+    """A speed target for the summary's text (None: the path's v_d)."""
+    return f"v_d = {MPC_SHOWCASE['speed']:g}" if v is None else f"{v:g}"
+
+
 def _mpc_design(d: Designs, robust: str):
     """The MPC design and its plan at rest for the option ``robust`` ("none": the nominal MPC's)."""
     if robust == "none" or d.mpc_robust_design is None:
@@ -761,7 +766,8 @@ class MonteCarloResult:
             f"- durations: tracking {c.tracking_duration:g} s, path following {c.path_duration:g} s, "
             f"MPC {c.mpc_duration:g} s; residual window: last {c.window:g} s",
             "- tracking and path following: tip to yf = "
-            f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m)",
+            f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m), speed "
+            f"target {_target(MPC_SHOWCASE['speed_target'])} (robust option: {_target(MPC_SHOWCASE['robust_speed_target'])})",
             f"- run: {self.backend}, designs {self.design_time_s:.1f} s, simulations {self.run_time_s:.1f} s wall "
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
         ]
