@@ -17,6 +17,14 @@ differ by at most ``10 * 100 * rtol = 1e-6`` relative: :data:`LOOP_TOL` for ``ga
 ``y`` (relative to their largest value), the moves (to ``amax``) and the torque (to ``sum_i |K_i|
 max|x_i|``, the scale of its state bound).
 
+That Lipschitz constant is measured, not bounded: the QP's Hessian has the small accel weight
+(1e-3 against 100 on the error), and where ``gamma_dot`` meets its bound ``vmax`` with the speed
+target at ``vmax`` (the showcase's) the constraint is weakly active. On the 10-state arm at target
+2.2 the moves of the two routes drift apart from 3e-7 (step 2) to 1.6e-3 1/s^2 (step 18, where
+``gamma_dot`` reaches 2.2 and a move changes sign): a sensitivity up to ~3e4 times the one above
+(which puts a 1e-9 relative state change at ~5e-8 1/s^2). The larger-arm test therefore runs at
+the path's ``v_d``, where the bound is not reached within its 0.2 s; the IST arm's runs stay within the bound at the showcase's target.
+
 The bounds see a wrong loop: ``omega`` restarted from ``omega(gamma0)`` instead of ``omega(gamma)`` at
 each sample fails every comparison by orders of magnitude; the schedule evaluated unclamped outside
 ``[0, vmax]`` fails test_gain_expression_is_the_clamped_schedule (the runs themselves keep
@@ -137,8 +145,10 @@ def test_closed_loop_agrees_with_the_scipy_oracle(showcase, drawn_arm, model, ar
 
 
 def test_larger_arm_on_both_routes():
-    """A design on a two-element arm (10 states): the compiled loop is built for the arm's size."""
-    d = showcase_mpc_design(0.2, FlexibleArm(elements=2))
+    """A design on a two-element arm (10 states): the compiled loop is built for the arm's size (at
+    the path's v_d: the speed bound, where the moves' sensitivity is up to ~3e4 times larger, is not reached;
+    module docstring)."""
+    d = showcase_mpc_design(0.2, FlexibleArm(elements=2), speed_target=mc.MPC_SHOWCASE["speed"])
     plan = ReferenceMPC(d).plan_at_rest()
     a, b = (run_mpc(d, 0.2, "nonlinear", fast=FastMPC(d), initial_plan=plan, simulator=sim)
             for sim in ("scipy", "compiled"))
