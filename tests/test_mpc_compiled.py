@@ -23,7 +23,8 @@ target at ``vmax`` (the showcase's) the constraint is weakly active. On the 10-s
 2.2 the moves of the two routes drift apart from 3e-7 (step 2) to 1.6e-3 1/s^2 (step 18, where
 ``gamma_dot`` reaches 2.2 and a move changes sign): a sensitivity up to ~3e4 times the one above
 (which puts a 1e-9 relative state change at ~5e-8 1/s^2). The larger-arm test therefore runs at
-the path's ``v_d``, where the bound is not reached within its 0.2 s; the IST arm's runs stay within the bound at the showcase's target.
+the path's ``v_d``, where the bound is not reached within its 0.2 s; the IST arm's runs stay within
+the bound at the showcase's target.
 
 The bounds see a wrong loop: ``omega`` restarted from ``omega(gamma0)`` instead of ``omega(gamma)`` at
 each sample fails every comparison by orders of magnitude; the schedule evaluated unclamped outside
