@@ -16,13 +16,24 @@ import numpy as np
 from flexopt import validate
 from flexopt.errors import InvalidInputError
 
-__all__ = ["Measurement", "Controller", "OpenLoop", "JointPDTracking", "StateFeedback",
-           "DEFAULT_VELOCITY_FILTER_HZ"]
+__all__ = ["Measurement", "Controller", "CompiledLaw", "compiled_law_of", "ordered_dot", "OpenLoop", "JointPDTracking",
+           "StateFeedback", "DEFAULT_VELOCITY_FILTER_HZ"]
 
 #: The joint PD's rate estimate: the backward difference of the encoder's tracking error through
 #: a first-order low-pass at this cutoff [Hz] (a sampled loop with only an encoder has no
 #: tachometer).
 DEFAULT_VELOCITY_FILTER_HZ = 200.0
+
+
+def ordered_dot(a, x):
+    """``sum_j a[j] x[j]`` summed left to right, in scalar arithmetic on any number type (floats,
+    CasADi SX): the sampled laws' and the observer's products, so that the runner's per-sample and
+    compiled routes round alike and no BLAS kernel (chosen at run time by the CPU, each summing in its
+    own order) decides the last bits of a loop that an encoder's quantisation makes sensitive to them."""
+    acc = a[0] * x[0]
+    for j in range(1, len(a)):
+        acc = acc + a[j] * x[j]
+    return acc
 
 
 @dataclass(frozen=True)
@@ -62,6 +73,61 @@ class Controller(Protocol):
     def command(self, m: Measurement) -> float: ...
 
     def reference(self, t: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class CompiledLaw:
+    """A controller's :meth:`~Controller.command` in the form the runner compiles into the plant's
+    control interval (its fused route, :func:`flexopt.evaluate.evaluate`): one CasADi call per block
+    of samples instead of a Python call per sample.
+
+    At sample ``k`` the law reads its own state ``w_k`` (shape ``(n_w,)``, ``w_0 = w0``), a row
+    ``p_k`` of per-sample values it computed in numpy (shape ``(n_p,)``: a reference, a path term),
+    the encoder and tip readings and the design state ``x`` (None for a law with ``needs_state``
+    False) and gives the held command and ``w_{k+1}``: ``expr(w, p, theta, y, x) -> (u, w_next)`` on
+    CasADi SX symbols, the same arithmetic as ``command()`` in the same order.
+
+    Attributes
+    ----------
+    n_w, n_p : int
+    w0 : ndarray, shape (n_w,)
+    expr : callable
+        ``(w, p, theta, y, x) -> (u, w_next)`` (CasADi SX).
+    rows : callable
+        ``(k, n, x_k) -> ndarray (n, n_p)``: ``p`` at samples ``k .. k + n - 1``, called in order;
+        ``x_k`` the design state at sample ``k`` (the observer's correction, as ``command()`` reads
+        it) when ``block`` is set, else None.
+    block : int or None
+        Samples per ``rows`` call that need ``x_k`` (an MPC decides every ``block`` samples, ``k`` a
+        multiple of it); None: ``rows`` depends on ``k`` alone.
+    finish : callable
+        ``(w_final) -> None``: leaves the controller as the per-sample route would (its reference,
+        its last state).
+    """
+
+    n_w: int
+    n_p: int
+    w0: np.ndarray
+    expr: Callable
+    rows: Callable
+    finish: Callable
+    block: int | None = None
+
+
+def compiled_law_of(controller, ts: np.ndarray) -> CompiledLaw | None:
+    """``controller.compiled_law(ts)`` when the class that defines ``command`` also defines
+    ``compiled_law`` (a subclass that changes ``command`` alone keeps the per-sample route), else None.
+    Call after ``controller.reset(dt)``."""
+    cls = type(controller)
+    owner = {name: next((c for c in cls.__mro__ if name in vars(c)), None) for name in ("command", "compiled_law")}
+    if owner["compiled_law"] is None or owner["compiled_law"] is not owner["command"]:
+        return None
+    return controller.compiled_law(np.asarray(ts, float))
+
+
+def _table_rows(table: np.ndarray):
+    """``rows`` of a law whose per-sample values are known before the run."""
+    return lambda k, n, x: table[k:k + n]
 
 
 class OpenLoop:
@@ -117,6 +183,11 @@ class OpenLoop:
     def command(self, m: Measurement) -> float:
         return 0.0
 
+    def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
+        """:meth:`command` for the runner's fused route (:class:`CompiledLaw`): no feedback."""
+        return CompiledLaw(0, 0, np.zeros(0), lambda w, p, theta, y, x: (0.0, []),
+                           _table_rows(np.zeros((ts.size, 0))), lambda w: None)
+
     def reference(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, float)
         return np.full(t.shape, self.yf) if self._reference is None else np.asarray(self._reference(t), float)
@@ -165,6 +236,24 @@ class JointPDTracking(OpenLoop):
         self._last = e
         return self.kp * e + self.kv * self._rate
 
+    def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
+        """:meth:`command` for the runner's fused route (:class:`CompiledLaw`): ``w = [e_{k-1}, rate]``,
+        ``p_k = [theta_d(t_k), k > 0]`` (the first sample has no difference), the same operations."""
+        import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+        table = np.column_stack([[self.joint_reference(float(v))[0] for v in ts], np.arange(ts.size) > 0])
+        a, g, dt, kp, kv = self._alpha, 1.0 - self._alpha, self._dt, self.kp, self.kv
+
+        def expr(w, p, theta, y, x):
+            e = p[0] - theta
+            rate = ca.if_else(p[1], a * w[1] + g * (e - w[0]) / dt, w[1])
+            return kp * e + kv * rate, [e, rate]
+
+        def finish(w):
+            self._last, self._rate = float(w[0]), float(w[1])
+
+        return CompiledLaw(2, 2, np.zeros(2), expr, _table_rows(table), finish)
+
 
 class StateFeedback(OpenLoop):
     """``u = u_ff(t) + K (x - x_ref(t))`` on the design model's state (paper's sign, ``u = K x``).
@@ -190,6 +279,7 @@ class StateFeedback(OpenLoop):
         super().__init__(torque if torque is not None else (lambda t: 0.0), yf, reference)
         K = validate.array("K", K, (1, 2))
         self.K = K.reshape(-1)
+        self._k = self.K.tolist()
         self._x_ref = x_ref
 
     def command(self, m: Measurement) -> float:
@@ -197,7 +287,23 @@ class StateFeedback(OpenLoop):
             raise InvalidInputError("K", f"the gain has {self.K.size} entries, the design state "
                                          f"{None if m.x is None else m.x.size}")
         x = m.x if self._x_ref is None else m.x - self._x_ref(m.t)
-        return float(self.K @ x)
+        return float(ordered_dot(self._k, x.tolist()))
+
+    def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
+        """:meth:`command` for the runner's fused route (:class:`CompiledLaw`): ``p_k = x_ref(t_k)``."""
+        import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+        n = self.K.size
+        table = np.zeros((ts.size, 0)) if self._x_ref is None else \
+            np.array([np.asarray(self._x_ref(float(v)), float).reshape(n) for v in ts])
+
+        def expr(w, p, theta, y, x):
+            if x.shape[0] != n:
+                raise InvalidInputError("K", f"the gain has {n} entries, the design state {x.shape[0]}")
+            xs = x if self._x_ref is None else x - p
+            return ordered_dot(self._k, [xs[i] for i in range(n)]), []
+
+        return CompiledLaw(0, table.shape[1], np.zeros(0), expr, _table_rows(table), lambda w: None)
 
 
 class PathFollowingSampled:
@@ -222,10 +328,11 @@ class PathFollowingSampled:
 
     def __init__(self, controller, arm, substeps: int = 4):
         spec = controller.spec
-        self._law = controller.law()
+        self._controller = controller
+        self._k = np.asarray(controller.K, float)[0].tolist()
         self._exo = spec.exosystem
         self._accel = spec.timing.accel
-        self._z0 = np.array(self._law.z0, float)
+        self._z0 = np.array(controller.law().z0, float)
         self.substeps = validate.integer("substeps", substeps, minimum=1)
         p = arm.params
         self._scale = 1.0 if spec.output == "tip" else p.hub_radius + p.link_length
@@ -254,11 +361,60 @@ class PathFollowingSampled:
             v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         self._z = np.array([g, v])
 
+    def _path_term(self, g: float, v: float) -> float:
+        """``L(gamma_dot) omega(gamma)``: the law's torque at ``x = 0``."""
+        return float(self._controller.gain_at(v)[0] @ self._exo.omega(g))
+
     def command(self, m: Measurement) -> float:
-        self._gamma.append(float(self._z[0]))
-        u = self._law.torque(m.t, m.x, self._z)
+        """``u = K x + L(gamma_dot) omega(gamma)`` (:class:`~flexopt.pathfollow.PathController`'s law,
+        ``K x`` summed left to right: :func:`ordered_dot`), then the clock's advance."""
+        g, v = float(self._z[0]), float(self._z[1])
+        self._gamma.append(g)
+        u = ordered_dot(self._k, m.x.tolist()) + self._path_term(g, v)
         self._advance()
         return u
+
+    def _clock(self, n: int) -> np.ndarray:
+        """The path clock at the next ``n`` samples from the current one, shape (n + 1, 2) (the last
+        row after the last sample's advance): :meth:`_advance` ``n`` times, compiled when the timing
+        law takes CasADi symbols (its arithmetic, in the same order), else in Python."""
+        import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+        z = ca.SX.sym("z", 2)
+        try:
+            h, f, (g, v) = self._dt / self.substeps, self._accel, (z[0], z[1])
+            for _ in range(self.substeps):  # the arithmetic of _advance
+                a1 = f(v)
+                a2 = f(v + 0.5 * h * a1)
+                a3 = f(v + 0.5 * h * a2)
+                a4 = f(v + h * a3)
+                g = g + h * v + h * h / 6.0 * (a1 + a2 + a3)
+                v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            adv = ca.Function("advance", [z], [ca.vertcat(g, v)])
+        except Exception:  # a timing law in numpy only (np.tanh, math.*): the Python loop
+            out = [self._z]
+            for _ in range(n):
+                self._advance()
+                out.append(self._z)
+            return np.array(out)
+        Z = adv.mapaccum(n)(self._z).full().T if n else np.zeros((0, 2))
+        return np.vstack([self._z, Z])
+
+    def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
+        """:meth:`command` for the runner's fused route (:class:`CompiledLaw`): the path clock does
+        not depend on the state, so ``p_k = L(gamma_dot_k) omega(gamma_k)`` is computed before the
+        run, as :meth:`command` computes it, and the law is ``u = K x + p_k``."""
+        Z = self._clock(ts.size)
+        g = Z[:-1, 0].tolist()
+        table = np.array([self._path_term(a, b) for a, b in Z[:-1].tolist()])[:, None]
+        n = len(self._k)
+
+        def finish(w):
+            self._gamma = g
+            self._z = np.array(Z[-1])
+
+        return CompiledLaw(0, 1, np.zeros(0), lambda w, p, theta, y, x: (ordered_dot(self._k, [x[i] for i in range(n)])
+                                                                        + p[0], []), _table_rows(table), finish)
 
     @property
     def gamma(self) -> np.ndarray:

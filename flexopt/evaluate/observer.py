@@ -4,12 +4,14 @@ spectral radius (the stability of a sampled law with its observer on the evaluat
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
+from flexopt.evaluate.controllers import ordered_dot
 from flexopt.evaluate.spec import Actuator, Sensing
 
 __all__ = ["zoh", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius", "state_feedback_loop_matrix",
@@ -36,7 +38,9 @@ class KalmanObserver:
 
     At sample k: ``xh = xp + L (z_k - Cm xp)`` (``z = [theta_meas, y_meas]``), the law uses ``xh``,
     then ``xp = Ad xh + Bd u_k`` with ``u_k`` the torque the controller knows is applied over the
-    interval (its command clipped to the known saturation).
+    interval (its command clipped to the known saturation). The products are summed left to right
+    (:func:`~flexopt.evaluate.controllers.ordered_dot`; :meth:`correct_terms`, :meth:`predict_terms`
+    on any number type, for the runner's compiled route).
 
     Attributes
     ----------
@@ -57,11 +61,28 @@ class KalmanObserver:
     Q: np.ndarray
     R: np.ndarray
 
+    @cached_property
+    def _rows(self):
+        return self.Cm.tolist(), self.L.tolist(), self.Ad.tolist(), self.Bd[:, 0].tolist()
+
+    def correct_terms(self, xp, z) -> list:
+        """``xp + L (z - Cm xp)`` entry by entry (sequences of floats or CasADi SX)."""
+        Cm, L, _, _ = self._rows
+        r = [z[i] - ordered_dot(row, xp) for i, row in enumerate(Cm)]
+        return [xp[i] + ordered_dot(row, r) for i, row in enumerate(L)]
+
+    def predict_terms(self, xh, u) -> list:
+        """``Ad xh + Bd u`` entry by entry (sequences of floats or CasADi SX)."""
+        _, _, Ad, Bd = self._rows
+        return [ordered_dot(row, xh) + b * u for row, b in zip(Ad, Bd)]
+
     def correct(self, xp: np.ndarray, z: np.ndarray) -> np.ndarray:
-        return xp + self.L @ (z - self.Cm @ xp)
+        """The estimate at a sample from the prediction ``xp`` and the readings ``z``."""
+        return np.array(self.correct_terms(np.asarray(xp, float).tolist(), np.asarray(z, float).tolist()))
 
     def predict(self, xh: np.ndarray, u: float) -> np.ndarray:
-        return self.Ad @ xh + self.Bd[:, 0] * u
+        """The prediction at the next sample under the torque ``u``."""
+        return np.array(self.predict_terms(np.asarray(xh, float).tolist(), float(u)))
 
 
 def kalman_observer(design: FlexibleArm, sensing: Sensing) -> KalmanObserver:

@@ -17,6 +17,7 @@ Metrics are computed on the true tip, never the measured one.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,17 +27,23 @@ import numpy as np
 from flexopt import validate
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
-from flexopt.evaluate.controllers import Controller, Measurement
+from flexopt.evaluate.controllers import CompiledLaw, Controller, Measurement, compiled_law_of
 from flexopt.evaluate.metrics import OUTCOME_METRICS, outcome_metrics
 from flexopt.evaluate.observer import kalman_observer
 from flexopt.evaluate.spec import COULOMB_SMOOTHING_RAD_S, DEFAULT_SETTLE_BAND_M, EvaluationPlant
 from flexopt.simulate import DOMAIN_MARGIN
 from flexopt.status import Status
 
-__all__ = ["Evaluation", "evaluate", "COLUMNS", "METRICS", "STEP_ACCURACY"]
+__all__ = ["Evaluation", "evaluate", "COLUMNS", "METRICS", "STEP_ACCURACY", "ROUTES", "FUSED_BLOCK"]
 
 #: ``omega_max h`` of the fixed Runge-Kutta step.
 STEP_ACCURACY = 0.1
+#: :func:`evaluate`'s routes: the per-sample loop calling ``command()``, the law compiled into the
+#: control interval, or the compiled one where the controller offers it.
+ROUTES = ("auto", "compiled", "python")
+#: Samples per CasADi call of the compiled route for a law whose per-sample values do not depend on
+#: the state (a diverging run computes at most this many samples past the one it raises at).
+FUSED_BLOCK = 500
 #: ``evaluation.csv`` columns.
 COLUMNS = ("t", "y", "y_ref", "tau_cmd", "tau", "tip_deflection", "theta_meas", "y_meas")
 #: keys of the ``evaluation`` object of ``summary.json``.
@@ -179,17 +186,26 @@ def _interval_step(arm: FlexibleArm, model: str, act, dt: float):
         Ab[k:, k:] = -np.diag(2.0 * zeta * om)
         Phi, G0, G1 = (ca.DM(m) for m in _foh(Ab, np.r_[np.zeros(k), b], h))
         zb = ca.vertcat(*[s[nq + na + j] for j in range(k)], *[s[na + j] for j in range(k)])
+    # one Runge-Kutta step as a function, called (inlined) sub times: the same operations as
+    # writing the steps out, built in a fraction of the time
+    z1, f3 = ca.SX.sym("za", za.shape[0]), ca.SX.sym("f", 3)
+    f0, fm, f1 = f3[0], f3[1], f3[2]
+    t0 = torque(z1, f0)[0]
+    k1 = deriv(z1, f0)
+    k2 = deriv(z1 + 0.5 * h * k1, fm)
+    k3 = deriv(z1 + 0.5 * h * k2, fm)
+    k4 = deriv(z1 + h * k3, f1)
+    z2 = z1 + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    ins, outs = [z1, u_fb, f3], [z2]
+    if bank:
+        b1 = ca.SX.sym("zb", zb.shape[0])
+        t1 = torque(z2, f1)[0]
+        ins.append(b1)
+        outs.append(ca.mtimes(Phi, b1) + G0 * t0 + G1 * (t1 - t0))
+    rk4 = ca.Function("rk4_step", ins, outs)
     for j in range(sub):
-        f0, fm, f1 = ffv[3 * j], ffv[3 * j + 1], ffv[3 * j + 2]
-        t0 = torque(za, f0)[0]
-        k1 = deriv(za, f0)
-        k2 = deriv(za + 0.5 * h * k1, fm)
-        k3 = deriv(za + 0.5 * h * k2, fm)
-        k4 = deriv(za + h * k3, f1)
-        za = za + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        if bank:
-            t1 = torque(za, f1)[0]
-            zb = ca.mtimes(Phi, zb) + G0 * t0 + G1 * (t1 - t0)
+        res = rk4.call([za, u_fb, ffv[3 * j:3 * j + 3], *([zb] if bank else [])])
+        za, zb = res[0], (res[1] if bank else None)
     out = [None] * s.shape[0]
     for pos, i in enumerate(arm_idx):
         out[int(i)] = za[pos]
@@ -262,9 +278,151 @@ def _sat(u, lim):
     return u if lim is None else ca.fmin(ca.fmax(u, -lim), lim)
 
 
+def _diverged(info: np.ndarray, t: float, nx: int):
+    """Raise the divergence of a sample whose ``info`` is not finite or left the domain."""
+    if not np.all(np.isfinite(info)):
+        raise SimulationDivergedError("evaluation diverged: non-finite state",
+                                      backend="flexopt.evaluate[rk4]", t=t, state=None)
+    raise SimulationDivergedError(
+        "evaluation diverged: the nonlinear model left its domain (mass matrix singular); reduce the "
+        "speed or the torque", backend="flexopt.evaluate[rk4]", t=t, state=info[5:5 + nx],
+        backend_status="left_domain")
+
+
+def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act, enc, noise, ts, FF, ff_mean,
+                 ff_samples, nx, lag):
+    """The per-sample route: ``controller.command()`` at every sample, one CasADi call per interval
+    (the fused route's reference, ``route="python"``). Returns ``(INFO, tau_cmd, theta_meas)``."""
+    n_samples = ts.size - 1
+    u_fb = 0.0
+    INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
+    tau_cmd = np.empty(n_samples + 1)
+    theta_meas = np.empty(n_samples + 1)
+    xp = np.zeros(design.n_x) if observer is not None else None
+    s = _dm(s)
+    for k in range(n_samples + 1):
+        t = ts[k]
+        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
+            _diverged(info, t, nx)
+        INFO[:, k] = info
+        theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
+        y_m = info[0] + noise[k]
+        xm = None
+        if observer is not None:
+            xm = observer.correct(xp, np.array([theta_m, y_m]))
+        elif state_idx is not None:
+            xm = info[5:5 + nx][state_idx]
+        u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
+        tau_cmd[k], theta_meas[k] = ff_samples[k] + u_fb, theta_m
+        if k == n_samples:
+            break
+        if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
+            u_mean = ff_mean[k] + u_fb
+            xp = observer.predict(xm, float(act.saturate(u_mean)))
+        s, info = step_fn(s, u_fb, FF[k])
+        info = info.full().ravel()
+    return INFO, tau_cmd, theta_meas
+
+
+def _round_half_even(v):
+    """``numpy.round`` (half to even) on CasADi SX: ``r = floor(v)``, ``d = v - r`` is exact (the
+    fraction of ``v``, or ``ceil(|v|) - |v|`` for ``v < 0``, by Sterbenz's lemma when ``|v| >= 1/2``;
+    below, ``1 - |v|`` rounds to 1/2 only at ``v = -(1/2 - 2^-54)``, which both give as zero), and
+    ``d = 1/2`` goes to the even neighbour."""
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    r = ca.floor(v)
+    d = v - r
+    return r + ca.if_else(d > 0.5, 1.0, ca.if_else(d < 0.5, 0.0, ca.fabs(ca.fmod(r, 2.0))))
+
+
+def _fused_step(law: CompiledLaw, step_fn, observer, state_idx, act, enc, n_s: int, n_info: int, n_xp: int):
+    """CasADi functions of the compiled route: one sample and its control interval
+    ``(acc, p, noise, ff_mean, ff[3 sub]) -> (acc_next, [theta_meas, u])`` with ``acc = [s, xp, w, info]``
+    (plant state, the observer's prediction, the law's state, what is read at the sample), the
+    operations of :func:`_python_loop` in its order; and the last sample ``(acc, p, noise) ->
+    ([theta_meas, u], w_next)``."""
+    import casadi as ca  # deferred: CasADi costs ~0.5 s to import
+
+    acc = ca.SX.sym("acc", n_s + n_xp + law.n_w + n_info)
+    s, xp = acc[:n_s], acc[n_s:n_s + n_xp]
+    w, info = acc[n_s + n_xp:n_s + n_xp + law.n_w], acc[n_s + n_xp + law.n_w:]
+    p, nz, ffm = ca.SX.sym("p", law.n_p), ca.SX.sym("noise"), ca.SX.sym("ff_mean")
+    ff = ca.SX.sym("ff", step_fn.size1_in(2))
+    theta = info[1] if enc is None else enc * _round_half_even(info[1] / enc)
+    y = info[0] + nz
+    x = None
+    if observer is not None:
+        x = ca.vertcat(*observer.correct_terms([xp[i] for i in range(n_xp)], [theta, y]))
+    elif state_idx is not None:
+        x = ca.vertcat(*[info[5 + int(i)] for i in state_idx])
+    u, w_next = law.expr(w, p, theta, y, x)
+    u = ca.SX(u)
+    w_next = ca.vertcat(*w_next) if len(w_next) else ca.SX(0, 1)
+    xp_next = ca.SX(0, 1)
+    if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
+        xp_next = ca.vertcat(*observer.predict_terms([x[i] for i in range(n_xp)], _sat(ffm + u, act.torque_limit)))
+    s_next, info_next = step_fn(s, u, ff)
+    out = ca.vertcat(theta, u)
+    step = ca.Function("closed_loop", [acc, p, nz, ffm, ff], [ca.vertcat(s_next, xp_next, w_next, info_next), out])
+    last = ca.Function("last_sample", [acc, p, nz], [out, w_next])
+    return step, last
+
+
+def _compiled_loop(law: CompiledLaw, controller, step_fn, s, info, observer, state_idx, design, act, enc, noise, ts,
+                   FF, ff_mean, ff_samples, nx, lag):
+    """The compiled route: the law, the observer and the control interval in one CasADi function,
+    ``mapaccum``-ed over blocks of samples (``law.block``, else :data:`FUSED_BLOCK`); finiteness and
+    the domain are checked on each block after the fact, raising at the first bad sample as
+    :func:`_python_loop` does. Returns ``(INFO, tau_cmd, theta_meas)``."""
+    n_samples = ts.size - 1
+    n_xp = design.n_x if observer is not None else 0
+    step, last = _fused_step(law, step_fn, observer, state_idx, act, enc, s.size, info.size, n_xp)
+    i_xp, i_info = s.size, s.size + n_xp + law.n_w
+    acc = np.concatenate([s, np.zeros(n_xp), np.asarray(law.w0, float), info])
+    INFO = np.empty((info.size, n_samples + 1))
+    INFO[:, 0] = info
+    OUT = np.empty((2, n_samples + 1))
+    block = law.block or FUSED_BLOCK
+    maps: dict = {}
+    k = 0
+    while True:
+        info = acc[i_info:]
+        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
+            _diverged(info, ts[k], nx)
+        n = min(block, n_samples - k)
+        xm = None
+        if law.block is not None:  # the design state at sample k as command() reads it
+            theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
+            if observer is not None:
+                xm = observer.correct(acc[i_xp:i_xp + n_xp], np.array([theta_m, info[0] + noise[k]]))
+            elif state_idx is not None:
+                xm = info[5:5 + nx][state_idx]
+        P = np.asarray(law.rows(k, max(n, 1), xm), float).reshape(max(n, 1), law.n_p)
+        if n == 0:
+            break
+        fn = maps.get(n)
+        if fn is None:
+            fn = maps[n] = step.mapaccum(n)
+        A, O = fn(acc, P.T, noise[None, k:k + n], ff_mean[None, k:k + n], FF[k:k + n].T)
+        A, O = A.full(), O.full()
+        blk = A[i_info:]
+        bad = ~(np.all(np.isfinite(blk), axis=0) & (blk[4] > DOMAIN_MARGIN))
+        if bad.any():
+            j = int(np.argmax(bad))
+            _diverged(blk[:, j], ts[k + 1 + j], nx)
+        INFO[:, k + 1:k + n + 1], OUT[:, k:k + n] = blk, O
+        acc = A[:, -1]
+        k += n
+    o, w = last(acc, P[0], noise[k])
+    OUT[:, k] = np.asarray(o).ravel()
+    law.finish(np.asarray(w).ravel())
+    return INFO, ff_samples + OUT[1], OUT[0]
+
+
 def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *, design_arm: FlexibleArm | None = None,
              x0=None, window_s: float | None = None,
-             settle_band_m: float = DEFAULT_SETTLE_BAND_M) -> Evaluation:
+             settle_band_m: float = DEFAULT_SETTLE_BAND_M, route: str = "auto") -> Evaluation:
     """Run ``controller`` on ``plant`` for ``duration`` seconds from rest (or ``x0``).
 
     Parameters
@@ -285,6 +443,15 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         (default 1 s, or the whole run when shorter).
     settle_band_m : float
         ``settle_time_s`` is the first sample after the last one with ``|y - yf| > band``.
+    route : {"auto", "compiled", "python"}
+        ``"python"``: at every sample the runner reads the sensors, runs the observer and calls
+        ``controller.command()`` in Python, then one CasADi call integrates the control interval.
+        ``"compiled"``: a controller with a compiled law
+        (:class:`~flexopt.evaluate.controllers.CompiledLaw`: the joint PD, state feedback, path
+        following, the MPC's inner law between its decisions, open loop) runs with the quantisation,
+        the noise, the observer and the interval in one CasADi function over blocks of samples (the
+        same samples and operations; sums of products may round differently in the last bits).
+        ``"auto"`` (default): compiled where the controller offers it.
 
     Returns
     -------
@@ -303,7 +470,7 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     ------
     InvalidInputError
         Bad durations or windows; a ``full_state`` observer on an arm whose coordinates are not
-        the design model's.
+        the design model's; ``route="compiled"`` for a controller without a compiled law.
     SimulationDivergedError
         When the state stops being finite or leaves the nonlinear model's domain.
     """
@@ -314,6 +481,7 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     window_s = min(1.0, duration) if window_s is None else \
         validate.number("evaluate.window_s", window_s, positive=True, maximum=duration)
     settle_band_m = validate.number("evaluate.settle_band_m", settle_band_m, positive=True)
+    route = validate.string("evaluate.route", route, ROUTES)
     arm, act, sen = plant.arm, plant.actuator, plant.sensing
     design = arm.design_model() if design_arm is None else validate.instance("design_arm", design_arm, FlexibleArm)
     dt = sen.dt
@@ -350,44 +518,18 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     ts = dt * np.arange(n_samples + 1)
     FF, ff_mean, ff_samples = _feedforward_tables(controller, ts, sub)
 
-    INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
-    tau_cmd = np.empty(n_samples + 1)
-    theta_meas = np.empty(n_samples + 1)
     controller.reset(dt)
-    xp = np.zeros(design.n_x) if observer is not None else None
-    u_fb = 0.0
-    s = np.concatenate([x, [0.0]]) if lag else x
     start = time.perf_counter()
-    info = np.asarray(first_fn(s, u_fb, ff_samples[0])).ravel()
-    s = _dm(s)
-    for k in range(n_samples + 1):
-        t = ts[k]
-        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
-            state = info[5:5 + nx]
-            if not np.all(np.isfinite(info)):
-                raise SimulationDivergedError("evaluation diverged: non-finite state",
-                                              backend="flexopt.evaluate[rk4]", t=t, state=None)
-            raise SimulationDivergedError(
-                "evaluation diverged: the nonlinear model left its domain (mass matrix singular); reduce the "
-                "speed or the torque", backend="flexopt.evaluate[rk4]", t=t, state=state,
-                backend_status="left_domain")
-        INFO[:, k] = info
-        theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
-        y_m = info[0] + noise[k]
-        xm = None
-        if observer is not None:
-            xm = observer.correct(xp, np.array([theta_m, y_m]))
-        elif state_idx is not None:
-            xm = info[5:5 + nx][state_idx]
-        u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
-        tau_cmd[k], theta_meas[k] = ff_samples[k] + u_fb, theta_m
-        if k == n_samples:
-            break
-        if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
-            u_mean = ff_mean[k] + u_fb
-            xp = observer.predict(xm, float(act.saturate(u_mean)))
-        s, info = step_fn(s, u_fb, FF[k])
-        info = info.full().ravel()
+    law = None if route == "python" else compiled_law_of(controller, ts)
+    if law is None and route == "compiled":
+        raise InvalidInputError("evaluate.route", f"'compiled' needs a controller with a compiled law "
+                                                  f"(compiled_law()), a {type(controller).__name__} has none: use "
+                                                  "'auto' or 'python'")
+    s = np.concatenate([x, [0.0]]) if lag else x
+    info = np.asarray(first_fn(s, 0.0, ff_samples[0])).ravel()
+    loop = _python_loop if law is None else functools.partial(_compiled_loop, law)
+    INFO, tau_cmd, theta_meas = loop(controller, step_fn, s, info, observer, state_idx, design, act, enc, noise, ts,
+                                     FF, ff_mean, ff_samples, nx, lag)
     wall = time.perf_counter() - start
     # the applied torque at each sample once the new command acts (ideal actuator: the clipped command)
     tau = INFO[3].copy() if lag else act.saturate(tau_cmd)

@@ -21,8 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 from flexopt.errors import InvalidInputError
+from flexopt.evaluate.controllers import CompiledLaw, ordered_dot
 from flexopt.evaluate.design import register_sampled_form
-from flexopt.mpc.closedloop import MPCLaw, crossing_time, path_end_gamma, worst_step_status
+from flexopt.mpc.closedloop import crossing_time, path_end_gamma, worst_step_status
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import FastMPC
 from flexopt.status import Status
@@ -74,6 +75,7 @@ class MPCSampled:
         self.yf = self._scale * y_final
         self._gamma: list[float] = []
         self._steps: list = []
+        self._gain_k = np.asarray(design.K, float)[0].tolist()
 
     # ------------------------------------------------------------------ Controller protocol
     def reset(self, dt: float) -> None:
@@ -102,11 +104,40 @@ class MPCSampled:
             self._steps.append(res)
             self._accel = float(res.accel)
         self._gamma.append(g)
-        u = MPCLaw(self.design, self._z, self._accel).torque(m.t, m.x, self._z)  # the inner law, as in run_mpc
+        # the inner law of run_mpc (MPCLaw), K x summed left to right (flexopt.evaluate.ordered_dot)
+        u = ordered_dot(self._gain_k, m.x.tolist()) + float(self.design.gain(v)[0] @ omega)
         h, a = self._dt, self._accel
         self._z = np.array([g + h * v + 0.5 * h * h * a, v + h * a])  # exact under the held gamma_ddot
         self._k += 1
         return u
+
+    def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
+        """:meth:`command` for the runner's compiled route (:class:`~flexopt.evaluate.CompiledLaw`):
+        every ``every`` samples the runner hands over the design state, the MPC decides there as
+        :meth:`command` does, and the inner law of the next samples is ``u = K x + p_k`` with
+        ``p_k = L(gamma_dot_k) omega(gamma_k)`` on the clock advanced exactly under the held
+        ``gamma_ddot``, computed as :meth:`command` computes them."""
+        d, exo, K = self.design, self._exo, self._gain_k
+
+        def rows(k, n, x):
+            g, v = float(self._z[0]), float(self._z[1])
+            if self._k % self._every == 0:
+                res = self.fast.step(x, g, v, exo.omega(g))
+                self._steps.append(res)
+                self._accel = float(res.accel)
+            h, a = self._dt, self._accel
+            out = np.empty((n, 1))
+            for j in range(n):  # the path term and the clock of command(), exact under the held gamma_ddot
+                self._gamma.append(g)
+                out[j, 0] = float(d.gain(v)[0] @ exo.omega(g))
+                g, v = g + h * v + 0.5 * h * h * a, v + h * a
+                self._z = np.array([g, v])
+            self._k += n
+            return out
+
+        return CompiledLaw(0, 1, np.zeros(0), lambda w, p, theta, y, x: (ordered_dot(K, [x[i] for i in range(len(K))])
+                                                                        + p[0], []), rows, lambda w: None,
+                           block=self._every)
 
     def reference(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, float)
