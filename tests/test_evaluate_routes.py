@@ -94,6 +94,32 @@ def test_tracking(tracking):
     _equal(a, c)
 
 
+def test_tracking_from_an_offset_start(tracking):
+    """A hub angle off the reference at the first sample: the PD's rate estimate starts at the second."""
+    x0 = np.zeros(LAB.plant(DESIGN).arm.n_x)
+    x0[LAB.plant(DESIGN).arm.n_q] = 1e-3
+    plant = _plant()
+    a = evaluate(tracking(), plant, 0.3, x0=x0, design_arm=DESIGN, route="python")
+    b = evaluate(tracking(), plant, 0.3, x0=x0, design_arm=DESIGN, route="compiled")
+    _equal(a, b)
+
+
+@pytest.mark.parametrize("counts", [2.5, 3.5, -2.5, -3.5, 0.5, -0.5, 1024.5])
+def test_encoder_ties_round_half_to_even(counts):
+    """An arm at rest exactly half a count between two readings (the quotient a half-integer in
+    floating point): both routes read the even count, as numpy.round."""
+    plant = EvaluationPlant(DESIGN, sensing=Sensing(encoder_counts=4096))
+    step = plant.sensing.encoder_step
+    x0 = np.zeros(DESIGN.n_x)
+    x0[DESIGN.n_q] = counts * step
+    assert x0[DESIGN.n_q] / step == counts  # the tie is exact
+    ctl = JointPDTracking(lambda t: 0.0, 0.0, None, lambda t: (0.0, 0.0), kp=0.0, kv=0.0)
+    a = evaluate(ctl, plant, 0.01, x0=x0, route="python")
+    b = evaluate(ctl, plant, 0.01, x0=x0, route="compiled")
+    np.testing.assert_array_equal(a.theta_meas, np.full(a.t.size, step * np.round(counts)))
+    _equal(a, b)
+
+
 @pytest.mark.parametrize("observer", ["kalman", "full_state"])
 def test_path_following(path, observer):
     """Kalman filter or the true state (an arm without appended modes: its coordinates are the design
