@@ -348,6 +348,10 @@ class PathFollowingSampled:
     def feedforward(self, t: float) -> float:
         return 0.0
 
+    def feedforward_array(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`feedforward` at many times (none: the law is all feedback)."""
+        return np.zeros(np.shape(t))
+
     def _advance(self) -> None:
         h = self._dt / self.substeps
         g, v = self._z

@@ -77,6 +77,8 @@ class Evaluation:
     status : Status
         ``optimal`` when the run completed (a reporting controller's own status, see :func:`evaluate`).
     wall_time_s : float
+        The sampled loop's wall time (on the compiled route with its law's per-sample tables; the
+        interval's build and the feedforward tables excluded) [s].
     """
 
     t: np.ndarray

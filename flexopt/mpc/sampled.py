@@ -96,6 +96,10 @@ class MPCSampled:
     def feedforward(self, t: float) -> float:
         return 0.0
 
+    def feedforward_array(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`feedforward` at many times (none: the inner law is all feedback)."""
+        return np.zeros(np.shape(t))
+
     def command(self, m) -> float:
         g, v = float(self._z[0]), float(self._z[1])
         omega = self._exo.omega(g)
@@ -112,7 +116,7 @@ class MPCSampled:
         return u
 
     def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
-        """:meth:`command` for the runner's compiled route (:class:`~flexopt.evaluate.CompiledLaw`):
+        """:meth:`command` for the runner's compiled route (:class:`~flexopt.evaluate.controllers.CompiledLaw`):
         every ``every`` samples the runner hands over the design state, the MPC decides there as
         :meth:`command` does, and the inner law of the next samples is ``u = K x + p_k`` with
         ``p_k = L(gamma_dot_k) omega(gamma_k)`` on the clock advanced exactly under the held
