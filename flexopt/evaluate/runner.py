@@ -12,6 +12,11 @@ take the exact step with the torque linear between the Runge-Kutta steps' ends. 
 both against a tight adaptive integration. A measurement at sample ``k`` is taken before the new command acts (the torque of
 the previous command).
 
+The loop runs per sample in Python (``controller.command()``), or, for a controller that gives its
+law in compiled form (:class:`~flexopt.evaluate.controllers.CompiledLaw`), with the sensors, the
+observer and the interval in one CasADi function over blocks of samples; the two routes do the same
+floating-point operations in the same order (:func:`evaluate`'s ``route``).
+
 Metrics are computed on the true tip, never the measured one.
 """
 
@@ -451,9 +456,9 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
         ``"compiled"``: a controller with a compiled law
         (:class:`~flexopt.evaluate.controllers.CompiledLaw`: the joint PD, state feedback, path
         following, the MPC's inner law between its decisions, open loop) runs with the quantisation,
-        the noise, the observer and the interval in one CasADi function over blocks of samples (the
-        same samples and operations; sums of products may round differently in the last bits).
-        ``"auto"`` (default): compiled where the controller offers it.
+        the noise, the observer and the interval in one CasADi function over blocks of samples: the
+        same operations in the same order, so the same results bit for bit, ~3x faster per sample
+        (benchmarks/bench_evaluate.py). ``"auto"`` (default): compiled where the controller offers it.
 
     Returns
     -------
