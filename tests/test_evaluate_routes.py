@@ -210,3 +210,20 @@ def test_a_subclass_that_changes_command_keeps_the_python_route(tracking):
         evaluate(ctl, plant, 0.3, route="compiled")
     with pytest.raises(InvalidInputError, match="evaluate.route"):
         evaluate(ctl, plant, 0.3, route="fast")
+
+
+def test_the_filter_summed_left_to_right_is_the_filter():
+    """correct/predict in their fixed order against the matrix expressions: equal to a few ulps of
+    the terms summed (each entry a sum of <= 6 products: |error| <= 6 eps sum |terms|)."""
+    from flexopt.evaluate import kalman_observer
+
+    obs = kalman_observer(DESIGN, LAB.plant(DESIGN).sensing)
+    rng = np.random.default_rng(3)
+    eps = np.finfo(float).eps
+    for _ in range(20):
+        xp, z, u = rng.standard_normal(DESIGN.n_x), rng.standard_normal(2), float(rng.standard_normal())
+        r = z - obs.Cm @ xp
+        bound = 6 * eps * (np.abs(xp) + np.abs(obs.L) @ (np.abs(z) + np.abs(obs.Cm) @ np.abs(xp))) * 2
+        assert np.all(np.abs(obs.correct(xp, z) - (xp + obs.L @ r)) <= bound)
+        bound = 6 * eps * (np.abs(obs.Ad) @ np.abs(xp) + np.abs(obs.Bd[:, 0] * u)) * 2
+        assert np.all(np.abs(obs.predict(xp, u) - (obs.Ad @ xp + obs.Bd[:, 0] * u)) <= bound)

@@ -352,9 +352,9 @@ class PathFollowingSampled:
         """:meth:`feedforward` at many times (none: the law is all feedback)."""
         return np.zeros(np.shape(t))
 
-    def _advance(self) -> None:
+    def _advanced(self, g, v):
+        """``(gamma, gamma_dot)`` one control period on (floats or CasADi SX: the same arithmetic)."""
         h = self._dt / self.substeps
-        g, v = self._z
         f = self._accel
         for _ in range(self.substeps):
             a1 = f(v)
@@ -363,7 +363,10 @@ class PathFollowingSampled:
             a4 = f(v + h * a3)
             g = g + h * v + h * h / 6.0 * (a1 + a2 + a3)
             v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        self._z = np.array([g, v])
+        return g, v
+
+    def _advance(self) -> None:
+        self._z = np.array(self._advanced(*self._z))
 
     def _path_term(self, g: float, v: float) -> float:
         """``L(gamma_dot) omega(gamma)``: the law's torque at ``x = 0``."""
@@ -386,15 +389,7 @@ class PathFollowingSampled:
 
         z = ca.SX.sym("z", 2)
         try:
-            h, f, (g, v) = self._dt / self.substeps, self._accel, (z[0], z[1])
-            for _ in range(self.substeps):  # the arithmetic of _advance
-                a1 = f(v)
-                a2 = f(v + 0.5 * h * a1)
-                a3 = f(v + 0.5 * h * a2)
-                a4 = f(v + h * a3)
-                g = g + h * v + h * h / 6.0 * (a1 + a2 + a3)
-                v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            adv = ca.Function("advance", [z], [ca.vertcat(g, v)])
+            adv = ca.Function("advance", [z], [ca.vertcat(*self._advanced(z[0], z[1]))])
         except Exception:  # a timing law in numpy only (np.tanh, math.*): the Python loop
             out = [self._z]
             for _ in range(n):
