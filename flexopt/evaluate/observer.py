@@ -36,22 +36,27 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 class KalmanObserver:
     """A current-estimate steady-state Kalman filter (immutable gains; the state lives in the runner).
 
-    At sample k: ``xh = xp + L (z_k - Cm xp)`` (``z = [theta_meas, y_meas]``), the law uses ``xh``,
-    then ``xp = Ad xh + Bd u_k`` with ``u_k`` the torque the controller knows is applied over the
-    interval (its command clipped to the known saturation). The products are summed left to right
-    (:func:`~flexopt.evaluate.controllers.ordered_dot`; :meth:`correct_terms`, :meth:`predict_terms`
-    on any number type, for the runner's compiled route).
+    At sample k: ``xh = xp + L (z_k - Cm xp)`` (``z = [theta_meas, y_meas]``), the law uses
+    ``xh`` (its first :attr:`n_design` entries), then ``xp = Ad xh + Bd u_k`` with ``u_k`` the
+    torque the controller knows is applied over the interval (its command clipped to the known
+    saturation; with the amplifier's lag in the model, the command the lag is fed with). The
+    products are summed left to right (:func:`~flexopt.evaluate.controllers.ordered_dot`;
+    :meth:`correct_terms`, :meth:`predict_terms` on any number type, for the runner's compiled
+    route).
 
     Attributes
     ----------
     Ad, Bd : ndarray
-        Design model's ZOH discretisation at the control rate.
+        The filter model's ZOH discretisation at the control rate: the design model's, or the
+        design model augmented with the amplifier's lag (state ``[x; tau_a]``).
     Cm : ndarray, shape (2, n)
-        Measured outputs of the design model: hub angle, tip position.
+        Measured outputs of the filter model: hub angle, tip position.
     L : ndarray, shape (n, 2)
         Filter gain.
     Q, R : ndarray
         The covariances it was computed with.
+    lag_bandwidth_hz : float or None
+        The amplifier lag in the model (its state the last one), None for none.
     """
 
     Ad: np.ndarray
@@ -60,6 +65,12 @@ class KalmanObserver:
     L: np.ndarray
     Q: np.ndarray
     R: np.ndarray
+    lag_bandwidth_hz: float | None = None
+
+    @property
+    def n_design(self) -> int:
+        """How many leading entries of the estimate are the design model's state (what the laws read)."""
+        return self.Ad.shape[0] - (0 if self.lag_bandwidth_hz is None else 1)
 
     @cached_property
     def _rows(self):
@@ -85,13 +96,26 @@ class KalmanObserver:
         return np.array(self.predict_terms(np.asarray(xh, float).tolist(), float(u)))
 
 
-def kalman_observer(design: FlexibleArm, sensing: Sensing) -> KalmanObserver:
-    """The filter of ``sensing`` (rate, encoder resolution, tip noise, process noise) on ``design``.
+def kalman_observer(design: FlexibleArm, sensing: Sensing, actuator: Actuator | None = None) -> KalmanObserver:
+    """The filter of ``sensing`` (rate, encoder resolution, tip noise, process noise, observer) on
+    ``design``.
 
     ``R = diag(step^2/12, sigma_tip^2)`` (the encoder's quantisation as uniform noise), floored at
-    :data:`ENCODER_FLOOR_RAD` and :data:`TIP_FLOOR_M`; ``Q = q I`` on every state (noise on the
-    torque channel alone leaves the undamped modes' Riccati equation without a stabilising
-    solution).
+    :data:`ENCODER_FLOOR_RAD` and :data:`TIP_FLOOR_M`; ``Q = q I`` on every state of the design
+    model (noise on the torque channel alone leaves the undamped modes' Riccati equation without a
+    stabilising solution).
+
+    With ``sensing.observer == "kalman_lag"`` and an ``actuator`` with a lag (``bandwidth_hz``) the
+    model is the design model augmented with the amplifier's first-order lag,
+    ``tau_a' = w (u - tau_a)`` with ``w = 2 pi bandwidth_hz``: state ``[x; tau_a]``, the torque on
+    the arm ``tau_a``, the exact ZOH discretisation over a sample with the command ``u`` held, the
+    measured outputs ``Cm x + Dm tau_a``. The lag is the designer's model of the amplifier, not a
+    disturbance: its process noise is 0 (``Q = diag(q I, 0)``), so its estimate is the lag's exact
+    response to the commands fed (its gain row of ``L`` is zero), and the filter differs from
+    ``"kalman"`` by predicting with the torque the lag applies instead of the command. Hub friction
+    is not in the model. Without a lag (``actuator`` None or ideal bandwidth) it is ``"kalman"``'s
+    filter; any other observer value gives ``"kalman"``'s too (the loop analyses call this for
+    any sensing).
 
     Raises
     ------
@@ -101,20 +125,31 @@ def kalman_observer(design: FlexibleArm, sensing: Sensing) -> KalmanObserver:
         When the discrete Riccati equation has no stabilising solution.
     """
     design.require_design_model("evaluate.design_arm")
-    Ad, Bd = zoh(design.A, design.B, sensing.dt)
+    n = design.n_x
     Cm = design.C[[1, 0]]  # hub angle, tip
+    Q = sensing.process_noise * np.eye(n)
+    lag = None
+    if sensing.observer == "kalman_lag" and actuator is not None and actuator.bandwidth_hz is not None:
+        lag = float(actuator.bandwidth_hz)
+        w = 2.0 * np.pi * lag
+        A = np.block([[design.A, design.B], [np.zeros((1, n)), -w * np.ones((1, 1))]])
+        B = np.vstack([np.zeros((n, 1)), [[w]]])
+        Ad, Bd = zoh(A, B, sensing.dt)
+        Cm = np.hstack([Cm, design.D[[1, 0]]])
+        Q = np.block([[Q, np.zeros((n, 1))], [np.zeros((1, n + 1))]])
+    else:
+        Ad, Bd = zoh(design.A, design.B, sensing.dt)
     step = sensing.encoder_step
     r_enc = max((step**2 / 12.0) if step is not None else 0.0, ENCODER_FLOOR_RAD**2)
     r_tip = max(sensing.tip_noise_m**2, TIP_FLOOR_M**2)
     R = np.diag([r_enc, r_tip])
-    Q = sensing.process_noise * np.eye(design.n_x)
     try:
         P = solve_discrete_are(Ad.T, Cm.T, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise SolverError(f"the Kalman filter's Riccati equation failed: {exc}", backend="scipy.solve_discrete_are",
                           backend_status=type(exc).__name__) from exc
     L = P @ Cm.T @ np.linalg.inv(Cm @ P @ Cm.T + R)
-    return KalmanObserver(Ad=Ad, Bd=Bd, Cm=Cm, L=L, Q=Q, R=R)
+    return KalmanObserver(Ad=Ad, Bd=Bd, Cm=Cm, L=L, Q=Q, R=R, lag_bandwidth_hz=lag)
 
 
 def sampled_loop_spectral_radius(plant: FlexibleArm, design: FlexibleArm, K: np.ndarray, sensing: Sensing,
@@ -122,7 +157,8 @@ def sampled_loop_spectral_radius(plant: FlexibleArm, design: FlexibleArm, K: np.
     """Spectral radius of the linear sampled loop the runner simulates: ``plant`` (ZOH at the
     control rate) through the ``actuator`` (its first-order lag and viscous friction; saturation,
     quantisation and Coulomb friction are not linear and are left out), the Kalman filter of
-    ``sensing`` on ``design`` and ``u_k = K xh_k``: the largest eigenvalue modulus of
+    ``sensing`` on ``design`` (``"kalman_lag"``: with the actuator's lag in its model) and
+    ``u_k = K xh_k``: the largest eigenvalue modulus of
     :func:`state_feedback_loop_matrix`. < 1: the sampled loop is stable (without saturation).
 
     Loop state ``[x_k, (tau_k), xp_k, u_{k-1}]`` (plant state, the applied torque with a lag, the
@@ -163,7 +199,9 @@ def state_feedback_loop_matrix(plant: FlexibleArm, design: FlexibleArm, K: np.nd
 
     Loop state ``[w_k, xp_k, u_{k-1}]``, with the actuator of the runner, linear: the first-order
     lag (its torque a plant state, so the measurement sees the lagged torque, not ``u_{k-1}``) and
-    the viscous hub friction. Not in it:
+    the viscous hub friction; ``xp`` the filter's prediction (with ``sensing.observer ==
+    "kalman_lag"`` and a lag in ``actuator``, of the design model augmented with the lag:
+    :func:`kalman_observer`). Not in it:
     saturation, encoder quantisation and Coulomb friction (not linear; to linearise the smoothed
     Coulomb friction at rest, pass an actuator whose ``viscous`` includes its slope
     ``coulomb / COULOMB_SMOOTHING_RAD_S``). ``actuator=None`` is the ideal actuator
@@ -172,11 +210,11 @@ def state_feedback_loop_matrix(plant: FlexibleArm, design: FlexibleArm, K: np.nd
     K = np.atleast_2d(np.asarray(K, float))
     if K.shape != (1, design.n_x):
         raise InvalidInputError("K", f"must have shape (1, {design.n_x}) (the design model's state), got {K.shape}")
-    obs = kalman_observer(design, sensing)
+    obs = kalman_observer(design, sensing, actuator)
     Phi, Gam, Cz, Dz = _actuated_plant(plant, actuator, sensing.dt)
-    n, m = Phi.shape[0], design.n_x
+    n, m = Phi.shape[0], obs.Ad.shape[0]
     xh = np.hstack([obs.L @ Cz, np.eye(m) - obs.L @ obs.Cm, obs.L @ Dz])
-    u = K @ xh
+    u = K @ xh[:design.n_x]  # the law reads the design model's part of the estimate
     top = np.hstack([Phi, np.zeros((n, m + 1))]) + Gam @ u
     return np.vstack([top, obs.Ad @ xh + obs.Bd @ u, u])
 

@@ -45,7 +45,8 @@ def read_evaluate(table: TableReader | None, design_arm: FlexibleArm, kind: str 
     changes the design arm (its parameters and discretisation are the defaults; ``preset`` starts
     from a preset instead); ``[evaluate.actuator]``: ``torque_limit``, ``bandwidth_hz``,
     ``viscous``, ``coulomb``; ``[evaluate.sensing]``: ``rate_hz`` (1000), ``encoder_counts``,
-    ``tip_noise_m`` (0), ``seed`` (0), ``observer`` (``"full_state"``), ``process_noise``,
+    ``tip_noise_m`` (0), ``seed`` (0), ``observer`` (``"full_state"``, ``"kalman"`` or
+    ``"kalman_lag"``), ``process_noise``,
     ``velocity_filter_hz``; and ``duration``, ``model`` (``"nonlinear"``), ``window_s`` (1),
     ``settle_band_m`` (1e-4). ``kind`` (``"plan"``, ``"direct"``, ``"path"``): sensing keys the
     kind's controller would ignore are refused, naming the key and why."""
@@ -111,7 +112,7 @@ def run_evaluation(req: EvaluateRequest | None, design, summary: dict, controlle
         return {}
     rho = None
     plant = req.plant
-    if loop_gain is not None and plant.sensing.observer == "kalman":
+    if loop_gain is not None and plant.sensing.observer in ("kalman", "kalman_lag"):
         design_arm = kwargs.get("planning_arm") or plant.arm.design_model()
         rho = sampled_loop_spectral_radius(plant.arm, design_arm, loop_gain, plant.sensing, plant.actuator)
         if rho >= 1.0:

@@ -305,7 +305,8 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
     INFO = np.empty((5 + nx + (1 if lag else 0), n_samples + 1))
     tau_cmd = np.empty(n_samples + 1)
     theta_meas = np.empty(n_samples + 1)
-    xp = np.zeros(design.n_x) if observer is not None else None
+    xp = np.zeros(observer.Ad.shape[0]) if observer is not None else None
+    n_d = observer.n_design if observer is not None else 0
     s = _dm(s)
     for k in range(n_samples + 1):
         t = ts[k]
@@ -314,9 +315,10 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
         INFO[:, k] = info
         theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
         y_m = info[0] + noise[k]
-        xm = None
-        if observer is not None:
-            xm = observer.correct(xp, np.array([theta_m, y_m]))
+        xm = xh = None
+        if observer is not None:  # the law reads the design model's part (with a lag state, the rest)
+            xh = observer.correct(xp, np.array([theta_m, y_m]))
+            xm = xh if n_d == xh.size else xh[:n_d]
         elif state_idx is not None:
             xm = info[5:5 + nx][state_idx]
         u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
@@ -324,8 +326,9 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
         if k == n_samples:
             break
         if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
+        # ("kalman_lag": the command its lag model is fed with)
             u_mean = ff_mean[k] + u_fb
-            xp = observer.predict(xm, float(act.saturate(u_mean)))
+            xp = observer.predict(xh, float(act.saturate(u_mean)))
         s, info = step_fn(s, u_fb, FF[k])
         info = info.full().ravel()
     return INFO, tau_cmd, theta_meas
@@ -358,9 +361,10 @@ def _fused_step(law: CompiledLaw, step_fn, observer, state_idx, act, enc, n_s: i
     ff = ca.SX.sym("ff", step_fn.size1_in(2))
     theta = info[1] if enc is None else enc * _round_half_even(info[1] / enc)
     y = info[0] + nz
-    x = None
-    if observer is not None:
-        x = ca.vertcat(*observer.correct_terms([xp[i] for i in range(n_xp)], [theta, y]))
+    x = xh = None
+    if observer is not None:  # the law reads the design model's part (with a lag state, the rest)
+        xh = observer.correct_terms([xp[i] for i in range(n_xp)], [theta, y])
+        x = ca.vertcat(*xh[:observer.n_design])
     elif state_idx is not None:
         x = ca.vertcat(*[info[5 + int(i)] for i in state_idx])
     u, w_next = law.expr(w, p, theta, y, x)
@@ -368,7 +372,8 @@ def _fused_step(law: CompiledLaw, step_fn, observer, state_idx, act, enc, n_s: i
     w_next = ca.vertcat(*w_next) if len(w_next) else ca.SX(0, 1)
     xp_next = ca.SX(0, 1)
     if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
-        xp_next = ca.vertcat(*observer.predict_terms([x[i] for i in range(n_xp)], _sat(ffm + u, act.torque_limit)))
+        # ("kalman_lag": the command its lag model is fed with)
+        xp_next = ca.vertcat(*observer.predict_terms(xh, _sat(ffm + u, act.torque_limit)))
     s_next, info_next = step_fn(s, u, ff)
     out = ca.vertcat(theta, u)
     step = ca.Function("closed_loop", [acc, p, nz, ffm, ff], [ca.vertcat(s_next, xp_next, w_next, info_next), out])
@@ -383,7 +388,7 @@ def _compiled_loop(law: CompiledLaw, controller, step_fn, s, info, observer, sta
     the domain are checked on each block after the fact, raising at the first bad sample as
     :func:`_python_loop` does. Returns ``(INFO, tau_cmd, theta_meas)``."""
     n_samples = ts.size - 1
-    n_xp = design.n_x if observer is not None else 0
+    n_xp = observer.Ad.shape[0] if observer is not None else 0
     step, last = _fused_step(law, step_fn, observer, state_idx, act, enc, s.size, info.size, n_xp)
     i_xp, i_info = s.size, s.size + n_xp + law.n_w
     acc = np.concatenate([s, np.zeros(n_xp), np.asarray(law.w0, float), info])
@@ -403,6 +408,7 @@ def _compiled_loop(law: CompiledLaw, controller, step_fn, s, info, observer, sta
             theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
             if observer is not None:
                 xm = observer.correct(acc[i_xp:i_xp + n_xp], np.array([theta_m, info[0] + noise[k]]))
+                xm = xm if observer.n_design == n_xp else xm[:observer.n_design]
             elif state_idx is not None:
                 xm = info[5:5 + nx][state_idx]
         P = np.asarray(law.rows(k, max(n, 1), xm), float).reshape(max(n, 1), law.n_p)
@@ -505,14 +511,14 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     state_idx = None
     observer = None
     if controller.needs_state:
-        if sen.observer == "kalman":
-            observer = kalman_observer(design, sen)
+        if sen.observer in ("kalman", "kalman_lag"):
+            observer = kalman_observer(design, sen, act)
         else:
             own = arm.design_model()
             if own.n_x != design.n_x:
                 raise InvalidInputError("evaluate.sensing.observer", f"'full_state' reads the design model's "
                                         f"{design.n_x} states, but the evaluation arm has {own.n_x} of its own: use "
-                                        "'kalman' (an observer on the design model)")
+                                        "'kalman' or 'kalman_lag' (an observer on the design model)")
             na, nq = 1 + arm.n_e, arm.n_q
             state_idx = np.r_[np.arange(na), nq + np.arange(na)]
 

@@ -13,7 +13,7 @@ from flexopt.arm.model import FlexibleArm
 __all__ = ["Actuator", "Sensing", "EvaluationPlant", "OBSERVERS", "MODELS", "DEFAULT_PROCESS_NOISE",
            "DEFAULT_SETTLE_BAND_M", "COULOMB_SMOOTHING_RAD_S", "LabSetup", "evaluation_arm"]
 
-OBSERVERS = ("full_state", "kalman")
+OBSERVERS = ("full_state", "kalman", "kalman_lag")
 MODELS = ("linear", "nonlinear")
 
 #: Kalman filter process noise: covariance q I on every state of the design model per sample
@@ -86,10 +86,15 @@ class Sensing:
         Standard deviation of the white noise on the tip position sensor [m], >= 0.
     seed : int
         Seed of the tip noise.
-    observer : {"full_state", "kalman"}
+    observer : {"full_state", "kalman", "kalman_lag"}
         Where state feedback gets the design model's state: the true state (today's assumption,
-        for comparison), or a steady-state discrete Kalman filter fed by the encoder, the tip
-        sensor and the torque the controller knows is applied.
+        for comparison), a steady-state discrete Kalman filter on the design model fed by the
+        encoder, the tip sensor and the torque the controller knows is applied (``"kalman"``: its
+        command, clipped, as if the amplifier had no lag), or the same filter on the design model
+        augmented with the amplifier's first-order lag (``"kalman_lag"``: the state ``[x; tau_a]``,
+        the bandwidth the plant's :class:`Actuator`'s, fed with the command held; the laws read its
+        design-model part; with an ideal amplifier it is ``"kalman"``), see
+        :func:`~flexopt.evaluate.observer.kalman_observer`.
     process_noise : float
         The Kalman filter's process noise ``q`` (covariance ``q I`` per sample), > 0.
     """
