@@ -49,7 +49,8 @@ class Measurement:
     y : float
         Tip sensor reading [m] (with its noise).
     x : ndarray or None
-        The design model's state: the observer's estimate (``"kalman"``) or the true state
+        The design model's state: the observer's estimate (``"kalman"``; ``"kalman_lag"``: the
+        design-model part of its estimate, without the lag's torque) or the true state
         (``"full_state"``); None for laws that ask for no state.
     """
 

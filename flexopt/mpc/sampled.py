@@ -14,6 +14,10 @@ delay) and the estimation error — the torque limit the MPC keeps in its predic
 on the command here, and the run's ``peak_command`` says how far it holds. The fast form's robust
 option (``MPCSpec.robust = "disturbance"``, with its move weight) keeps the command within umax on
 the showcase's noise-free evaluation plant and its +-10 % draws (docs/guide/mpc.md, "On the evaluation plant").
+That margin was measured with the ``"kalman"`` filter, which predicts with the command as if the amplifier
+had no lag; with ``"kalman_lag"`` (the lag in the filter, the estimate nearer the true state) the
+same robust MPC exceeds umax by up to 6 % on those draws, as it does on the true state: its prediction
+has no amplifier lag (docs/design-notes.md, "The Kalman filter that knows the amplifier's lag").
 """
 
 from __future__ import annotations
