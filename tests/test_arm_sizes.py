@@ -130,9 +130,7 @@ def test_controller_of_another_size_is_refused(arm):
 @pytest.fixture(scope="module")
 def mpc(arm):
     d = design_mpc(_path_spec(0.45), MPCSpec(umax=UMAX, vmax=2.2, amax=50.0), arm)
-    ref = ReferenceMPC(d)
-    ref.reset()
-    return d, ref.step(np.zeros(arm.n_x), 0.0, 0.0).plan
+    return d, ReferenceMPC(d).plan_at_rest()
 
 
 def test_mpc_prediction_model_sizes_and_prediction(arm, mpc):

@@ -41,10 +41,7 @@ def fastest(setup):
 @pytest.fixture(scope="module")
 def offline(setup, fastest):
     design, gamma_end, opts = setup
-    exo = design.path_spec.exosystem
-    ref = ReferenceMPC(design)
-    ref.reset()
-    init = ref.step(np.zeros(design.arm.n_x), exo.gamma0, 0.0).plan
+    init = ReferenceMPC(design).plan_at_rest()
     mpc = run_mpc(design, 0.6, "linear", fast=FastMPC(design), initial_plan=init, y_final=opts["yf"])
     warm = {"mpc": np.array([s.accel for s in mpc.steps]),
             "smooth_fastest": B.sampled_smooth_plan(fastest.k, fastest.speed, design.spec.sample_time, 60)}

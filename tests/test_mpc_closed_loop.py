@@ -24,8 +24,7 @@ def setup():
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=0.45)
     d = design_mpc(ps, MPCSpec(umax=UMAX, vmax=2.2, amax=50.0), arm)
     ref = ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ref.plan_at_rest()
     return arm, ps, d, ref, plan0
 
 

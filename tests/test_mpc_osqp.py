@@ -38,9 +38,7 @@ ROUNDOFF = 1e3 * np.finfo(float).eps
 def design():
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=DURATION)
     d = design_mpc(ps, MPCSpec(umax=UMAX, vmax=2.2, amax=50.0, qp_solver="osqp"), FlexibleArm())
-    ref = ReferenceMPC(d)
-    ref.reset()
-    return d, ref.step(np.zeros(6), 0.0, 0.0).plan
+    return d, ReferenceMPC(d).plan_at_rest()
 
 
 def _equilibrate(K, sweeps=20):
