@@ -86,6 +86,38 @@ def test_linearisation_jacobians_match_finite_differences(setup):
         np.testing.assert_allclose((lp.e - lm.e) / (2 * h), lin.de_da[:, i], atol=1e-10, rtol=1e-5)
 
 
+def test_prediction_callback_is_the_linearisation(setup):
+    """The CasADi wrapper the IPOPT forms share (reference MPC: ``u; e``, offline optimum: ``u``) returns
+    the linearisation's numbers as they are: value and CasADi's Jacobian of it equal to the bit."""
+    import casadi as ca
+
+    from flexopt.errors import InvalidInputError
+    from flexopt.mpc.casadi_fns import prediction_callback
+
+    _, ps, d, _, _ = setup
+    m = d.model
+    rng = np.random.default_rng(5)
+    state = (1e-3 * rng.standard_normal(6), 0.05, 0.8, ps.exosystem.omega(0.05))
+    a = rng.uniform(-5.0, 5.0, m.N)
+    lin = m.linearise(*state, a)
+    sym = ca.MX.sym("a", m.N)
+    for outputs, value, jac in ((("u", "e"), np.concatenate([lin.u, lin.e]), np.vstack([lin.du_da, lin.de_da])),
+                                (("u",), lin.u, lin.du_da), (("e", "u"), np.concatenate([lin.e, lin.u]),
+                                                             np.vstack([lin.de_da, lin.du_da]))):
+        cb = prediction_callback(m, outputs, name="test_prediction", state=None)
+        cb.set_state(state)
+        fn = ca.Function("f", [sym], [cb(sym), ca.jacobian(cb(sym), sym)])
+        v, j = fn(a)
+        np.testing.assert_array_equal(np.array(v).ravel(), value)
+        np.testing.assert_array_equal(np.array(j), jac)
+    cb.set_state((np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0)))  # a new state clears the cached plan
+    np.testing.assert_array_equal(cb.lin(a).u, m.linearise(np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0), a).u)
+    for bad in ((), ("u", "torque")):
+        with pytest.raises(InvalidInputError) as info:
+            prediction_callback(m, bad)
+        assert info.value.field == "outputs"
+
+
 @pytest.mark.parametrize("qp_solver", ["daqp", "osqp"])
 def test_fast_and_reference_agree_on_first_move(setup, nonlinear_run, qp_solver):
     """SQP-converged fast form vs IPOPT on states of a closed-loop run; tolerance FIRST_MOVE_TOL * amax."""

@@ -44,6 +44,7 @@ import numpy as np
 
 from flexopt import simcore
 from flexopt.errors import InvalidInputError, SolverError
+from flexopt.mpc.casadi_fns import prediction_callback
 from flexopt.mpc.closedloop import MPCRun, crossing_time, run_mpc, time_over
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import ReplayPlan
@@ -376,73 +377,6 @@ def _arrival_time(plan, Ts: float, gamma0: float, gamma_end: float) -> float | N
     return None
 
 
-def _torque_callback(model: PredictionModel, state):
-    """``a (N) -> u (nf)`` along the plan from ``state`` with its exact Jacobian (CasADi callbacks)."""
-    import casadi as ca  # deferred: CasADi only for the offline optimum
-
-    N, nf = model.N, model.nf
-
-    class _Jac(ca.Callback):
-        def __init__(self, owner):
-            ca.Callback.__init__(self)
-            self.owner = owner
-            self.construct("offline_torque_jac", {})
-
-        def get_n_in(self):
-            return 2
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(N, 1) if i == 0 else ca.Sparsity(nf, 1)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(nf, N)
-
-        def eval(self, arg):
-            return [self.owner.lin(np.array(arg[0]).ravel()).du_da]
-
-    class _Torque(ca.Callback):
-        def __init__(self):
-            ca.Callback.__init__(self)
-            self._cache = (None, None)
-            self._jacs = []
-            self.construct("offline_torque", {"enable_fd": False})
-
-        def lin(self, a):
-            key, val = self._cache
-            if key is None or not np.array_equal(key, a):
-                val = model.linearise(*state, a)
-                self._cache = (a.copy(), val)
-            return val
-
-        def get_n_in(self):
-            return 1
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(N, 1)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(nf, 1)
-
-        def eval(self, arg):
-            return [self.lin(np.array(arg[0]).ravel()).u]
-
-        def has_jacobian(self, *args):
-            return True
-
-        def get_jacobian(self, name, inames, onames, opts):
-            jac = _Jac(self)
-            self._jacs.append(jac)  # CasADi keeps only a raw pointer: keep the Python object alive
-            return jac
-
-    return _Torque()
-
-
 def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float, warm_starts: dict,
                     subdivisions: int = 20, ipopt: dict | None = None, umax: float | None = None,
                     vmax: float | None = None) -> OfflineOptimum:
@@ -496,7 +430,7 @@ def offline_optimum(design: MPCDesign, *, gamma_end: float, plan_duration: float
     exo = design.path_spec.exosystem
     N, Ts = m.N, m.Ts
     state = (np.zeros(design.arm.n_x), float(exo.gamma0), 0.0, np.asarray(exo.omega(exo.gamma0), float))
-    torque = _torque_callback(m, state)
+    torque = prediction_callback(m, ("u",), name="offline_torque", state=state)
     z = ca.MX.sym("z", N + 1)
     a, T = z[:N], z[N]
     gam = exo.gamma0 + ca.dot(ca.vertcat(*_gamma_weights(T, Ts, N)), a)

@@ -4,9 +4,10 @@ Same decision (``N`` path accelerations and the two torque slacks), grid, error-
 prediction, cost and constraints as the fast form, but solved as the full nonlinear program (an
 interior-point method run to ``tol = 1e-10``) instead of one QP per step. The torque and the path
 error along a plan come from :meth:`~flexopt.mpc.model.PredictionModel.linearise` wrapped in a
-CasADi :class:`casadi.Callback` (value and exact Jacobian; the Jacobians are checked against finite
-differences in the tests), and IPOPT uses a limited-memory Hessian (a symbolic form of the
-prediction was far slower to build and to solve: ``benchmarks/README.md``).
+CasADi :class:`casadi.Callback` (:func:`~flexopt.mpc.casadi_fns.prediction_callback`: value and exact
+Jacobian; the Jacobians are checked against finite differences in the tests), and IPOPT uses a
+limited-memory Hessian (a symbolic form of the prediction was far slower to build and to solve:
+``benchmarks/README.md``).
 
 Built once; the state is set on the callback before each solve, warm-started from the shifted
 previous solution.
@@ -19,6 +20,7 @@ import time
 import numpy as np
 
 from flexopt.errors import SolverError
+from flexopt.mpc.casadi_fns import prediction_callback
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import SLACK_PENALTY, StepResult, finish_step, judge_slack, slack_quadratic
 from flexopt.status import MPC_IPOPT_STATUS, Status, ipopt_status
@@ -36,76 +38,6 @@ IPOPT_DEFAULTS = {"tol": 1e-10, "acceptable_tol": 1e-8, "max_iter": 500, "print_
                   "mu_strategy": "adaptive", "hessian_approximation": "limited-memory"}
 
 
-def _prediction_callback(model):
-    """``a (N) -> [u (nf); e (nf)]`` at the current state, with its exact Jacobian (CasADi callbacks)."""
-    import casadi as ca
-
-    N, nf = model.N, model.nf
-
-    class _Jac(ca.Callback):
-        def __init__(self, owner):
-            ca.Callback.__init__(self)
-            self.owner = owner
-            self.construct("mpc_prediction_jac", {})
-
-        def get_n_in(self):
-            return 2
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(N, 1) if i == 0 else ca.Sparsity(2 * nf, 1)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(2 * nf, N)
-
-        def eval(self, arg):
-            lin = self.owner.lin(np.array(arg[0]).ravel())
-            return [np.vstack([lin.du_da, lin.de_da])]
-
-    class _Pred(ca.Callback):
-        def __init__(self):
-            ca.Callback.__init__(self)
-            self.state = None
-            self._cache = (None, None)
-            self._jacs = []
-            self.construct("mpc_prediction", {"enable_fd": False})
-
-        def lin(self, a):
-            key, val = self._cache
-            if key is None or not np.array_equal(key, a):
-                val = model.linearise(*self.state, a)
-                self._cache = (a.copy(), val)
-            return val
-
-        def get_n_in(self):
-            return 1
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(N, 1)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(2 * nf, 1)
-
-        def eval(self, arg):
-            lin = self.lin(np.array(arg[0]).ravel())
-            return [np.concatenate([lin.u, lin.e])]
-
-        def has_jacobian(self, *args):
-            return True
-
-        def get_jacobian(self, name, inames, onames, opts):
-            jac = _Jac(self)
-            self._jacs.append(jac)  # CasADi keeps only a raw pointer: keep the Python object alive
-            return jac
-
-    return _Pred()
-
-
 class ReferenceMPC:
     """CasADi/IPOPT form of the MPC, built once; :meth:`step` has the signature of :meth:`FastMPC.step`."""
 
@@ -118,7 +50,7 @@ class ReferenceMPC:
         self.spec = spec = design.spec
         m = self.model = design.model
         N, nf, M = m.N, m.nf, m.M
-        self._pred = _prediction_callback(m)
+        self._pred = prediction_callback(m, ("u", "e"), name="mpc_prediction")
         z = ca.MX.sym("z", N + 2)
         a, s1, s2 = z[:N], z[N], z[N + 1]
         p = ca.MX.sym("p")  # gamma_dot_k
@@ -172,8 +104,7 @@ class ReferenceMPC:
         if omega is None:
             omega = self.design.path_spec.exosystem.omega(gamma)
         omega = np.asarray(omega, float)
-        self._pred.state = (np.asarray(x, float), float(gamma), float(gamma_dot), omega)
-        self._pred._cache = (None, None)
+        self._pred.set_state((np.asarray(x, float), float(gamma), float(gamma_dot), omega))
         shifted = self._plan.copy() if self._fresh else np.concatenate([self._plan[1:], [0.0]])
         self._fresh = False
         a0 = np.clip(shifted, -self.spec.amax, self.spec.amax)
