@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from flexopt.arm.model import FlexibleArm
+from flexopt.arm.params import EQ17_DENOMINATOR, EQ17_NUMERATOR
 
 __all__ = ["model_report", "format_model_report", "evaluation_arm_table", "PAPER", "PAPER_COLUMNS", "paper_vs_flexopt",
            "paper_vs_flexopt_markdown"]
@@ -107,10 +108,11 @@ def evaluation_arm_table(design: FlexibleArm, ev: FlexibleArm) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: The paper's printed numbers: eq. (17) (monic denominator ``s^2 (s^4 + d2 s^2 + d0)``), the zeros
-#: (18), the task of section 5.1 and the path of section 5.2 (gain (30) is
-#: :data:`flexopt.pathfollow.lqr.EQ30_GAIN`).
-PAPER = {"eq17_num": (92.5, -4.924e6, 1.163e10), "eq17_den": (56780.0, 1.307e8), "eq17_sig": (3, 4, 4, 4, 4),
+#: The paper's printed numbers: eq. (17) (the non-zero coefficients of
+#: :data:`~flexopt.arm.params.EQ17_NUMERATOR`, and ``d2, d0`` of the monic denominator
+#: ``s^2 (s^4 + d2 s^2 + d0)`` of :data:`~flexopt.arm.params.EQ17_DENOMINATOR`), the zeros (18), the
+#: task of section 5.1 and the path of section 5.2 (gain (30) is :data:`flexopt.pathfollow.lqr.EQ30_GAIN`).
+PAPER = {"eq17_num": EQ17_NUMERATOR[::2], "eq17_den": EQ17_DENOMINATOR[2:5:2], "eq17_sig": (3, 4, 4, 4, 4),
          "eq18_zeros": (49.77, 225.29),
          "tf": 2.7, "yf": -0.35, "p": 12, "kp": 4.0, "kv": 0.33, "path_yf": float(np.pi / 8), "omega_d": 20.0,
          "path_duration": 5.0}

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from flexopt.errors import InvalidInputError
 from flexopt.validate import number
 
-__all__ = ["ArmParameters", "IST_ARM", "preset", "PRESETS"]
+__all__ = ["ArmParameters", "IST_ARM", "preset", "PRESETS", "EQ17_NUMERATOR", "EQ17_DENOMINATOR", "EQ17_TEXT"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,14 @@ IST_ARM = ArmParameters(
 )
 
 PRESETS: dict[str, ArmParameters] = {"ist": IST_ARM}
+
+#: The paper's eq. (17) as printed, the IST arm's torque-to-tip transfer function ``y/tau``: numerator
+#: and denominator coefficients in ``s``, highest power first (the one copy in flexopt; the tests keep
+#: their own as an independent reference)
+EQ17_NUMERATOR = (92.5, 0.0, -4.924e6, 0.0, 1.163e10)
+EQ17_DENOMINATOR = (1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0)
+#: :data:`EQ17_NUMERATOR` over :data:`EQ17_DENOMINATOR` as the paper prints it, for reports
+EQ17_TEXT = "y/tau = (92.5 s^4 - 4.924e6 s^2 + 1.163e10) / (s^2 (s^4 + 56780 s^2 + 1.307e8))"
 
 
 def preset(name: str) -> ArmParameters:

@@ -65,13 +65,12 @@ import numpy as np
 
 from flexopt import validate
 from flexopt.arm import IST_ARM, ArmParameters, FlexibleArm
+from flexopt.arm.params import EQ17_DENOMINATOR, EQ17_NUMERATOR, EQ17_TEXT
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.plotting import figure, save
 from flexopt.studies.tables import markdown_table
 
 __all__ = [
-    "EQ17_NUMERATOR",
-    "EQ17_DENOMINATOR",
     "TARGET_NAMES",
     "FITS",
     "PARAMETERS",
@@ -90,9 +89,6 @@ __all__ = [
     "run_study",
 ]
 
-#: eq. (17) as printed: numerator and denominator coefficients in s, highest power first
-EQ17_NUMERATOR = (92.5, 0.0, -4.924e6, 0.0, 1.163e10)
-EQ17_DENOMINATOR = (1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0)
 #: the fitted quantities, in residual order: elastic poles [rad/s], zero magnitudes [rad/s], rigid gain
 TARGET_NAMES = ("pole1", "pole2", "zero1", "zero2", "rigid_gain")
 UNITS = {"pole1": "rad/s", "pole2": "rad/s", "zero1": "rad/s", "zero2": "rad/s", "rigid_gain": "m/(N m s^2)"}
@@ -140,7 +136,8 @@ class Targets:
         zero pairs ``+-z_i``) and the rigid gain ``g = N(0) / (D(s)/s^2)(0)`` [m/(N m s^2)], in
         the order of :data:`TARGET_NAMES`.
     numerator, denominator : tuple of float
-        The printed coefficients they come from (:data:`EQ17_NUMERATOR`, :data:`EQ17_DENOMINATOR`).
+        The printed coefficients they come from (:data:`~flexopt.arm.params.EQ17_NUMERATOR`,
+        :data:`~flexopt.arm.params.EQ17_DENOMINATOR`).
     """
 
     values: np.ndarray
@@ -368,8 +365,7 @@ class BeamFit:
             fits[name] = d
         return {"transfer_function": {"numerator": list(self.targets.numerator),
                                       "denominator": list(self.targets.denominator),
-                                      "text": "y/tau = (92.5 s^4 - 4.924e6 s^2 + 1.163e10) / "
-                                              "(s^2 (s^4 + 56780 s^2 + 1.307e8))"},
+                                      "text": EQ17_TEXT},
                 "targets": self.targets.as_dict(), "units": dict(UNITS), "elements": self.elements,
                 "fixed": {"hub_radius": IST_ARM.hub_radius, "link_length": IST_ARM.link_length},
                 "parameters": list(PARAMETERS),
@@ -543,7 +539,7 @@ def _others(fit: FitResult, exact: tuple) -> str:
 def _markdown(res: BeamFit) -> str:
     t = res.targets.values
     lines = ["# Eq. (17) against a uniform Euler-Bernoulli beam: the fit experiment", "",
-             "Printed eq. (17): `y/tau = (92.5 s^4 - 4.924e6 s^2 + 1.163e10) / (s^2 (s^4 + 56780 s^2 + 1.307e8))`. "
+             f"Printed eq. (17): `{EQ17_TEXT}`. "
              f"Model: `FlexibleArm(params, elements={res.elements})`, hub radius {IST_ARM.hub_radius:g} m and link "
              f"length {IST_ARM.link_length:g} m fixed; fitted EI, rho*A (in logs), hub inertia and tip mass (plain, "
              "lower bounds 1e-9 of the preset's hub inertia and 0). Residuals log(model/target); "

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from flexopt.arm import FlexibleArm
+from flexopt.arm.params import EQ17_DENOMINATOR, EQ17_NUMERATOR
 from flexopt.baselines import collocation_design, flatness_min_time, shaped_bang_bang
 from flexopt.direct import DirectSpec, RobustSet, direct_design
 from flexopt.inversion import OutputPlan, stable_inversion
@@ -35,7 +36,7 @@ from flexopt.studies.tables import markdown_table, write_rows
 
 __all__ = ["min_time_table", "write_table", "exact_case", "torque_limit", "TASK", "CASES", "COLUMNS"]
 
-PRINTED = TransferFunctionPlant([92.5, 0.0, -4.924e6, 0.0, 1.163e10], [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0])
+PRINTED = TransferFunctionPlant(list(EQ17_NUMERATOR), list(EQ17_DENOMINATOR))
 #: the task; ``torque`` is the exact case's peak rounded to 4 digits, for labels (the study's limit
 #: is the unrounded :func:`torque_limit`)
 TASK = {"yf": -0.35, "torque": 6.139e-3}
@@ -127,7 +128,7 @@ def min_time_table(fast: bool = False, progress=None) -> list[dict]:
         r = collocation_design(arm, yf, tau, tf=1.65, n_points=40)
         add("python-control optimal (collocation, N = 40)", "arm", r.tf, r.peak_torque, r.torque, r.solve_time_s,
             note="reports " + ("success" if r.info.get("success") else "failure"), tf_given=True)
-    g = 1.163e10 / 1.307e8
+    g = EQ17_NUMERATOR[-1] / EQ17_DENOMINATOR[-3]  # eq. (17)'s rigid gain N(0) / (D(s) / s^2)(0)
     tb = rigid_time_bound(g, yf, tau)
     # the rigid bang-bang's tip, y - yf = -g tau (tb - t)^2 / 2 while braking, enters the band this early
     tm = tb - math.sqrt(2.0 * MOTION_TOL_M / (g * tau))
