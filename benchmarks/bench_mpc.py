@@ -193,10 +193,10 @@ def main() -> None:
             # IPOPT on the states of the first backend's run only; the others' ratio uses its median (same process)
             with_ref = name == backends[0] and not args.no_reference
             fm = fasts[name.removesuffix("-np")]
-            fm.fused = d.model.kernel == "numba" and not name.endswith("-np")
+            fm.fused = fm.one_call = d.model.kernel == "numba" and not name.endswith("-np")
             run = run_mpc(d, args.duration, model, fast=fm, reference=ref if with_ref else None,
                           initial_plan=plan0, y_final=yf)
-            fm.fused = d.model.kernel == "numba"
+            fm.fused = fm.one_call = d.model.kernel == "numba"
             m = run.metrics()
             moves[name] = np.array([s.accel for s in run.steps])
             _print_run(model, name, m, d, us)

@@ -145,3 +145,76 @@ def test_fused_bookkeeping_gives_the_same_moves_to_the_bit(model):
     po = np.array([s.predicted_max_torque for s in old.steps])
     np.testing.assert_allclose(pn, po, rtol=1e-12, atol=0)
     np.testing.assert_array_equal(new.tau, old.tau)
+
+
+def test_one_pass_linearisation_matches_the_first_kernel_and_numpy(design):
+    """``linearise_fused_kernel`` (the step's one-call route) against the first kernel, kept as the oracle,
+    and the numpy reference: the same arithmetic in another order (the finished columns after the
+    recursion, ``omega_cheb @ omega_k`` inside), so within :data:`KERNEL_TOL` (the near cancellation in
+    ``du_da`` is the same); ``gamma``, ``gamma_dot`` come from the same loop: equal to the bit."""
+    m = design.model
+    for x, g, v, om, a in _cases(design, n=10, seed=21):
+        new = m.linearise_fused(x, g, v, om, a)
+        for ref in (m.linearise(x, g, v, om, a), m.linearise_numpy(x, g, v, om, a)):
+            for name in ("u", "du_da", "e", "de_da", "xt0"):
+                assert _rel(getattr(new, name), getattr(ref, name)) <= KERNEL_TOL, name
+            assert abs(new.u0 - ref.u0) <= KERNEL_TOL * max(abs(ref.u0), np.max(np.abs(ref.u)))
+        old = m.linearise(x, g, v, om, a)
+        np.testing.assert_array_equal(new.gamma_dot, old.gamma_dot)
+        np.testing.assert_array_equal(new.gamma, old.gamma)
+        # the causal structure the QP data kernel relies on: exact zeros past each row's own sample
+        causal = np.arange(m.N)[None, :] <= (np.arange(m.nf) // m.M)[:, None]
+        assert not np.any(new.du_da[~causal]) and not np.any(new.de_da[~causal])
+
+
+def test_one_call_qp_data_equal_the_qp_data_kernel_on_the_same_linearisation(design):
+    """The step's one call (linearisation and QP data, ``FastMPC.one_call``) against :func:`qp_data_kernel` run
+    on the linearisation it produced: the QP data kernel skips only exact zeros of the causal Jacobians, so
+    ``P, q, A, l, u`` are equal to the bit; and against the two-call route within the linearisation's tolerance."""
+    from flexopt.mpc.kernels import qp_data_kernel
+
+    one, two = FastMPC(design), FastMPC(design)
+    assert one.one_call
+    two.one_call = False
+    for x, g, v, om, a in _cases(design, n=4, seed=23):
+        got = [np.copy(z) for z in one._qp(x, g, v, om, a)[:5]]
+        lin = one._lin
+        P, q, A, lo, up = (np.copy(z) for z in (one._P, one._q, one._A, one._l, one._u))
+        ok = qp_data_kernel(lin.u, lin.du_da, lin.e, lin.de_da, a, one._kpar, one._P_const, one._Gv_colsum,
+                            P, q, A, lo, up)
+        assert ok
+        for z, ref in zip(got, (P, q, A, lo, up)):
+            np.testing.assert_array_equal(z, ref)
+        ref2 = [np.copy(z) for z in two._qp(x, g, v, om, a)[:5]]
+        for z, ref in zip(got, ref2):
+            fin = np.isfinite(ref)
+            np.testing.assert_array_equal(np.isfinite(z), fin)
+            # A is du_da scaled, the bounds u - du_da a_bar, P and q sums of de_da products: KERNEL_TOL each
+            assert _rel(z[fin], ref[fin]) <= 4 * KERNEL_TOL
+
+
+@pytest.mark.parametrize("model", ["nonlinear", "linear"])
+def test_one_call_closed_loop_matches_the_two_call_route(model):
+    """The showcase closed loop (1 s) with the one-call step and with the first kernels (linearisation, then QP
+    data, then the numpy bookkeeping): the same moves, plans and torques to the tolerance of the kernel-vs-numpy
+    loop above (the linearisations differ by rounding, <= KERNEL_TOL, amplified by the active-set solve)."""
+    from flexopt.mpc import ReferenceMPC
+
+    ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=1.0)
+    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
+    ref = ReferenceMPC(d)
+    ref.reset()
+    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    runs = []
+    for new in (True, False):
+        fast = FastMPC(d)
+        fast.one_call = fast.fused = new
+        runs.append(run_mpc(d, 1.0, model, fast=fast, initial_plan=plan0, y_final=YF))
+    a, b = runs
+    assert [s.status for s in a.steps] == [s.status for s in b.steps]
+    np.testing.assert_allclose([s.accel for s in a.steps], [s.accel for s in b.steps], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.array([s.plan for s in a.steps]), np.array([s.plan for s in b.steps]), rtol=0,
+                               atol=1e-7)
+    np.testing.assert_allclose([s.predicted_max_torque for s in a.steps], [s.predicted_max_torque for s in b.steps],
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)

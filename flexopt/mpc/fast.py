@@ -65,7 +65,7 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError
 from flexopt.mpc.design import MPCDesign
-from flexopt.mpc.kernels import post_solve_kernel, qp_data_kernel
+from flexopt.mpc.kernels import post_solve_kernel, qp_data_kernel, step_data_kernel
 from flexopt.mpc.qp import QP_SOLVERS
 from flexopt.mpc.spec import ROBUST_NAMES
 from flexopt.status import Status
@@ -252,6 +252,13 @@ class FastMPC:
         self._t_lin = 0.0
         self._kpar = np.array([am, self._um, self._cs, self._we, self._wv, 0.0, spec.torque_bound / self._um, 0.0,
                                spec.vmax, self._vm, float(g), float(r)])
+        #: the linearisation and the QP data in one compiled call (kernels.step_data_kernel; False: the
+        #: linearisation kernel and the QP data kernel in two calls, the reference it is tested against)
+        self.one_call = m.kernel == "numba" and step_data_kernel is not None
+        lb = self._linbuf
+        self._step_args = m.fused_constants + (lb.u, lb.du_da, lb.e, lb.de_da, lb.gamma, lb.gamma_dot, lb.xt0,
+                                               self._kpar, self._P_const, self._Gv_colsum, self._P, self._q, self._A,
+                                               self._l, self._u)
         exo = design.path_spec.exosystem
         P, q, Ad, l, u, _ = self._qp(np.zeros(design.arm.n_x), exo.gamma0, 0.0, exo.omega(exo.gamma0), self._plan)
         settings = spec.osqp if name == "osqp" else spec.daqp
@@ -313,17 +320,27 @@ class FastMPC:
         """The scaled QP data ``(P, q, A, l, u, finite)`` linearised around ``a_bar`` (buffers reused)."""
         m = self.model
         t0 = time.perf_counter()
-        if m.kernel == "numba":
+        one = self.one_call and m.kernel == "numba"
+        if one:  # linearised below, with the QP data
+            lin = self._linbuf
+        elif m.kernel == "numba":
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar, out=self._linbuf)
         else:
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar)
-        self._t_lin += time.perf_counter() - t0
+        if not one:
+            self._t_lin += time.perf_counter() - t0
         self._lin, self._abar_lin = lin, a_bar  # a_bar is never modified in place (plans are replaced)
         if m.kernel != "numba":
             return self._qp_numpy(lin, gamma_dot, a_bar)
         par = self._kpar
         par[5] = gamma_dot - self.design.speed
         par[7] = gamma_dot
+        if one:  # a_bar: a contiguous float array (plans are)
+            u0, ok = step_data_kernel(np.ascontiguousarray(x, dtype=float), float(gamma), float(gamma_dot),
+                                      np.ascontiguousarray(omega, dtype=float), a_bar, *self._step_args)
+            self._t_lin += time.perf_counter() - t0  # the QP data included (one call)
+            object.__setattr__(lin, "u0", u0)  # the step's own buffer (frozen for everyone else)
+            return self._P, self._q, self._A, self._l, self._u, ok
         ok = qp_data_kernel(lin.u, lin.du_da, lin.e, lin.de_da, self._abar_lin, par, self._P_const, self._Gv_colsum,
                             self._P, self._q, self._A, self._l, self._u)
         return self._P, self._q, self._A, self._l, self._u, bool(ok)

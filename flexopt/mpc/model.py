@@ -44,7 +44,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from flexopt import chebyshev
-from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_kernel
+from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_fused_kernel, linearise_kernel
 from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
 from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule
@@ -256,6 +256,11 @@ class PredictionModel:
         self.Gv, self.Gg = np.ascontiguousarray(self.Gv), np.ascontiguousarray(self.Gg)
         self._Y5 = np.ascontiguousarray(np.stack([self.Bexp, self.Gv[:-1], self.Gg[:-1], self.Gv[1:], self.Gg[1:]],
                                                  axis=1))  # (nf, 5, N)
+        # kernels.linearise_fused_kernel: K Phi^m, C_e Phi^m with m last; its constant arguments in call order
+        self._KCPt = np.ascontiguousarray(self._KCP.transpose(0, 2, 1))
+        self.omega_cheb = np.ascontiguousarray(self.omega_cheb, dtype=float)
+        self.fused_constants = (self._kpar, self.M, self.t, self.Gv, self.Gg, self.Phi, self._H, self._KC, self._KCPt,
+                                self.S, self.omega_cheb, self._numT, self._den)
 
     # ------------------------------------------------------------------ path terms
     def omega_many(self, omega_k: np.ndarray, dgamma: np.ndarray) -> np.ndarray:
@@ -337,6 +342,17 @@ class PredictionModel:
             return Linearisation(lin.u, lin.du_da, lin.e, lin.de_da, float(u0), lin.gamma, lin.gamma_dot, lin.xt0)
         object.__setattr__(lin, "u0", float(u0))  # the caller's buffer (frozen for everyone else)
         return lin
+
+    def linearise_fused(self, x, gamma_k: float, gamma_dot_k: float, omega_k, a_bar) -> Linearisation:
+        """:meth:`linearise` by the one-pass kernel :func:`~flexopt.mpc.kernels.linearise_fused_kernel` (what
+        :class:`~flexopt.mpc.fast.FastMPC` runs each step, with the QP data, in
+        :func:`~flexopt.mpc.kernels.step_data_kernel`); the same to rounding. Needs Numba."""
+        lin = self.new_linearisation()
+        u0 = linearise_fused_kernel(np.ascontiguousarray(x, dtype=float), float(gamma_k), float(gamma_dot_k),
+                                    np.ascontiguousarray(omega_k, dtype=float), np.ascontiguousarray(a_bar, dtype=float),
+                                    *self.fused_constants, lin.u, lin.du_da, lin.e, lin.de_da, lin.gamma,
+                                    lin.gamma_dot, lin.xt0)
+        return Linearisation(lin.u, lin.du_da, lin.e, lin.de_da, float(u0), lin.gamma, lin.gamma_dot, lin.xt0)
 
     def new_linearisation(self) -> Linearisation:
         """A :class:`Linearisation` with uninitialised arrays of the right shapes (``u0`` NaN)."""
