@@ -1,17 +1,21 @@
 """Benchmark: MPC on the path speed — per-step time of the fast (RTI) and reference (IPOPT) forms.
 
 Run: ``python benchmarks/bench_mpc.py [--duration T] [--model linear|nonlinear] [--qp-solver daqp|osqp|both]
-[--no-reference] [--no-blas-limit]``. Prints median and p99 step times over a closed-loop run (the first, cold step
-excluded) for each QP backend (default both, DAQP and OSQP in the same run, then a side-by-side table with the
-QP-only times and "rest" = step - QP - linearisation), the ratio to IPOPT on the same states (IPOPT solved on
-the first backend's run), the share of the step spent outside the QP solver,
+[--no-reference] [--profile] [--no-blas-limit]``. Prints median and p99 step times over a closed-loop run (the first,
+cold step excluded) for each QP backend (default both, DAQP and OSQP in the same run, then a side-by-side table with
+the QP-only times and "rest" = step - QP - linearisation, and a summary of the aims' figures: step median/p99, QP
+median, share outside the QP, IPOPT / fast step), the ratio to IPOPT on the same states (IPOPT solved on
+the first backend's run), the share of the step spent outside the QP solver, the same for the first backend
+with the first kernels (``-np``: linearisation and QP data in two calls, bookkeeping in numpy),
 the first-move differences (median and max over the run), fallbacks and softened steps, the torque
 prediction error of the model against the simulated linear plant, and the max torque and path end
 on both plant models (IPOPT is solved on the states of both runs). Also measured: what
 the compiled linearisation kernel against its numpy reference on the run's states, what
 ``threadpool_limits(limits=1, user_api="blas")`` costs per entry (why :func:`run_mpc` holds it around
 the loop, not per step) and, for DAQP, a persistent ``daqp.Model`` (``update`` + ``solve``) against
-``daqp.solve`` building a new workspace on every call, on the QPs of the run (no timed assertions).
+``daqp.solve`` building a new workspace on every call, on the QPs of the run. ``--profile``: the step's parts
+alone on the run's states (first kernels against the one call) and a cProfile of one closed-loop run (no timed
+assertions).
 """
 
 from __future__ import annotations
@@ -98,6 +102,71 @@ def _kernel_against_numpy(d, run, us: float) -> None:
           f"{diff:.1e} N m s^2)")
 
 
+def _parts_on_run_states(d, run, us: float) -> None:
+    """The step's parts on states of the run, each alone (hot caches): the linearisation and the QP data by the
+    first kernels (two calls) and in one call (``FastMPC.one_call``), then the whole step from those states."""
+    from flexopt.mpc.kernels import qp_data_kernel
+
+    exo = d.path_spec.exosystem
+    dt = np.median(np.diff(run.t))
+    cases = []
+    for k in range(1, len(run.steps), 5):
+        i = int(round(k * d.spec.sample_time / dt))
+        cases.append((np.ascontiguousarray(run.x[:, i]), float(run.gamma[i]), float(run.gamma_dot[i]),
+                      exo.omega(run.gamma[i]), run.steps[k - 1].plan))
+    one, two = FastMPC(d), FastMPC(d)
+    two.one_call = False
+    m, buf = d.model, two._linbuf
+
+    def lin_only(c):
+        m.linearise(*c, out=buf)
+
+    def qp_only(c):
+        qp_data_kernel(buf.u, buf.du_da, buf.e, buf.de_da, c[4], two._kpar, two._P_const, two._Gv_colsum, two._P,
+                       two._q, two._A, two._l, two._u)
+
+    fns = {"linearise (first kernel)": lin_only, "QP data (first kernel)": qp_only,
+           "both, two calls (_qp, one_call=False)": lambda c: two._qp(*c),
+           "both, one call (_qp, one_call=True)": lambda c: one._qp(*c)}
+    times = {name: [] for name in fns}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, fn in fns.items():
+            fn(cases[0])
+        for _ in range(5):  # interleaved rounds, minimum per part (the load varies)
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                for _ in range(20):
+                    for c in cases:
+                        fn(c)
+                times[name].append((time.perf_counter() - t0) / (20 * len(cases)))
+    print(f"step parts alone on {len(cases)} states of the run (min of 5 interleaved rounds): " + ", ".join(
+        f"{name} {min(t) * us:.1f} us" for name, t in times.items()))
+
+
+def _profile_run(d, plan0, yf: float, duration: float) -> None:
+    """cProfile of one closed-loop run (DAQP, nonlinear plant): the step's functions by own time."""
+    import cProfile
+    import pstats
+
+    fast = FastMPC(d)
+    pr = cProfile.Profile()
+    pr.enable()
+    run = run_mpc(d, duration, "nonlinear", fast=fast, initial_plan=plan0, y_final=yf)
+    pr.disable()
+    n = len(run.steps)
+    st = pstats.Stats(pr)
+    rows = []
+    for (path, line, func), (_, ncalls, tt, ct, _) in st.stats.items():
+        if "flexopt/mpc" in path or "daqp" in func or func in ("update", "solve"):
+            if ncalls >= n:
+                rows.append((tt, ct, ncalls, f"{path.rsplit('/', 1)[-1]}:{func}"))
+    rows.sort(reverse=True)
+    print(f"cProfile, {n} steps of a {duration:g} s run (the profiler's overhead included; own / cumulative time "
+          "per step):")
+    for tt, ct, ncalls, name in rows[:12]:
+        print(f"  {name:40s} calls/step {ncalls / n:4.1f}  own {tt / n * 1e6:7.1f} us  cum {ct / n * 1e6:7.1f} us")
+
+
 def _threadpool_entry_cost(us: float) -> None:
     n = 200
     t0 = time.perf_counter()
@@ -128,8 +197,9 @@ def _print_run(model: str, name: str, m: dict, d, us: float) -> None:
 def _print_side_by_side(rows: list, first: str, us: float) -> None:
     """One line per (plant model, backend), all from this run: step and QP times, the rest of the step, ratios."""
     print(f"=== side by side (same run; 'rest' = step - QP - linearise, medians; ratio = IPOPT median on the "
-          f"{first} run's states / step median; moves against the {first} run; '-np': the step's bookkeeping "
-          f"in numpy, FastMPC.fused = False) ===")
+          f"{first} run's states / step median; moves against the {first} run; 'lin med': the linearisation "
+          f"and the QP data in one call (FastMPC.one_call); '-np': the first kernels, linearisation and QP data in "
+          f"two calls, and the step's bookkeeping in numpy (one_call = fused = False)) ===")
     print(f"{'model':9s} {'qp':7s} {'step med':>9s} {'step p99':>9s} {'QP med':>8s} {'QP p99':>9s} {'lin med':>8s} "
           f"{'rest med':>8s} {'outside':>7s} {'ratio':>6s} {'fallb':>5s} {'max tau':>8s} {'max|da|':>8s}")
     for model, name, m, rest, ipopt, dmove in rows:
@@ -140,6 +210,21 @@ def _print_side_by_side(rows: list, first: str, us: float) -> None:
               f"{m['n_fallback']:5d} {m['max_torque']:8.5f} {dmove:8.1e}")
 
 
+def _print_summary(rows: list, first: str, us: float) -> None:
+    """The aims' figures of this run: whole-step median/p99, QP median, share outside the QP (from the medians,
+    and from the sums as in ``MPCRun.metrics``) and IPOPT / fast step, for the first backend with the one-call
+    step and with the first kernels (``-np``)."""
+    print(f"=== summary ({first}; share = 1 - QP / step, from the medians and from the sums; same run) ===")
+    for model, name, m, rest, ipopt, dmove in rows:
+        if name not in (first, first + "-np"):
+            continue
+        st, qp = m["step_time_median_s"], m["qp_time_median_s"]
+        ratio = f"{ipopt / st:.0f}x" if ipopt else "-"
+        print(f"{model:9s} {name:8s} step median {st * us:6.1f} us  p99 {m['step_time_p99_s'] * us:7.1f} us  QP median "
+              f"{qp * us:5.1f} us  share outside QP {1.0 - qp / st:.2f} (sums {m['share_outside_qp']:.2f})  "
+              f"IPOPT / fast {ratio}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=1.0)
@@ -147,6 +232,8 @@ def main() -> None:
     ap.add_argument("--qp-solver", default="both", choices=["daqp", "osqp", "both"],
                     help="QP backend(s) of the fast form; 'both': DAQP and OSQP side by side in the same run")
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--profile", action="store_true",
+                    help="also cProfile one closed-loop run and time the step's parts alone on its states")
     ap.add_argument("--no-blas-limit", action="store_true",
                     help="run the loop with the default BLAS threads (to see what the limit buys)")
     args = ap.parse_args()
@@ -208,7 +295,11 @@ def main() -> None:
             rows.append((model, name, m, np.median(st - qp - lin), ipopt_median,
                          float(np.max(np.abs(moves[name] - moves[backends[0]])))))
     _print_side_by_side(rows, backends[0], us)
+    _print_summary(rows, backends[0], us)
     _kernel_against_numpy(d, run, us)
+    if args.profile:
+        _parts_on_run_states(d, run, us)
+        _profile_run(d, plan0, yf, args.duration)
     _threadpool_entry_cost(us)
     if rec is not None:
         fast._backend = rec.backend

@@ -273,16 +273,19 @@ else:  # pragma: no cover
     linearise_kernel = None
 
 
-def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KCPt, S, omega_cheb, num, den,
+def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KCP2, S, omega_cheb, num, den,
                      u, du, e, de, gam, v, xt0):
-    """What :func:`linearise_kernel` computes (same arguments and outputs but three: ``KCPt`` is ``KCP``
-    transposed to (2, n, nf+1), ``omega_cheb`` the exosystem series (nE, q, q) not yet contracted with
+    """What :func:`linearise_kernel` computes (same arguments and outputs but two: ``KCP2`` is ``KCP``
+    as one (2 (nf+1), n) table, ``omega_cheb`` the exosystem series (nE, q, q) not yet contracted with
     ``omega_k``), with fewer passes; returns ``u0``.
 
-    * the finished columns' terms ``K Phi^m r_i`` (``i`` a plan column whose sample is over) are added
-      after the state recursion, one column at a time along the points (a contiguous, vectorised loop),
-      instead of inside the recursion (a dot product of length n per point and column);
-    * ``omega_cheb @ omega_k`` inside (one small loop instead of a numpy call before the kernel).
+    * the finished columns' terms ``K Phi^m r_i`` (``i`` a plan column whose sample is over) for all ``m``
+      and ``i`` in one small product after the state recursion, instead of a dot product of length n per
+      point and column inside it;
+    * ``omega_cheb @ omega_k`` inside (one small loop instead of a numpy call before the kernel);
+    * the schedule's numerator contracted with ``omega_j`` (and ``S omega_j``, ``S^2 omega_j``) before the
+      quotient rule, which is linear in the numerator: the rule runs on the 9 series per row that are
+      used instead of on all (4, (n+1) q) entries, and no table of ``Pi, Gamma`` and derivatives is kept.
 
     The same arithmetic as :func:`linearise_kernel` up to the order of some sums (rounding).
     """
@@ -340,8 +343,21 @@ def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, 
     Tc = T[:nc]  # contiguous rows
     Pk = np.dot(num, Tc).reshape(4, n1q, nf1)  # one small GEMM (BLAS): 4 (n+1) q x nc x (nf+1)
     dk = np.dot(den, Tc)
-    # quotient rule: X = P / d, X' = (P' - d' X) / d, ...
-    X = np.empty((4, n1q, nf1))
+    # error state now: xt0 = x - Pi(gamma_dot_k) omega_k (omega_k itself, not its series)
+    rd0 = 1.0 / dk[0, 0]
+    for r in range(n):
+        acc = 0.0
+        for c in range(q):
+            acc += Pk[0, r * q + c, 0] * om_k[c]
+        xt0[r] = x[r] - acc * rd0
+    # contractions with omega first, then the quotient rule X = P / d, X' = (P' - d' X) / d, ... on the
+    # contracted series (it is linear in P with coefficients of the point only): only the 9 series each
+    # row needs, and no table of X
+    h = np.empty(nf1)  # Gamma omega
+    hg = np.empty(nf1)  # Gamma S omega
+    hv = np.empty(nf1)  # Gamma' omega
+    # W[0..5]: Pi' om, Pi'' om, Pi' S om, Pi''' om, Pi'' S om, Pi' S^2 om
+    W = np.empty((6, n, nf1))
     rd = np.empty(nf1)
     g1 = np.empty(nf1)
     g2 = np.empty(nf1)
@@ -351,43 +367,50 @@ def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, 
         g1[j] = dk[1, j] * rd[j]
         g2[j] = dk[2, j] * rd[j]
         g3[j] = dk[3, j] * rd[j]
-    for rc in range(n1q):
-        for j in range(nf1):
-            x0 = Pk[0, rc, j] * rd[j]
-            x1 = Pk[1, rc, j] * rd[j] - g1[j] * x0
-            x2 = Pk[2, rc, j] * rd[j] - 2.0 * g1[j] * x1 - g2[j] * x0
-            X[0, rc, j] = x0
-            X[1, rc, j] = x1
-            X[2, rc, j] = x2
-            X[3, rc, j] = Pk[3, rc, j] * rd[j] - 3.0 * g1[j] * x2 - 3.0 * g2[j] * x1 - g3[j] * x0
-    # error state now: xt0 = x - Pi(gamma_dot_k) omega_k (omega_k itself, not its series)
+    Y = np.empty((9, nf1))  # one row's contracted numerators: P0..P3 om, P0..P2 S om, P0, P1 S^2 om
     for r in range(n):
-        acc = 0.0
-        for c in range(q):
-            acc += X[0, r * q + c, 0] * om_k[c]
-        xt0[r] = x[r] - acc
-    # ---------------------------------------------------------------- contractions with omega
-    h = np.zeros(nf1)  # Gamma omega
-    hg = np.zeros(nf1)  # Gamma S omega
-    hv = np.zeros(nf1)  # Gamma' omega
-    # W[0..5]: Pi' om, Pi'' om, Pi' S om, Pi''' om, Pi'' S om, Pi' S^2 om
-    W = np.zeros((6, n, nf1))
-    for c in range(q):
-        rc = n * q + c
-        for j in range(nf1):
-            h[j] += X[0, rc, j] * om[c, j]
-            hg[j] += X[0, rc, j] * som[c, j]
-            hv[j] += X[1, rc, j] * om[c, j]
-    for r in range(n):
-        for c in range(q):
+        for k in range(9):
+            for j in range(nf1):
+                Y[k, j] = 0.0
+        for c in range(q):  # the loops over the points innermost (vectorised)
             rc = r * q + c
             for j in range(nf1):
-                W[0, r, j] += X[1, rc, j] * om[c, j]
-                W[1, r, j] += X[2, rc, j] * om[c, j]
-                W[2, r, j] += X[1, rc, j] * som[c, j]
-                W[3, r, j] += X[3, rc, j] * om[c, j]
-                W[4, r, j] += X[2, rc, j] * som[c, j]
-                W[5, r, j] += X[1, rc, j] * s2om[c, j]
+                oc, sc, tc = om[c, j], som[c, j], s2om[c, j]
+                a0, a1, a2 = Pk[0, rc, j], Pk[1, rc, j], Pk[2, rc, j]
+                Y[0, j] += a0 * oc
+                Y[1, j] += a1 * oc
+                Y[2, j] += a2 * oc
+                Y[3, j] += Pk[3, rc, j] * oc
+                Y[4, j] += a0 * sc
+                Y[5, j] += a1 * sc
+                Y[6, j] += a2 * sc
+                Y[7, j] += a0 * tc
+                Y[8, j] += a1 * tc
+        for j in range(nf1):
+            rj, h1, h2, h3 = rd[j], g1[j], g2[j], g3[j]
+            x0 = Y[0, j] * rj
+            x1 = Y[1, j] * rj - h1 * x0
+            x2 = Y[2, j] * rj - 2.0 * h1 * x1 - h2 * x0
+            y0 = Y[4, j] * rj
+            y1 = Y[5, j] * rj - h1 * y0
+            z0 = Y[7, j] * rj
+            W[0, r, j] = x1
+            W[1, r, j] = x2
+            W[2, r, j] = y1
+            W[3, r, j] = Y[3, j] * rj - 3.0 * h1 * x2 - 3.0 * h2 * x1 - h3 * x0
+            W[4, r, j] = Y[6, j] * rj - 2.0 * h1 * y1 - h2 * y0
+            W[5, r, j] = Y[8, j] * rj - h1 * z0
+    for j in range(nf1):
+        p0 = p1 = s0 = 0.0
+        for c in range(q):
+            rc = n * q + c
+            p0 += Pk[0, rc, j] * om[c, j]
+            p1 += Pk[1, rc, j] * om[c, j]
+            s0 += Pk[0, rc, j] * som[c, j]
+        x0 = p0 * rd[j]
+        h[j] = x0
+        hg[j] = s0 * rd[j]
+        hv[j] = p1 * rd[j] - g1[j] * x0
     # ---------------------------------------------------------------- forcing of every interval
     al = np.empty(nf)
     for l in range(nf):
@@ -483,27 +506,20 @@ def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, 
             cb = (b + 0.5) * Ts
             for r in range(n):
                 Rr[b, r] = xo[r] - Pv[r] + cb * Qv[r]
-    # the finished columns: for l >= s_i = (i + 1) M, xi_i(l) = Phi^(l + 1 - s_i) r_i + P_l - c_i Q_l
-    su = np.empty(nf)
-    se = np.empty(nf)
-    for i in range(N - 1):
-        s0 = (i + 1) * M
-        if s0 >= nf:
-            break
-        ci = (i + 0.5) * Ts
-        for l in range(s0, nf):
-            su[l] = kpq[0, l] - ci * kpq[1, l]
-            se[l] = kpq[2, l] - ci * kpq[3, l]
-        for r in range(n):
-            ru, re_ = Rr[i, r], Rr[i, r]
-            for l in range(s0, nf):
-                mm = l + 1 - s0
-                su[l] += KCPt[0, r, mm] * ru
-                se[l] += KCPt[1, r, mm] * re_
-        for l in range(s0, nf):
-            j = l + 1
-            du[l, i] = hv[j] * Gv[j, i] + hg[j] * Gg[j, i] - su[l]
-            de[l, i] = -se[l]
+    # the finished columns: for l >= s_i = (i + 1) M, xi_i(l) = Phi^(l + 1 - s_i) r_i + P_l - c_i Q_l; the
+    # terms K Phi^m r_i, C_e Phi^m r_i for every m and i in one product (KCP2 = [K Phi^m; C_e Phi^m], m = 0..nf)
+    RrT = np.ascontiguousarray(Rr.T)
+    UT = np.dot(KCP2, RrT)  # (2 (nf + 1), N)
+    for l in range(M, nf):
+        b = l // M
+        j = l + 1
+        hvj, hgj = hv[j], hg[j]
+        k0, k1, k2, k3 = kpq[0, l], kpq[1, l], kpq[2, l], kpq[3, l]
+        for i in range(b):
+            ci = (i + 0.5) * Ts
+            mm = j - (i + 1) * M
+            du[l, i] = hvj * Gv[j, i] + hgj * Gg[j, i] - ((k0 - ci * k1) + UT[mm, i])
+            de[l, i] = -((k2 - ci * k3) + UT[nf1 + mm, i])
     return u0
 
 
@@ -626,13 +642,13 @@ if KERNEL_AVAILABLE:
     _qp_data_causal = numba.njit(cache=True, nogil=True)(_qp_data_causal)
 
 
-def _step_data(x, gamma_k, gamma_dot, om_k, a, lpar, M, t, Gv, Gg, Phi, H, KC, KCPt, S, omega_cheb, numK, den,
+def _step_data(x, gamma_k, gamma_dot, om_k, a, lpar, M, t, Gv, Gg, Phi, H, KC, KCP2, S, omega_cheb, num, den,
                u, du, e, de, gam, v, xt0, qpar, P_const, Gv_colsum, P, q, A, l, ub_):
     """One call per step of the fast form: :func:`linearise_fused_kernel` (arguments up to ``xt0``) and the
     QP data from it (the arguments of :func:`qp_data_kernel` after ``a_bar``, in place); returns
     ``(u0, finite)``."""
-    u0 = linearise_fused_kernel(x, gamma_k, gamma_dot, om_k, a, lpar, M, t, Gv, Gg, Phi, H, KC, KCPt, S, omega_cheb,
-                                numK, den, u, du, e, de, gam, v, xt0)
+    u0 = linearise_fused_kernel(x, gamma_k, gamma_dot, om_k, a, lpar, M, t, Gv, Gg, Phi, H, KC, KCP2, S, omega_cheb,
+                                num, den, u, du, e, de, gam, v, xt0)
     ok = _qp_data_causal(u, du, e, de, a, qpar, P_const, Gv_colsum, P, q, A, l, ub_, M)
     return u0, ok
 

@@ -256,10 +256,10 @@ class PredictionModel:
         self.Gv, self.Gg = np.ascontiguousarray(self.Gv), np.ascontiguousarray(self.Gg)
         self._Y5 = np.ascontiguousarray(np.stack([self.Bexp, self.Gv[:-1], self.Gg[:-1], self.Gv[1:], self.Gg[1:]],
                                                  axis=1))  # (nf, 5, N)
-        # kernels.linearise_fused_kernel: K Phi^m, C_e Phi^m with m last; its constant arguments in call order
-        self._KCPt = np.ascontiguousarray(self._KCP.transpose(0, 2, 1))
+        # kernels.linearise_fused_kernel: K Phi^m, C_e Phi^m as one table; its constant arguments in call order
+        self._KCP2 = np.ascontiguousarray(self._KCP.reshape(-1, n))
         self.omega_cheb = np.ascontiguousarray(self.omega_cheb, dtype=float)
-        self.fused_constants = (self._kpar, self.M, self.t, self.Gv, self.Gg, self.Phi, self._H, self._KC, self._KCPt,
+        self.fused_constants = (self._kpar, self.M, self.t, self.Gv, self.Gg, self.Phi, self._H, self._KC, self._KCP2,
                                 self.S, self.omega_cheb, self._numT, self._den)
 
     # ------------------------------------------------------------------ path terms
