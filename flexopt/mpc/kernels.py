@@ -275,9 +275,10 @@ else:  # pragma: no cover
 
 def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, KC, KCP2, S, omega_cheb, num, den,
                      u, du, e, de, gam, v, xt0):
-    """What :func:`linearise_kernel` computes (same arguments and outputs but two: ``KCP2`` is ``KCP``
+    """What :func:`linearise_kernel` computes (same arguments and outputs but three: ``KCP2`` is ``KCP``
     as one (2 (nf+1), n) table, ``omega_cheb`` the exosystem series (nE, q, q) not yet contracted with
-    ``omega_k``), with fewer passes; returns ``u0``.
+    ``omega_k``, ``num`` the numerator rows followed by the denominator's 4 rows, for one GEMM), with fewer
+    passes; returns ``u0``.
 
     * the finished columns' terms ``K Phi^m r_i`` (``i`` a plan column whose sample is over) for all ``m``
       and ``i`` in one small product after the state recursion, instead of a dot product of length n per
@@ -341,8 +342,9 @@ def _linearise_fused(x, gamma_k, gamma_dot, om_k, a, par, M, t, Gv, Gg, Phi, H, 
     # ---------------------------------------------------------------- schedule X = P / d at v_j
     _cheb_table(T, v, v_lo, v_hi, nc)
     Tc = T[:nc]  # contiguous rows
-    Pk = np.dot(num, Tc).reshape(4, n1q, nf1)  # one small GEMM (BLAS): 4 (n+1) q x nc x (nf+1)
-    dk = np.dot(den, Tc)
+    PD = np.dot(num, Tc)  # one small GEMM (BLAS): (4 (n+1) q + 4) x nc x (nf+1), the denominator's rows last
+    Pk = PD[:4 * n1q].reshape(4, n1q, nf1)
+    dk = PD[4 * n1q:]
     # error state now: xt0 = x - Pi(gamma_dot_k) omega_k (omega_k itself, not its series)
     rd0 = 1.0 / dk[0, 0]
     for r in range(n):

@@ -258,9 +258,10 @@ class PredictionModel:
                                                  axis=1))  # (nf, 5, N)
         # kernels.linearise_fused_kernel: K Phi^m, C_e Phi^m as one table; its constant arguments in call order
         self._KCP2 = np.ascontiguousarray(self._KCP.reshape(-1, n))
+        self._numden = np.ascontiguousarray(np.vstack([self._numT, self._den]))  # one GEMM for both
         self.omega_cheb = np.ascontiguousarray(self.omega_cheb, dtype=float)
         self.fused_constants = (self._kpar, self.M, self.t, self.Gv, self.Gg, self.Phi, self._H, self._KC, self._KCP2,
-                                self.S, self.omega_cheb, self._numT, self._den)
+                                self.S, self.omega_cheb, self._numden, self._den)
 
     # ------------------------------------------------------------------ path terms
     def omega_many(self, omega_k: np.ndarray, dgamma: np.ndarray) -> np.ndarray:
