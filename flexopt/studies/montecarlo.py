@@ -139,9 +139,12 @@ PERCENTILES = (5.0, 25.0, 50.0, 75.0, 95.0)
 #: seconds an idle loky worker stays alive (reused by a following study within that time)
 LOKY_IDLE_TIMEOUT = 20
 
-#: the MPC showcase (``problems/mpc_path_following.toml``): path, speed, limits
+#: the MPC showcase (``problems/mpc_path_following.toml``): path, speed (the smooth law's v_d), limits, and
+#: the speed the MPC's cost pulls towards: ``speed_target`` = vmax for the nominal MPC (as in the problem
+#: file), ``robust_speed_target`` for the robust option (None: v_d, where its margins are measured; as the
+#: problem's ``compare_robust``, :func:`flexopt.mpc.problem.robust_speed_target`)
 MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "umax": 0.2, "vmax": 2.2,
-                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01}
+                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2, "robust_speed_target": None}
 
 
 #: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
@@ -246,8 +249,9 @@ class StudyConfig:
         The design plant's tracking and path-following runs: the closed loop compiled into one
         CasADi expression and integrated by CVODES (:mod:`flexopt.simcore`, the default; the same
         tolerances, 100-300 times faster, the tip within ~1e-10 m of the other route), or scipy's
-        ``solve_ivp`` on the Python right-hand side (:func:`flexopt.simulate.simulate`). The MPC
-        and the evaluation plant always run their own sampled loops.
+        ``solve_ivp`` on the Python right-hand side (:func:`flexopt.simulate.simulate`); the MPC's
+        sample intervals on the same route (:func:`flexopt.mpc.run_mpc`'s ``simulator``). The
+        evaluation plant always runs its own sampled loop.
     """
 
     yf: float = -0.35
@@ -305,6 +309,11 @@ class Designs:
     mpc_design : MPCDesign or None
     mpc_initial_plan : ndarray, shape (N,), or None
         The IPOPT reference form's plan at rest (the RTI's first linearisation point).
+    mpc_robust_design : MPCDesign or None
+        The design of the robust option's runs: ``mpc_design`` at the speed target
+        ``MPC_SHOWCASE["robust_speed_target"]``.
+    mpc_robust_initial_plan : ndarray, shape (N,), or None
+        Its plan at rest.
     design_time_s : float
     joint_reference : JointReference or None
         Reference tracking's joint trajectory, planned once on the nominal linear model over
@@ -317,6 +326,8 @@ class Designs:
     path_controller: object = None
     mpc_design: object = None
     mpc_initial_plan: np.ndarray | None = None
+    mpc_robust_design: object = None
+    mpc_robust_initial_plan: np.ndarray | None = None
     design_time_s: float = 0.0
     joint_reference: object = None
 
@@ -382,15 +393,20 @@ def _design_controllers(config: StudyConfig) -> Designs:
     if {"mpc", "mpc_robust"} & set(config.controllers):  # one design: the robust option is the fast form's
         out["mpc_design"] = design = showcase_mpc_design(config.mpc_duration, nominal)
         out["mpc_initial_plan"] = ReferenceMPC(design).plan_at_rest()
+        # the robust option at its own speed target (the cost only: no rebuild), from its own plan at rest
+        out["mpc_robust_design"] = robust = design.with_speed_target(MPC_SHOWCASE["robust_speed_target"])
+        out["mpc_robust_initial_plan"] = ReferenceMPC(robust).plan_at_rest()
     return Designs(config=config, design_time_s=time.perf_counter() - t0, **out)
 
 
 def showcase_mpc_spec(**spec) -> MPCSpec:
-    """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time); ``spec``
-    sets further fields (e.g. ``robust``)."""
+    """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time, speed
+    target: ``speed_target``, or ``robust_speed_target`` when ``spec`` sets ``robust = "disturbance"``);
+    ``spec`` sets further fields (e.g. ``robust``, or the target itself)."""
     s = MPC_SHOWCASE
-    return MPCSpec(umax=s["umax"], vmax=s["vmax"], amax=s["amax"], horizon=s["horizon"], sample_time=s["sample_time"],
-                   **spec)
+    target = s["speed_target"] if spec.get("robust", "none") == "none" else s["robust_speed_target"]
+    return MPCSpec(**{"umax": s["umax"], "vmax": s["vmax"], "amax": s["amax"], "horizon": s["horizon"],
+                      "sample_time": s["sample_time"], "speed_target": target, **spec})
 
 
 def showcase_mpc_design(duration: float, arm: FlexibleArm | None = None, **spec):
@@ -482,11 +498,24 @@ def _run_path(d: Designs, arm: FlexibleArm) -> dict:
             "status": str(pf.status), "fallbacks": 0}
 
 
+def _target(v) -> str:
+    """A speed target for the summary's text (None: the path's v_d)."""
+    return f"v_d = {MPC_SHOWCASE['speed']:g}" if v is None else f"{v:g}"
+
+
+def _mpc_design(d: Designs, robust: str):
+    """The MPC design and its plan at rest for the option ``robust`` ("none": the nominal MPC's)."""
+    if robust == "none" or d.mpc_robust_design is None:
+        return d.mpc_design, d.mpc_initial_plan
+    return d.mpc_robust_design, d.mpc_robust_initial_plan
+
+
 def _run_mpc(d: Designs, arm: FlexibleArm, robust: str = "none") -> dict:
     c = d.config
     # a fresh solver per task: no warm-start state crosses tasks, so results do not depend on scheduling
-    run = run_mpc(d.mpc_design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(d.mpc_design, robust=robust),
-                  initial_plan=d.mpc_initial_plan)
+    design, plan0 = _mpc_design(d, robust)
+    run = run_mpc(design, c.mpc_duration, c.model, arm=arm, fast=FastMPC(design, robust=robust), initial_plan=plan0,
+                  simulator=c.simulator)
     p = arm.params
     scale = p.hub_radius + p.link_length  # tip angle [rad] -> tip position [m]
     tip = arm.output_matrix("tip") @ run.x  # (r + L) theta + tip deflection
@@ -508,8 +537,8 @@ def _run_evaluation(d: Designs, controller: str, arm: FlexibleArm) -> dict:
     else:  # a fresh solver per task, as on the design plant
         p = nominal.params
         robust = MPC_ROBUST[controller]
-        design = MPCSampled(d.mpc_design, FastMPC(d.mpc_design, robust=robust), d.mpc_initial_plan,
-                            y_final=MPC_SHOWCASE["yf"])
+        mpc, plan0 = _mpc_design(d, robust)
+        design = MPCSampled(mpc, FastMPC(mpc, robust=robust), plan0, y_final=MPC_SHOWCASE["yf"])
         duration, y_final = c.mpc_duration, (p.hub_radius + p.link_length) * MPC_SHOWCASE["yf"]
     try:
         if controller == "tracking":  # run_design's reference tracking, the joint reference planned once
@@ -739,7 +768,8 @@ class MonteCarloResult:
             f"- durations: tracking {c.tracking_duration:g} s, path following {c.path_duration:g} s, "
             f"MPC {c.mpc_duration:g} s; residual window: last {c.window:g} s",
             "- tracking and path following: tip to yf = "
-            f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m)",
+            f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m), speed "
+            f"target {_target(MPC_SHOWCASE['speed_target'])} (robust option: {_target(MPC_SHOWCASE['robust_speed_target'])})",
             f"- run: {self.backend}, designs {self.design_time_s:.1f} s, simulations {self.run_time_s:.1f} s wall "
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
         ]
