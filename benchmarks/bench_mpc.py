@@ -104,7 +104,7 @@ def _kernel_against_numpy(d, run, us: float) -> None:
 
 def _parts_on_run_states(d, run, us: float) -> None:
     """The step's parts on states of the run, each alone (hot caches): the linearisation and the QP data by the
-    first kernels (two calls) and in one call (``FastMPC.one_call``), then the whole step from those states."""
+    first kernels (two calls) and in one call (``FastMPC.one_call``)."""
     from flexopt.mpc.kernels import qp_data_kernel
 
     exo = d.path_spec.exosystem
@@ -156,7 +156,7 @@ def _profile_run(d, plan0, yf: float, duration: float) -> None:
     n = len(run.steps)
     st = pstats.Stats(pr)
     rows = []
-    for (path, line, func), (_, ncalls, tt, ct, _) in st.stats.items():
+    for (path, _, func), (_, ncalls, tt, ct, _) in st.stats.items():
         if "flexopt/mpc" in path or "daqp" in func or func in ("update", "solve"):
             if ncalls >= n:
                 rows.append((tt, ct, ncalls, f"{path.rsplit('/', 1)[-1]}:{func}"))

@@ -150,8 +150,9 @@ def test_fused_bookkeeping_gives_the_same_moves_to_the_bit(model):
 def test_one_pass_linearisation_matches_the_first_kernel_and_numpy(design):
     """``linearise_fused_kernel`` (the step's one-call route) against the first kernel, kept as the oracle,
     and the numpy reference: the same arithmetic in another order (the finished columns after the
-    recursion, ``omega_cheb @ omega_k`` inside), so within :data:`KERNEL_TOL` (the near cancellation in
-    ``du_da`` is the same); ``gamma``, ``gamma_dot`` come from the same loop: equal to the bit."""
+    recursion, ``omega_cheb @ omega_k`` inside, the numerator contracted with omega before the quotient rule,
+    which is linear in it), so within :data:`KERNEL_TOL`, argued above (the near cancellation in ``du_da``
+    is the same); ``gamma``, ``gamma_dot`` come from the same loop: equal to the bit."""
     m = design.model
     for x, g, v, om, a in _cases(design, n=10, seed=21):
         new = m.linearise_fused(x, g, v, om, a)
@@ -189,7 +190,9 @@ def test_one_call_qp_data_equal_the_qp_data_kernel_on_the_same_linearisation(des
         for z, ref in zip(got, ref2):
             fin = np.isfinite(ref)
             np.testing.assert_array_equal(np.isfinite(z), fin)
-            # A is du_da scaled, the bounds u - du_da a_bar, P and q sums of de_da products: KERNEL_TOL each
+            # A is du_da scaled (KERNEL_TOL); the bounds u - du_da a_bar, q and P (Je' ec, Je' Je) are short sums
+            # of products of entries each within KERNEL_TOL of the largest: a few KERNEL_TOL, and P's constant
+            # part (the largest entries) has none
             assert _rel(z[fin], ref[fin]) <= 4 * KERNEL_TOL
 
 

@@ -18,8 +18,8 @@ product:
 <flexopt.mpc.fast.FastMPC._qp_numpy>` is its numpy reference) and :func:`warm_start_sense` builds
 DAQP's warm-start working set. What a step runs (``FastMPC.one_call``) is :func:`step_data_kernel`:
 :func:`linearise_fused_kernel` (the same linearisation as :func:`linearise_kernel`, which is kept as its
-oracle, in fewer passes) and the QP data on the causal Jacobians, in one call. The tests compare every kernel with its numpy reference (agreement
-<= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``); without
+oracle, in fewer passes) and the QP data on the causal Jacobians, in one call. The tests compare every
+kernel with its numpy reference or oracle (agreement <= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``); without
 Numba the numpy implementations are used (``KERNEL_AVAILABLE``). ``benchmarks/bench_mpc.py`` measures
 the kernels against their numpy references and the whole step (results in ``benchmarks/README.md``).
 """
