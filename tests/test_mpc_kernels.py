@@ -118,19 +118,24 @@ def test_plain_chebyshev_schedule_gives_the_same_prediction(design):
         assert _rel(k.u, c.u) <= 1e-8 and _rel(k.du_da, c.du_da) <= 1e-6 and _rel(k.de_da, c.de_da) <= 1e-6
 
 
-@pytest.mark.parametrize("model", ["nonlinear", "linear"])
-def test_fused_bookkeeping_gives_the_same_moves_to_the_bit(model):
-    """The step's bookkeeping after each solve in one compiled call (``FastMPC.fused``) against the numpy
-    lines it replaces, on the showcase closed loop (1 s): the same arithmetic on each move (a product and a
-    clip), so the moves, plans and slacks are bit-identical; the predicted max torque is summed in another
-    order: within 1e-12 relative (16 products of magnitude <= |u|)."""
+def _showcase_1s():
+    """The showcase design over 1 s and its first plan at rest (the reference form's)."""
     from flexopt.mpc import ReferenceMPC
 
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=1.0)
     d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
     ref = ReferenceMPC(d)
     ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    return d, ref.step(np.zeros(6), 0.0, 0.0).plan
+
+
+@pytest.mark.parametrize("model", ["nonlinear", "linear"])
+def test_fused_bookkeeping_gives_the_same_moves_to_the_bit(model):
+    """The step's bookkeeping after each solve in one compiled call (``FastMPC.fused``) against the numpy
+    lines it replaces, on the showcase closed loop (1 s): the same arithmetic on each move (a product and a
+    clip), so the moves, plans and slacks are bit-identical; the predicted max torque is summed in another
+    order: within 1e-12 relative (16 products of magnitude <= |u|)."""
+    d, plan0 = _showcase_1s()
     runs = []
     for fused in (True, False):
         fast = FastMPC(d)
@@ -201,13 +206,7 @@ def test_one_call_closed_loop_matches_the_two_call_route(model):
     """The showcase closed loop (1 s) with the one-call step and with the first kernels (linearisation, then QP
     data, then the numpy bookkeeping): the same moves, plans and torques to the tolerance of the kernel-vs-numpy
     loop above (the linearisations differ by rounding, <= KERNEL_TOL, amplified by the active-set solve)."""
-    from flexopt.mpc import ReferenceMPC
-
-    ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=1.0)
-    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
-    ref = ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    d, plan0 = _showcase_1s()
     runs = []
     for new in (True, False):
         fast = FastMPC(d)
