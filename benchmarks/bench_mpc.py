@@ -249,8 +249,7 @@ def main() -> None:
     backends = ["daqp", "osqp"] if args.qp_solver == "both" else [args.qp_solver]
     d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0, qp_solver=backends[0]), arm)
     fast, ref = FastMPC(d), ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ref.plan_at_rest()
     us = 1e6
     m_ = d.model
     print(f"horizon {m_.N} x {d.spec.sample_time * 1e3:g} ms, {m_.nf} prediction points, schedule terms "

@@ -93,9 +93,7 @@ def test_closed_loop_identical_with_either_implementation(design):
 
     d_np = _design()
     d_np.model.kernel = "numpy"
-    ref = ReferenceMPC(design)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ReferenceMPC(design).plan_at_rest()
     a = run_mpc(design, 0.12, "linear", initial_plan=plan0, y_final=YF)
     b = run_mpc(d_np, 0.12, "linear", initial_plan=plan0, y_final=YF)
     assert all(s.status is Status.OPTIMAL for s in a.steps) and all(s.status is Status.OPTIMAL for s in b.steps)
@@ -124,9 +122,7 @@ def _showcase_1s():
 
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=1.0)
     d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), FlexibleArm())
-    ref = ReferenceMPC(d)
-    ref.reset()
-    return d, ref.step(np.zeros(6), 0.0, 0.0).plan
+    return d, ReferenceMPC(d).plan_at_rest()
 
 
 @pytest.mark.parametrize("model", ["nonlinear", "linear"])

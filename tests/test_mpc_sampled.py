@@ -22,9 +22,7 @@ def setup():
     arm = FlexibleArm()
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=T)
     d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), arm)
-    ref = ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ReferenceMPC(d).plan_at_rest()
     fast = FastMPC(d)
     cont = run_mpc(d, T, "linear", fast=fast, initial_plan=plan0, y_final=YF)
     return arm, d, fast, plan0, cont
