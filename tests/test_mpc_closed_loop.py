@@ -24,8 +24,7 @@ def setup():
     ps = PathSpec(decaying_step_path(YF, 20.0), SmoothTiming(2.0, 10.0), duration=0.45)
     d = design_mpc(ps, MPCSpec(umax=UMAX, vmax=2.2, amax=50.0), arm)
     ref = ReferenceMPC(d)
-    ref.reset()
-    plan0 = ref.step(np.zeros(6), 0.0, 0.0).plan
+    plan0 = ref.plan_at_rest()
     return arm, ps, d, ref, plan0
 
 
@@ -85,6 +84,38 @@ def test_linearisation_jacobians_match_finite_differences(setup):
         lp, lm = m.linearise(x, g, v, om, ap), m.linearise(x, g, v, om, am)
         np.testing.assert_allclose((lp.u - lm.u) / (2 * h), lin.du_da[:, i], atol=1e-8, rtol=1e-5)
         np.testing.assert_allclose((lp.e - lm.e) / (2 * h), lin.de_da[:, i], atol=1e-10, rtol=1e-5)
+
+
+def test_prediction_callback_is_the_linearisation(setup):
+    """The CasADi wrapper the IPOPT forms share (reference MPC: ``u; e``, offline optimum: ``u``) returns
+    the linearisation's numbers as they are: value and CasADi's Jacobian of it equal to the bit."""
+    import casadi as ca
+
+    from flexopt.errors import InvalidInputError
+    from flexopt.mpc.casadi_fns import prediction_callback
+
+    _, ps, d, _, _ = setup
+    m = d.model
+    rng = np.random.default_rng(5)
+    state = (1e-3 * rng.standard_normal(6), 0.05, 0.8, ps.exosystem.omega(0.05))
+    a = rng.uniform(-5.0, 5.0, m.N)
+    lin = m.linearise(*state, a)
+    sym = ca.MX.sym("a", m.N)
+    for outputs, value, jac in ((("u", "e"), np.concatenate([lin.u, lin.e]), np.vstack([lin.du_da, lin.de_da])),
+                                (("u",), lin.u, lin.du_da), (("e", "u"), np.concatenate([lin.e, lin.u]),
+                                                             np.vstack([lin.de_da, lin.du_da]))):
+        cb = prediction_callback(m, outputs, name="test_prediction", state=None)
+        cb.set_state(state)
+        fn = ca.Function("f", [sym], [cb(sym), ca.jacobian(cb(sym), sym)])
+        v, j = fn(a)
+        np.testing.assert_array_equal(np.array(v).ravel(), value)
+        np.testing.assert_array_equal(np.array(j), jac)
+    cb.set_state((np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0)))  # a new state clears the cached plan
+    np.testing.assert_array_equal(cb.lin(a).u, m.linearise(np.zeros(6), 0.0, 0.0, ps.exosystem.omega(0.0), a).u)
+    for bad in ((), ("u", "torque")):
+        with pytest.raises(InvalidInputError) as info:
+            prediction_callback(m, bad)
+        assert info.value.field == "outputs"
 
 
 @pytest.mark.parametrize("qp_solver", ["daqp", "osqp"])
