@@ -3,8 +3,8 @@ first-order lag (state ``[x; tau_a]``, the lag's bandwidth the plant's actuator'
 sample with the command held).
 
 Checked: the problem reader takes the value and refuses bad ones with the field; without a lag it is
-``"kalman"`` bit for bit; the augmented model is the exact discretisation; the runner's two routes
-agree bit for bit (the pattern and the reasons of tests/test_evaluate_routes.py); the loop matrix
+``"kalman"`` bit for bit; the augmented model is the exact discretisation (the runner's two routes
+agree bit for bit: tests/test_evaluate_routes.py, parametrized over the observer); the loop matrix
 propagates the runner's linear run (tests/test_paper_claims.py's check); the estimate the law reads
 on a noise-free linear plant that is the augmented model itself is exact to the runner's
 integration error with ``"kalman_lag"`` and visibly wrong with ``"kalman"``; and the loop radii of
@@ -25,7 +25,6 @@ from flexopt.evaluate import (Actuator, EvaluationPlant, LabSetup, PathFollowing
 from flexopt.evaluate.observer import least_stable_mode, state_feedback_loop_matrix, zoh
 from flexopt.evaluate.problem import read_evaluate
 from flexopt.io.problem import TableReader
-from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, design_mpc
 from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 from flexopt.studies.tracking_vs_path import tip_deflected
 
@@ -35,24 +34,13 @@ SIGNALS = ("y", "y_ref", "tau_cmd", "tau", "tip_deflection", "theta_meas", "y_me
 LAG = Actuator(bandwidth_hz=200.0)
 
 
-def _equal(a, b, metrics=True):
-    for k in SIGNALS:
-        np.testing.assert_array_equal(getattr(b, k), getattr(a, k), err_msg=k)
-    if metrics:
-        assert a.metrics == b.metrics and a.status == b.status and a.warnings == b.warnings
-
-
 @pytest.fixture(scope="module")
-def path():
-    spec = PathSpec(exosystem=decaying_step_path(-0.04, 20.0), timing=SmoothTiming(speed=1.0, k=10.0), lqr="eq30",
-                    duration=1.0, output="tip")
-    c = design_path_controller(spec, DESIGN)
-    return lambda: PathFollowingSampled(c, DESIGN)
-
-
-def _gain():
-    return design_path_controller(PathSpec(decaying_step_path(math.pi / 8, 20.0), SmoothTiming(2.0, 10.0),
-                                           lqr="eq30"), DESIGN).K
+def law():
+    """Path following's law on the design arm: path (29) to -0.04 m at the tip, the LQR gain (30) (the
+    showcase's gain and the MPC's inner law's: the LQR does not depend on the path)."""
+    return design_path_controller(PathSpec(exosystem=decaying_step_path(-0.04, 20.0),
+                                           timing=SmoothTiming(speed=1.0, k=10.0), lqr="eq30", duration=1.0,
+                                           output="tip"), DESIGN)
 
 
 # ------------------------------------------------------------------------------ the value
@@ -68,7 +56,7 @@ def test_the_problem_reader_takes_the_value_and_refuses_bad_ones():
     assert exc.value.field == "sensing.observer"
 
 
-def test_without_a_lag_it_is_kalman(path):
+def test_without_a_lag_it_is_kalman(law):
     """An amplifier without a lag (saturation and friction only), or none: the same filter, the same run
     bit for bit (the metrics differ by the observer's name only)."""
     for act in (None, Actuator(torque_limit=0.2, viscous=2e-5, coulomb=5e-5)):
@@ -78,11 +66,12 @@ def test_without_a_lag_it_is_kalman(path):
         for f in ("Ad", "Bd", "Cm", "L", "Q", "R"):
             np.testing.assert_array_equal(getattr(b, f), getattr(a, f), err_msg=f)
     plant = LAB.replace(bandwidth_hz=None).plant(DESIGN)
-    a = evaluate(path(), LabSetup(bandwidth_hz=None).plant(DESIGN), 0.3, design_arm=DESIGN)
-    b = evaluate(path(), plant, 0.3, design_arm=DESIGN)
-    _equal(a, b, metrics=False)
+    a = evaluate(PathFollowingSampled(law, DESIGN), LabSetup(bandwidth_hz=None).plant(DESIGN), 0.3, design_arm=DESIGN)
+    b = evaluate(PathFollowingSampled(law, DESIGN), plant, 0.3, design_arm=DESIGN)
+    for k in SIGNALS:
+        np.testing.assert_array_equal(getattr(b, k), getattr(a, k), err_msg=k)
     assert b.metrics["observer"] == "kalman_lag"
-    K = _gain()
+    K = law.K
     assert sampled_loop_spectral_radius(plant.arm, DESIGN, K, plant.sensing, plant.actuator) == \
         sampled_loop_spectral_radius(plant.arm, DESIGN, K, dataclasses.replace(plant.sensing, observer="kalman"),
                                      plant.actuator)
@@ -110,34 +99,11 @@ def test_the_augmented_model_is_the_exact_hold_discretisation():
 
 
 # ------------------------------------------------------------------------------ the runner
-def test_routes_agree_bit_for_bit_path_following(path):
-    plant = LAB.plant(DESIGN)
-    ca_, cb = path(), path()
-    a = evaluate(ca_, plant, 1.0, design_arm=DESIGN, route="python")
-    b = evaluate(cb, plant, 1.0, design_arm=DESIGN, route="compiled")
-    _equal(a, b)
-    np.testing.assert_array_equal(ca_.gamma, cb.gamma)
-    assert a.metrics["observer"] == "kalman_lag"
+# Both routes agree bit for bit with "kalman_lag": tests/test_evaluate_routes.py (test_path_following,
+# test_mpc, parametrized over the observer).
 
 
-@pytest.mark.parametrize("robust", ["none", "disturbance"])
-def test_routes_agree_bit_for_bit_mpc(robust):
-    """The MPC deciding every 10 samples on the filter's design-model part, saturating amplifier."""
-    ps = PathSpec(decaying_step_path(math.pi / 8, 20.0), SmoothTiming(2.0, 10.0), duration=0.4)
-    d = design_mpc(ps, MPCSpec(umax=0.2, vmax=2.2, amax=50.0), DESIGN)
-    plant = LAB.plant(DESIGN, torque_limit=0.2)
-
-    def make():
-        return MPCSampled(d, FastMPC(d, robust=robust), y_final=math.pi / 8)
-
-    ca_, cb = make(), make()
-    a = evaluate(ca_, plant, 0.4, design_arm=DESIGN, route="python")
-    b = evaluate(cb, plant, 0.4, design_arm=DESIGN, route="compiled")
-    _equal(a, b)
-    assert [(s.status, s.accel) for s in ca_.steps] == [(s.status, s.accel) for s in cb.steps]
-
-
-def test_the_estimate_is_exact_on_its_own_model_and_kalman_s_is_not(path):
+def test_the_estimate_is_exact_on_its_own_model_and_kalman_s_is_not(law):
     """The plant is the filter's model: the linear design arm behind the 200 Hz lag, exact encoder,
     no noise, no saturation or friction, the filter started at the plant's rest state. The estimate
     the law reads (recorded in ``command``) then differs from the true state by the runner's
@@ -151,10 +117,9 @@ def test_the_estimate_is_exact_on_its_own_model_and_kalman_s_is_not(path):
             self.xs.append(m.x.copy())
             return super().command(m)
 
-    base = path()
     err = {}
     for obs in ("kalman", "kalman_lag"):
-        ctl = Recorded(base._controller, DESIGN)
+        ctl = Recorded(law, DESIGN)
         ctl.xs = []
         ev = evaluate(ctl, EvaluationPlant(DESIGN, LAG, Sensing(observer=obs), "linear"), 0.5, design_arm=DESIGN)
         X = np.array(ctl.xs).T
@@ -165,15 +130,18 @@ def test_the_estimate_is_exact_on_its_own_model_and_kalman_s_is_not(path):
 
 
 # ------------------------------------------------------------------------------ the loop
-def test_loop_matrix_propagates_the_runners_linear_run():
+def test_loop_matrix_propagates_the_runners_linear_run(law):
     """StateFeedback + "kalman_lag" on the evaluation arm (4 appended modes, damping 0.005) behind the
     200 Hz amplifier with viscous friction, from a deflected tip: the matrix's powers are the runner's
-    linear run. Tolerance as tests/test_paper_claims.py: the runner's RK4 steps keep a relative error
-    <= 1e-7 each, 13 per sample, 500 samples: <= 1e-3 of the response, linearly accumulated. The
-    filter's loop state has the lag's entry (``n + 1``), starting at 0 as in the runner."""
+    linear run's tip. Tolerance as tests/test_paper_claims.py: the runner's RK4 steps keep a relative
+    error <= 1e-7 each, 13 per sample, 500 samples: <= 1e-3 of the response, linearly accumulated. (The
+    appended modes take the exact step with the torque linear over each RK4 step, a second-order error
+    in the lag's exponential torque: up to 3.4e-3 of their own peaks here, 16x less at a 4x finer
+    step; they carry a small share of the tip, whose error is 8e-5 of its peak.) The filter's loop
+    state has the lag's entry (``n + 1``), starting at 0 as in the runner."""
     from flexopt.evaluate import StateFeedback
 
-    arm, K = evaluation_arm(damping_ratio=0.005), _gain()
+    arm, K = evaluation_arm(damping_ratio=0.005), law.K
     act = Actuator(None, 200.0, 2e-5)
     sen = Sensing(1000.0, None, 0.0, observer="kalman_lag")
     x0 = tip_deflected(arm)
@@ -181,25 +149,24 @@ def test_loop_matrix_propagates_the_runners_linear_run():
     M = state_feedback_loop_matrix(arm, DESIGN, K, sen, act)
     n, m = arm.n_x, DESIGN.n_x + 1
     assert M.shape == (n + 1 + m + 1,) * 2
-    z = np.r_[x0, 0.0, np.zeros(m), 0.0]
-    tip_row = np.r_[arm.C[0] - act.viscous * arm.D[0, 0] * np.eye(n)[0], arm.D[0, 0]]
-    y = []
-    for _ in run.t:
-        y.append(tip_row @ z[:n + 1])
-        z = M @ z
-    scale = np.max(np.abs(run.y))
-    assert np.max(np.abs(np.array(y) - run.y)) < 1e-3 * scale
+    Z = np.empty((M.shape[0], run.t.size))
+    Z[:, 0] = np.r_[x0, 0.0, np.zeros(m), 0.0]
+    for k in range(1, run.t.size):
+        Z[:, k] = M @ Z[:, k - 1]
+    # the tip (with the amplifier's torque through the appended modes' feedthrough) over the run
+    tip = (arm.C[0] - act.viscous * arm.D[0, 0] * np.eye(n)[0]) @ Z[:n] + arm.D[0, 0] * Z[n]
+    assert np.max(np.abs(tip - run.y)) < 1e-3 * np.max(np.abs(run.y))
     # the kalman filter's loop is another one (its matrix has no lag entry in the filter)
     sk = Sensing(1000.0, None, 0.0, observer="kalman")
     assert state_feedback_loop_matrix(arm, DESIGN, K, sk, act).shape == (M.shape[0] - 1,) * 2
 
 
-def test_knowing_the_lag_stabilises_the_one_percent_arm_not_the_half_percent_one():
+def test_knowing_the_lag_stabilises_the_one_percent_arm_not_the_half_percent_one(law):
     """docs/design-notes.md's radii (lab sensing: 2^20 counts, 10 um tip noise, q = 1e-4, the 200 Hz
     amplifier with viscous friction; gain (30)): at damping 0.01 "kalman" is marginally unstable and
     "kalman_lag" stable; at 0.005 both unstable, "kalman_lag" less so, its least stable mode the second
     appended one (731 rad/s) instead of the first (381 rad/s)."""
-    K = _gain()
+    K = law.K
     rho = {}
     for zeta in (0.005, 0.01):
         for obs in ("kalman", "kalman_lag"):

@@ -120,10 +120,11 @@ def test_encoder_ties_round_half_to_even(counts):
     _equal(a, b)
 
 
-@pytest.mark.parametrize("observer", ["kalman", "full_state"])
+@pytest.mark.parametrize("observer", ["kalman", "kalman_lag", "full_state"])
 def test_path_following(path, observer):
-    """Kalman filter or the true state (an arm without appended modes: its coordinates are the design
-    model's), through the 2^20-count encoder; the path clock (the reference) too."""
+    """Kalman filter (with the amplifier's lag in its model or not) or the true state (an arm without
+    appended modes: its coordinates are the design model's), through the 2^20-count encoder; the path
+    clock (the reference) too."""
     plant = _plant(observer=observer)
     if observer == "full_state":
         plant = EvaluationPlant(DESIGN, plant.actuator, plant.sensing, plant.model)
@@ -134,11 +135,13 @@ def test_path_following(path, observer):
     np.testing.assert_array_equal(ca_.gamma, cb.gamma)
 
 
+@pytest.mark.parametrize("observer", ["kalman", "kalman_lag"])
 @pytest.mark.parametrize("robust", ["none", "disturbance"])
-def test_mpc(mpc, robust):
-    """The MPC (nominal and robust fast form) deciding every 10 samples on the filter's estimate, the
-    inner law compiled between its decisions, saturating amplifier: the same moves and statuses."""
-    plant = _plant(torque_limit=0.2)
+def test_mpc(mpc, robust, observer):
+    """The MPC (nominal and robust fast form) deciding every 10 samples on the filter's estimate (its
+    design-model part), the inner law compiled between its decisions, saturating amplifier: the same
+    moves and statuses."""
+    plant = _plant(torque_limit=0.2, observer=observer)
 
     def make():
         return MPCSampled(mpc, FastMPC(mpc, robust=robust), y_final=math.pi / 8)
