@@ -189,17 +189,19 @@ def test_printed_form_skips_the_evaluation_and_says_so(tmp_path):
     assert s["evaluation"]["status"] == "skipped" and any("[evaluate]" in w for w in s["warnings"])
 
 
-def test_kalman_loop_reports_its_spectral_radius_and_warns_when_unstable(tmp_path):
-    """A [path] law on a Kalman filter: evaluation.loop_spectral_radius is the sampled loop's, the
-    amplifier's lag included (the value sampled_loop_spectral_radius gives for the same plant), and a
-    radius >= 1 is a warning (here 4 appended modes at damping 0.005 behind a 200 Hz amplifier:
-    docs/design-notes.md §7)."""
+@pytest.mark.parametrize("observer", ["kalman", "kalman_lag"])
+def test_kalman_loop_reports_its_spectral_radius_and_warns_when_unstable(tmp_path, observer):
+    """A [path] law on a Kalman filter (with the amplifier's lag in its model or not):
+    evaluation.loop_spectral_radius is the sampled loop's, the amplifier's lag included (the value
+    sampled_loop_spectral_radius gives for the same plant), and a radius >= 1 is a warning (here 4
+    appended modes at damping 0.005 behind a 200 Hz amplifier: unstable with either filter,
+    docs/design-notes.md §7 and §8)."""
     from flexopt import FlexibleArm
     from flexopt.evaluate import Actuator, Sensing, evaluation_arm, sampled_loop_spectral_radius
     from flexopt.pathfollow import PathSpec, SmoothTiming, decaying_step_path, design_path_controller
 
     f = tmp_path / "p.toml"
-    f.write_text(PATH + """[evaluate]
+    f.write_text(PATH + f"""[evaluate]
 model = "linear"
 duration = 0.5
 [evaluate.arm]
@@ -208,7 +210,7 @@ damping_ratio = 0.005
 [evaluate.actuator]
 bandwidth_hz = 200.0
 [evaluate.sensing]
-observer = "kalman"
+observer = "{observer}"
 """)
     out = tmp_path / "out"
     assert main(["solve", str(f), "--out", str(out)]) == 0
@@ -217,6 +219,7 @@ observer = "kalman"
     spec = PathSpec(decaying_step_path(0.39269908169872414, 20.0), SmoothTiming(2.0, 10.0), lqr="eq30")
     K = design_path_controller(spec, FlexibleArm()).K
     expected = sampled_loop_spectral_radius(evaluation_arm(damping_ratio=0.005), FlexibleArm(), K,
-                                            Sensing(observer="kalman"), Actuator(bandwidth_hz=200.0))
+                                            Sensing(observer=observer), Actuator(bandwidth_hz=200.0))
     assert rho == expected and rho > 1.0
     assert any("unstable on the evaluation plant" in w for w in s["warnings"])
+    assert s["evaluation"]["observer"] == s["evaluation"]["sensing"]["observer"] == observer
