@@ -326,7 +326,7 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
         if k == n_samples:
             break
         if observer is not None:  # the torque the controller knows it applies: the period's mean command, clipped
-        # ("kalman_lag": the command its lag model is fed with)
+            # ("kalman_lag": the command its lag model is fed with)
             u_mean = ff_mean[k] + u_fb
             xp = observer.predict(xh, float(act.saturate(u_mean)))
         s, info = step_fn(s, u_fb, FF[k])
