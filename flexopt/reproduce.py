@@ -168,7 +168,7 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
             cells += [_s(bl.get("kinematic_lower_bound_s"))]
             lines.append("| " + " | ".join(cells) + " |")
         if bl.get("comparison"):
-            lines += ["", f"Equal top speed: {bl['comparison']}."]
+            lines += ["", f"Speeds compared: {bl['comparison']}."]
         oo = bl.get("offline_optimum", {})
         lines += ["", f"Offline optimum: IPOPT {oo.get('ipopt_status')} in {oo.get('iterations')} iterations "
                       f"({oo.get('solve_time_s', float('nan')):.1f} s over {len(oo.get('starts', {}))} warm starts, "

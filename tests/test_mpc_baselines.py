@@ -218,4 +218,4 @@ def test_table_speed_target_and_robust_columns(tmp_path):
     assert "| MPC, v = 2.2 [s] | robust MPC, v = 2 [s] |" in text and "| robust MPC gap to the optimum |" in text
     assert "| 1.4% | 14.2% |" in text  # 0.292 / 0.288 - 1, 0.329 / 0.288 - 1
     assert "with gamma_dot <= the MPC's speed target: 0.2900 s" in text
-    assert "Equal top speed: equal top speeds." in text
+    assert "Speeds compared: equal top speeds." in text

@@ -82,6 +82,11 @@ def test_summary_reports_the_deflection(tmp_path):
     assert r["max_deflection_m"] == peak and r["deflection_ratio"] == s["deflection_ratio"]
     assert s["deflection_ratio"] > DEFLECTION_WARNING_RATIO  # v_d = 2 on the IST arm (figs 5-7's speed)
     assert any("small-deflection" in w for w in s["warnings"])
+    # the route the closed loop and the baseline actually ran on ([path] simulator, compiled by default;
+    # run_mpc's backend: "+scipy..." only when an interval fell back)
+    assert s["simulator"] == "compiled"
+    assert r["backend"] == "casadi.cvodes" and r["baseline_backend"] == "casadi.cvodes"
+    assert 0 < r["integration_time_s"] < r["wall_time_s"]
 
 
 USER_ARM = """

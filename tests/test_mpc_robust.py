@@ -107,7 +107,7 @@ def test_robust_holds_the_limit_on_the_worst_draws(designs, index):
     nominal, robust, _, plan0 = designs
     # the last draw through the option of FastMPC on the nominal design at the robust option's speed target
     # (what the Monte Carlo, running both, uses)
-    at_target = nominal.with_speed_target(MPC_SHOWCASE["robust_speed_target"])
+    at_target = nominal.with_speed_target(nominal.robust_speed_target)
     design, fast = (at_target, FastMPC(at_target, robust="disturbance")) if index == WORST_DRAWS[-1] else \
         (robust, FastMPC(robust))
     run = run_mpc(design, DURATION, "nonlinear", arm=_arm(index), fast=fast, initial_plan=plan0)

@@ -15,7 +15,7 @@ from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule, ScheduledGain
 from flexopt.pathfollow.simulation import PathController, PathSpec, design_path_controller
 
-__all__ = ["MPCDesign", "design_mpc"]
+__all__ = ["MPCDesign", "design_mpc", "robust_target"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,11 @@ class MPCDesign:
     def K(self) -> np.ndarray:
         return self.baseline.K
 
+    @property
+    def robust_speed_target(self) -> float | None:
+        """The speed target of the robust option's runs: :func:`robust_target` of this design's."""
+        return robust_target(self.speed_target, self.speed)
+
     def with_speed_target(self, speed_target: float | None) -> "MPCDesign":
         """The same design with another speed target (``spec.speed_target``; None: ``v_d``).
 
@@ -80,6 +85,19 @@ class MPCDesign:
             ``speed_target`` not finite or outside ``(0, vmax]`` (field ``speed_target``).
         """
         return dataclasses.replace(self, spec=dataclasses.replace(self.spec, speed_target=speed_target))
+
+
+def robust_target(speed_target: float, v_d: float) -> float | None:
+    """The speed target of the robust option for a nominal target ``speed_target`` and the path's ``v_d``:
+    ``min(speed_target, v_d)``, as None (the spec's default, ``v_d``) when that is ``v_d``.
+
+    The robust option's defaults (:data:`~flexopt.mpc.spec.ROBUST_MARGIN` and the others) are measured
+    at the path's ``v_d``; above it they do not hold the command on the sampled evaluation plant (on the
+    showcase's +-10 % draws, 1 % damping, noise-free: 0.98 umax at most at target 2.0, 1.014 umax on 2 of
+    64 draws at 2.1 and 1.017 at 2.2, for 0.8 % earlier path ends; docs/guide/mpc.md). The problem
+    files' ``compare_robust`` and the Monte Carlo both use this rule.
+    """
+    return None if speed_target >= v_d else float(speed_target)
 
 
 def design_mpc(path_spec: PathSpec, spec: MPCSpec, arm: FlexibleArm) -> MPCDesign:

@@ -524,7 +524,7 @@ def _qp_data(u, du, e, de, a_bar, par, P_const, Gv_colsum, P, q, A, l, ub_):
     """The fast form's scaled QP data from a linearisation, in place (see :meth:`FastMPC._qp
     <flexopt.mpc.fast.FastMPC._qp>`); returns False when any input is not finite (nothing is trusted then).
 
-    ``par = [am, um, cs, we, wv, gamma_dot - v_d, ub, gamma_dot, vmax, vm, g, r]`` (row offsets ``g, r``
+    ``par = [am, um, cs, we, wv, gamma_dot - speed_target, ub, gamma_dot, vmax, vm, g, r]`` (row offsets ``g, r``
     as floats); ``P_const`` the constant Hessian; ``ub_`` the upper row bounds (``u`` of the QP).
     """
     return _qp_data_rows(u, du, e, de, a_bar, par, P_const, Gv_colsum, P, q, A, l, ub_, 0)

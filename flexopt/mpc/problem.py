@@ -28,7 +28,7 @@ MPC's sample intervals included) and an ``[mpc]`` table (every key checked, erro
     robust_move_weight = 0.5  # with robust: cost Ts*w*(a_i - a_{i-1})^2 on the moves' changes, >= 0
     robust_gain = 1.0       # with robust: update gain of the mismatch estimate, (0, 1]; 1 = unfiltered
     baselines = false       # also the fastest smooth law within umax and the offline optimum
-                            # (flexopt.mpc.baselines; summary key "baselines"; ~50 s more)
+                            # (flexopt.mpc.baselines; summary key "baselines"; a few s more)
     compare_robust = false  # also run the robust fast form (robust = "disturbance", the robust_* keys
                             # above) on every model and the [evaluate] plant (summary "robust_comparison")
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
@@ -56,7 +56,7 @@ arrival times); ``mpc_gap_to_optimum`` the MPC's relative gap in path end time o
 ``kinematic_lower_bound_s`` the bound any timing law obeys; ``offline_optimum_variants`` the same
 NLP at the MPC's tightened torque bound and with ``gamma_dot <= v_d`` (arrival times on the linear
 design model; ``speed_at_most_target`` with ``gamma_dot <=`` the MPC's ``speed_target`` when it lies
-strictly between ``v_d`` and ``vmax``), which split the MPC's gap into the margin, the speed its cost
+below ``vmax`` and differs from ``v_d``), which split the MPC's gap into the margin, the speed its cost
 asks for, and the rest. The comparison is at equal top speed (``comparison``): the fastest smooth law
 aims at the MPC's speed target (``smooth_fastest.speed``), the file's smooth law at ``v_d``, the
 offline optimum keeps ``0 <= gamma_dot <= vmax`` as the MPC does; ``speed`` (v_d), ``speed_target``
@@ -66,8 +66,9 @@ and ``vmax`` are repeated there. With ``compare_robust = true`` too, every model
 With ``compare_robust = true`` (and ``robust = "none"``, so that the file's MPC is the nominal one)
 the summary gains ``robust_comparison`` (:func:`robust_comparison`): the same design's fast form
 with ``robust = "disturbance"``, aiming at ``min(speed_target, v_d)`` (``speed_target`` there: the
-robust option's margins are measured at ``v_d``, :func:`robust_speed_target`), run on every model (``max_torque``, ``torque_limit_held``,
-``time_over_limit_s``, ``path_end_time_s``, ``n_softened``, ``n_fallback``, ``status``; a diverging
+robust option's margins are measured at ``v_d``, :func:`robust_speed_target`), run on every model
+(``max_torque``, ``torque_limit_held``, ``time_over_limit_s``, ``path_end_time_s``, ``n_softened``,
+``n_fallback``, ``status``; a diverging
 run: ``status`` and ``message``) and, with an ``[evaluate]`` table, on the evaluation plant
 (``evaluation``: ``peak_command``, ``saturated_time_s``, ``path_end_time_s``, ``mpc_n_softened``,
 ``status``).
@@ -252,6 +253,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
             return {"model": m, "status": Status.DIVERGED,
                     "message": next(str(e) for kind, mm, e in diverged if kind == "MPC" and mm == m)}
         r, b = runs[m].metrics(), baselines[m]
+        # the integrator the closed loop actually ran on ("+scipy..." when an interval was rerun there)
+        r.update({"backend": runs[m].backend, "integration_time_s": runs[m].integration_time_s,
+                  "baseline_backend": None if b is None else b.backend})
         if b is None:
             r.update(dict.fromkeys(("baseline_max_torque", "baseline_time_over_limit_s", "baseline_path_end_time_s",
                                     "baseline_final_tracking_error")))
@@ -270,6 +274,7 @@ def run(doc: dict, source: Path) -> SolveOutput:
         "problem": "mpc",
         "source": str(source),
         "model": model,
+        "simulator": opts["simulator"],
         "torque_limit": spec.umax,
         "torque_bound_in_mpc": spec.torque_bound,
         "max_torque": pm["max_torque"],
@@ -364,16 +369,9 @@ def run(doc: dict, source: Path) -> SolveOutput:
 
 
 def robust_speed_target(design) -> float | None:
-    """The speed target of the robust form in :func:`robust_comparison`: ``min(speed_target, v_d)``
-    (None, the design's default, when that is ``v_d``).
-
-    The robust option's defaults (:data:`~flexopt.mpc.spec.ROBUST_MARGIN` and the others) are measured
-    at the path's ``v_d``; above it they do not hold the command on the sampled evaluation plant (on the
-    showcase's +-10 % draws, 1 % damping, noise-free: 0.98 umax at most at target 2.0, 1.014 umax on 2 of
-    64 draws at 2.1 and 1.017 at 2.2, for 0.8 % earlier path ends; docs/guide/mpc.md).
-    """
-    target = design.speed_target
-    return None if target >= design.speed else target
+    """The speed target of the robust form in :func:`robust_comparison`: ``design.robust_speed_target``
+    (:func:`flexopt.mpc.design.robust_target`: ``min(speed_target, v_d)``, None when that is ``v_d``)."""
+    return design.robust_speed_target
 
 
 def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, arm, path_spec) -> dict:
@@ -487,8 +485,8 @@ def baselines_summary(design, runs: dict, smooth_runs: dict, y_final: float, opt
         "plan_duration_s": opt.model.N * opt.model.Ts, "grid_step_s": opt.model.dt,
         "plan": opt.plan.tolist()}
     # where the MPC's gap comes from: the same NLP at the MPC's tightened torque bound, with gamma_dot <= v_d
-    # (the path's speed, the MPC's target when speed_target is unset) and, when the target lies strictly
-    # between v_d and vmax, with gamma_dot <= the target (at target = vmax it is the optimum itself, at
+    # (the path's speed, the MPC's target when speed_target is unset) and, when the target lies below vmax
+    # and differs from v_d, with gamma_dot <= the target (at target = vmax it is the optimum itself, at
     # target = v_d the v_d variant); each from the optimum scaled down
     variants = {"at_mpc_torque_bound": {"umax": spec.torque_bound, "vmax": spec.vmax},
                 "speed_at_most_v_d": {"umax": spec.umax, "vmax": min(design.speed, spec.vmax)}}

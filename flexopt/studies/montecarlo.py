@@ -14,13 +14,14 @@ and :class:`NormalMismatch`) and simulates, on the **nonlinear** model of that a
   law (k = 10, v_d = 0.2), LQR preset (30), controller designed on the nominal arm
   (:func:`flexopt.pathfollow.simulate_path_following`); same task.
 * ``"mpc"``: the MPC on ``gamma_ddot`` of :mod:`flexopt.mpc` on its showcase path (the paper's
-  section 5.2 path: tip angle to pi/8 rad, i.e. the tip to 0.2258 m, v_d = 2, ``|tau| <= 0.2``
+  section 5.2 path: tip angle to pi/8 rad, i.e. the tip to 0.2258 m, v_d = 2, speed target 2.2, ``|tau| <= 0.2``
   N m, horizon 0.16 s, Ts = 10 ms; as ``problems/mpc_path_following.toml``). A *different task*:
   its numbers compare with the other two in kind, not one to one. Its first plan at rest comes
   from the IPOPT reference form, computed once on the nominal design.
-* ``"mpc_robust"``: the same MPC design with the fast form's robust option
-  (``robust = "disturbance"``: an offset-free estimate of the mismatch's effect on the torque and a
-  margin growing over the horizon, docs/guide/mpc.md); same task as ``"mpc"``.
+* ``"mpc_robust"``: the same MPC model with the fast form's robust option (``robust =
+  "disturbance"``: an offset-free estimate of the mismatch's effect on the torque and a margin
+  growing over the horizon, docs/guide/mpc.md), aiming at v_d (its speed target,
+  :func:`flexopt.mpc.design.robust_target`); same task as ``"mpc"``.
 
 Metrics per (sample, controller), all in SI units (tip position in metres, also for the MPC):
 
@@ -84,6 +85,7 @@ from flexopt.evaluate import (DEFAULT_SETTLE_BAND_M, DEFAULT_VELOCITY_FILTER_HZ,
                               outcome_metrics, run_design)
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.mpc import FastMPC, MPCSampled, MPCSpec, ReferenceMPC, design_mpc, run_mpc
+from flexopt.mpc.design import robust_target
 from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow import (PathSpec, SmoothTiming, decaying_step_path, design_path_controller,
                                 simulate_path_following)
@@ -141,10 +143,10 @@ LOKY_IDLE_TIMEOUT = 20
 
 #: the MPC showcase (``problems/mpc_path_following.toml``): path, speed (the smooth law's v_d), limits, and
 #: the speed the MPC's cost pulls towards: ``speed_target`` = vmax for the nominal MPC (as in the problem
-#: file), ``robust_speed_target`` for the robust option (None: v_d, where its margins are measured; as the
-#: problem's ``compare_robust``, :func:`flexopt.mpc.problem.robust_speed_target`)
+#: file); the robust option aims at :func:`flexopt.mpc.design.robust_target` of it (v_d, where its margins
+#: are measured; as the problem's ``compare_robust``)
 MPC_SHOWCASE = {"yf": math.pi / 8, "omega_d": 20.0, "speed": 2.0, "k": 10.0, "umax": 0.2, "vmax": 2.2,
-                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2, "robust_speed_target": None}
+                "amax": 50.0, "horizon": 0.16, "sample_time": 0.01, "speed_target": 2.2}
 
 
 #: the torque limit [N m] each controller is designed to hold (the MPC's ``umax``; reference tracking
@@ -291,7 +293,7 @@ class StudyConfig:
 FULL = StudyConfig()
 #: shorter runs for ``fast`` (CI, notebooks): a 0.5 s residual window, still after the plan (2.7 s), after
 #: the path is 99.9% complete (~2.4 s; y_d is still ~20 µm short of yf at 3.2 s) and after the MPC's
-#: path end (~0.31 s)
+#: path end (~0.29 s)
 FAST = StudyConfig(tracking_duration=3.2, path_duration=3.2, mpc_duration=1.0, window=0.5)
 
 
@@ -310,8 +312,8 @@ class Designs:
     mpc_initial_plan : ndarray, shape (N,), or None
         The IPOPT reference form's plan at rest (the RTI's first linearisation point).
     mpc_robust_design : MPCDesign or None
-        The design of the robust option's runs: ``mpc_design`` at the speed target
-        ``MPC_SHOWCASE["robust_speed_target"]``.
+        The design of the robust option's runs: ``mpc_design`` at its ``robust_speed_target``
+        (:func:`flexopt.mpc.design.robust_target`); None unless ``"mpc_robust"`` is run.
     mpc_robust_initial_plan : ndarray, shape (N,), or None
         Its plan at rest.
     design_time_s : float
@@ -390,21 +392,23 @@ def _design_controllers(config: StudyConfig) -> Designs:
                         lqr="eq30", duration=config.path_duration, output="tip")
         out["path_spec"] = spec
         out["path_controller"] = design_path_controller(spec, nominal)
-    if {"mpc", "mpc_robust"} & set(config.controllers):  # one design: the robust option is the fast form's
+    if {"mpc", "mpc_robust"} & set(config.controllers):  # one model: the robust option is the fast form's
         out["mpc_design"] = design = showcase_mpc_design(config.mpc_duration, nominal)
         out["mpc_initial_plan"] = ReferenceMPC(design).plan_at_rest()
+    if "mpc_robust" in config.controllers:
         # the robust option at its own speed target (the cost only: no rebuild), from its own plan at rest
-        out["mpc_robust_design"] = robust = design.with_speed_target(MPC_SHOWCASE["robust_speed_target"])
+        out["mpc_robust_design"] = robust = design.with_speed_target(design.robust_speed_target)
         out["mpc_robust_initial_plan"] = ReferenceMPC(robust).plan_at_rest()
     return Designs(config=config, design_time_s=time.perf_counter() - t0, **out)
 
 
 def showcase_mpc_spec(**spec) -> MPCSpec:
     """The :class:`~flexopt.mpc.MPCSpec` of :data:`MPC_SHOWCASE` (limits, horizon, sample time, speed
-    target: ``speed_target``, or ``robust_speed_target`` when ``spec`` sets ``robust = "disturbance"``);
+    target: ``speed_target``, or :func:`~flexopt.mpc.design.robust_target` of it when ``spec`` sets
+    ``robust = "disturbance"``);
     ``spec`` sets further fields (e.g. ``robust``, or the target itself)."""
     s = MPC_SHOWCASE
-    target = s["speed_target"] if spec.get("robust", "none") == "none" else s["robust_speed_target"]
+    target = s["speed_target"] if spec.get("robust", "none") == "none" else robust_target(s["speed_target"], s["speed"])
     return MPCSpec(**{"umax": s["umax"], "vmax": s["vmax"], "amax": s["amax"], "horizon": s["horizon"],
                       "sample_time": s["sample_time"], "speed_target": target, **spec})
 
@@ -769,7 +773,8 @@ class MonteCarloResult:
             f"MPC {c.mpc_duration:g} s; residual window: last {c.window:g} s",
             "- tracking and path following: tip to yf = "
             f"{c.yf:g} m; MPC: its showcase path (tip angle pi/8, |tau| <= {MPC_SHOWCASE['umax']:g} N m), speed "
-            f"target {_target(MPC_SHOWCASE['speed_target'])} (robust option: {_target(MPC_SHOWCASE['robust_speed_target'])})",
+            f"target {_target(MPC_SHOWCASE['speed_target'])} (robust option: "
+            f"{_target(robust_target(MPC_SHOWCASE['speed_target'], MPC_SHOWCASE['speed']))})",
             f"- run: {self.backend}, designs {self.design_time_s:.1f} s, simulations {self.run_time_s:.1f} s wall "
             f"({float(np.sum(self.task_cpu_s)):.1f} s CPU in the workers)",
         ]
