@@ -9,6 +9,20 @@ controller (:class:`IntervalIntegrator`, the held output a parameter), the input
 the loops (:func:`check_common`), the nonlinear model's domain margin as a function of the output
 block (:func:`margin_fn`) and as a CasADi expression (:func:`symbolic_margin`), and the error
 raised on divergence (:func:`raise_diverged`).
+
+*Method and tolerances* (:func:`cvodes_options`, both integrators): CVODES runs Adams-Moulton
+(:data:`METHOD`, variable order, Newton iterations) at :data:`TOL_FACTOR` (a hundredth) of the
+requested ``rtol`` and ``atol``, so that its *global* error stays within the multiple of the
+requested tolerances that DOP853's does, ``100 (rtol |s| + atol)`` (the premise of the
+tests/test_simcore.py and tests/test_mpc_compiled.py bounds). CVODES controls each step's local
+error; over a lightly damped mode the steps' errors add up for the mode's decay time, so its global
+error is up to the number of steps in that time times the local one. On the 2-element arm (the
+closed loop's least damped mode -7.1 +- 1307j, decay time 0.14 s, ~2000 steps) the default BDF at
+the requested tolerance was 2100 times it (``eta2_dot``, MPC loop, replayed moves), Adams 180-470
+(2- and 3-element arms); Adams at a hundredth is within 5 times the requested tolerance there and
+on the IST arm, within 30 on a 5 s tracking run of the 2-element arm, DOP853 10-55. The loops are
+not stiff at these tolerances (the steps, ~50-70 us, resolve the fastest mode, ``|h lambda| < 0.2``),
+and Adams' higher orders take fewer steps than BDF: no slower than BDF at the requested tolerance.
 """
 
 from __future__ import annotations
@@ -20,13 +34,17 @@ from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SimulationDivergedError
 from flexopt.simulate import DOMAIN_MARGIN, MODELS
 
-__all__ = ["BACKEND", "MAX_NUM_STEPS", "Diverged", "integrate", "IntervalIntegrator", "check_common", "margin_fn",
-           "symbolic_margin", "raise_diverged"]
+__all__ = ["BACKEND", "MAX_NUM_STEPS", "METHOD", "TOL_FACTOR", "cvodes_options", "Diverged", "integrate",
+           "IntervalIntegrator", "check_common", "margin_fn", "symbolic_margin", "raise_diverged"]
 
 #: the backend recorded on the results of the compiled loops
 BACKEND = "casadi.cvodes"
 #: CVODES' limit of internal steps between two output times
 MAX_NUM_STEPS = 200_000
+#: CVODES' linear multistep method (module docstring)
+METHOD = "adams"
+#: CVODES' tolerances as a fraction of the requested ones (module docstring)
+TOL_FACTOR = 1e-2
 
 
 class Diverged(Exception):
@@ -72,8 +90,11 @@ def _frozen(ode, margin_sym):
     return ca.if_else(margin_sym > DOMAIN_MARGIN, ode, ca.DM.zeros(ode.shape))
 
 
-def _options(rtol, atol):
-    return {"abstol": float(atol), "reltol": float(rtol), "max_num_steps": MAX_NUM_STEPS}
+def cvodes_options(rtol: float, atol: float) -> dict:
+    """CasADi's ``cvodes`` options for the requested tolerances: :data:`METHOD` at :data:`TOL_FACTOR`
+    of ``rtol`` and ``atol`` (module docstring), at most :data:`MAX_NUM_STEPS` steps between output times."""
+    return {"abstol": float(atol) * TOL_FACTOR, "reltol": float(rtol) * TOL_FACTOR, "max_num_steps": MAX_NUM_STEPS,
+            "linear_multistep_method": METHOD}
 
 
 def _stopped(exc) -> str:
@@ -87,7 +108,7 @@ def integrate(t_sym, s_sym, ode, s0, t_eval, breakpoints, rtol, atol, margin=Non
     import casadi as ca  # deferred: casadi only on the compiled route
 
     dae = {"x": s_sym, "t": t_sym, "ode": _frozen(ode, margin_sym)}
-    opts = _options(rtol, atol)
+    opts = cvodes_options(rtol, atol)
     states = np.empty((s0.size, t_eval.size))
     s, filled, nfev = np.asarray(s0, dtype=float), 0, 0
     for a, b, mask in _segments(t_eval, breakpoints):
@@ -114,7 +135,8 @@ class IntervalIntegrator:
     0: the output times relative to the interval's start) with the parameter ``p`` held: the loop
     between two samples of a sampled outer controller whose output is ``p``. The integrator is
     built here, once (the ``casadi.integrator`` construction costs ~100 times a call); each call
-    re-initialises CVODES at ``s0`` (nothing carries over between calls). Tolerances, the frozen
+    re-initialises CVODES at ``s0`` (nothing carries over between calls). The method and tolerances
+    (:func:`cvodes_options`, the requested ``rtol``, ``atol`` scaled by :data:`TOL_FACTOR`), the frozen
     right-hand side outside the nonlinear model's domain (``margin_sym``) and the checks on the
     output grid (``margin``) are those of :func:`integrate`.
 
@@ -138,7 +160,8 @@ class IntervalIntegrator:
         if self.grid.ndim != 1 or self.grid.size < 2 or self.grid[0] != 0.0 or np.any(np.diff(self.grid) <= 0):
             raise InvalidInputError("grid", f"must increase from 0 with at least two times, got {grid!r}")
         dae = {"x": s_sym, "p": p_sym, "ode": _frozen(ode, margin_sym)}
-        self._f = ca.integrator("interval", "cvodes", dae, 0.0, self.grid[1:].tolist(), _options(rtol, atol))
+        self._f = ca.integrator("interval", "cvodes", dae, 0.0, self.grid[1:].tolist(),
+                                 cvodes_options(rtol, atol))
         self._margin = margin
 
     def __call__(self, s0, p, t0: float = 0.0) -> np.ndarray:

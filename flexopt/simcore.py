@@ -4,9 +4,11 @@ The routes of :func:`flexopt.simulate.simulate` call a Python right-hand side fr
 ``solve_ivp``; on a 5 s closed-loop run of the nonlinear arm that call is nearly all of the time
 (tens of thousands of evaluations). Here the plant (:meth:`FlexibleArm.casadi_rhs`, linear or
 nonlinear, any number of elements or modes), the control law and its reference are written once
-as a CasADi expression and integrated by CasADi's ``cvodes`` (SUNDIALS, variable-order BDF with
-Newton iterations, in C) on the requested output grid, with the same relative and absolute
-tolerances as the scipy route. Two closed loops:
+as a CasADi expression and integrated by CasADi's ``cvodes`` (SUNDIALS, variable-order
+Adams-Moulton with Newton iterations, in C) on the requested output grid, for the relative and
+absolute tolerances of the scipy route: CVODES runs at a hundredth of them, so that its global
+error stays within the multiple of them that DOP853's does (:mod:`flexopt.cvodes`, *Method and
+tolerances*). Two closed loops:
 
 * :func:`simulate_tracking`: reference tracking, the plan's feedforward torque plus the joint PD
   (22) around the plan's joint reference. The feedforward (Legendre series plus exponential
@@ -119,7 +121,8 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
     x0 : array_like, shape (arm.n_x,), optional
         Initial plant state (the reference starts at rest).
     rtol, atol : float
-        CVODES' tolerances (those of the scipy route by default).
+        The requested tolerances (those of the scipy route by default); CVODES runs at
+        :data:`flexopt.cvodes.TOL_FACTOR` of them.
     fallback : bool
         Rerun a diverging run on the scipy route (module docstring).
 

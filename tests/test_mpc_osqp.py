@@ -51,11 +51,16 @@ def _equilibrate(K, sweeps=20):
     return K, d
 
 
+def _polished_on_daqps_set(polished, y, active):
+    """OSQP polished on DAQP's active set (its nonzero multipliers): the branch of the rounding bound."""
+    return bool(polished and np.array_equal(np.flatnonzero(y), active))
+
+
 def _tolerance(P, q, A, x, y, polished, active, lam):
     # the polished bound needs OSQP's polished active set (its nonzero multipliers) to be DAQP's: with a
     # weakly active row more (a degenerate KKT system, met on the compiled closed loop's states at step 2)
     # the residual bound below holds instead (the polish is kept only when it meets the residuals)
-    if polished and np.array_equal(np.flatnonzero(y), active):
+    if _polished_on_daqps_set(polished, y, active):
         # rounding of the active-set KKT solve, componentwise: in the equilibrated variables the error is
         # <= ROUNDOFF cond(D K D) |v / d|_inf (v = [x; multipliers]), and x_0 = d_0 (v / d)_0 (the raw
         # cond(K) ~ 1e10 only measures the spread of the scales: slack curvature 1.6e5, accelerations 0.4)
@@ -103,15 +108,16 @@ def test_osqp_showcase_closed_loop_holds_the_limit_and_matches_daqp(design, mode
     assert run.max_torque <= UMAX
     assert run.path_end_time is not None
     assert len(log) == len(run.steps)
-    n_polished = 0
+    n_tight = 0
     for k, (step, (P, q, A, x, y, polished, active, lam, xd)) in enumerate(zip(run.steps, log)):
         if step.info["softened"]:
             continue
         tol = _tolerance(P, q, A, x, y, polished, active, lam)
-        n_polished += polished
+        n_tight += _polished_on_daqps_set(polished, y, active)
         # the first move, in amax (the QP's scaled variable)
         assert abs(x[0] - xd[0]) <= tol, (k, x[0], xd[0], tol, polished)
-    assert n_polished >= len(run.steps) // 2  # the polished route is the one mostly taken
+    # the rounding bound (polished on DAQP's active set), not the looser residual one, is the one mostly checked
+    assert n_tight >= len(run.steps) // 2, (n_tight, len(run.steps))
 
 
 def test_cold_dual_start_at_the_slack_bound_multipliers(design):

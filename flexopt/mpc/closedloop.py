@@ -4,8 +4,10 @@ Between MPC samples ``gamma_ddot`` is held (zero-order hold) and the inner law
 ``u = K x + L(gamma_dot) omega(gamma)`` acts continuously, with the law's states
 ``z = [gamma, gamma_dot]``; the torque is recorded at the inner-loop output rate (default 2 kHz) —
 the rate at which the torque limit is checked. Each sample interval is integrated on one of two
-routes (``simulator``, the names of :data:`flexopt.pathfollow.compiled.SIMULATORS`), both at
-rtol 1e-9, atol 1e-12 (:data:`RTOL`, :data:`ATOL`), on the same output times:
+routes (``simulator``, the names of :data:`flexopt.pathfollow.compiled.SIMULATORS`), both for
+rtol 1e-9, atol 1e-12 (:data:`RTOL`, :data:`ATOL`; CVODES runs at a hundredth of them, so that its
+global error stays within the multiple of them that DOP853's does: :mod:`flexopt.cvodes`, *Method
+and tolerances*), on the same output times:
 
 * ``"compiled"`` (default): the loop between samples as one CasADi expression
   (:func:`flexopt.pathfollow.compiled.inner_loop`, the expression of the compiled path-following
@@ -102,13 +104,18 @@ _GAMMA_END: dict = {}
 
 
 def _gamma_end(exo, y_final: float, tol: float) -> float:
-    key = tuple((a.shape, a.tobytes()) for a in (exo.S, exo.Q, exo.omega0)) + (exo.gamma0, exo.closed_form,
-                                                                              float(y_final), float(tol))
-    if key not in _GAMMA_END:
-        if len(_GAMMA_END) >= 32:  # a few paths per process at most; drop the oldest
-            _GAMMA_END.pop(next(iter(_GAMMA_END)))
-        _GAMMA_END[key] = path_end_gamma(exo, y_final, tol)
-    return _GAMMA_END[key]
+    # the exosystem's content: S, Q, omega0, gamma0. Not its closed_form (a function, compared by identity: an
+    # unpickled copy, as in the Monte Carlo's worker processes, or a fresh decaying_step_path() would miss),
+    # which Exosystem requires to agree with expm(S (gamma - gamma0)) omega0, as its equality ignores it
+    key = tuple((a.shape, a.tobytes()) for a in (exo.S, exo.Q, exo.omega0)) + (exo.gamma0, float(y_final),
+                                                                              float(tol))
+    hit = _GAMMA_END.get(key)
+    if hit is None:
+        hit = path_end_gamma(exo, y_final, tol)
+        if len(_GAMMA_END) >= 32:  # a few paths per process at most; drop the oldest (if still there)
+            _GAMMA_END.pop(next(iter(_GAMMA_END), None), None)
+        _GAMMA_END[key] = hit
+    return hit
 
 
 class _CompiledInterval:

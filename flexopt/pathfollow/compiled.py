@@ -25,8 +25,9 @@ __all__ = ["simulate_path_following", "simulate", "SIMULATORS", "BACKEND", "Inne
            "gain_expression"]
 
 #: the routes of a path-following run: ``"compiled"`` (:func:`simulate_path_following`, CVODES) and
-#: ``"scipy"`` (:func:`flexopt.pathfollow.simulate_path_following`, DOP853); both at rtol 1e-9, atol
-#: 1e-12, the tip within ``100 (rtol |y| + atol)`` of each other (tests/test_simcore.py)
+#: ``"scipy"`` (:func:`flexopt.pathfollow.simulate_path_following`, DOP853); both for rtol 1e-9, atol
+#: 1e-12 (CVODES at a hundredth of them, :mod:`flexopt.cvodes`), the tip within ``2 * 100 (rtol |y| + atol)``
+#: of each other (tests/test_simcore.py)
 SIMULATORS = ("compiled", "scipy")
 
 
