@@ -18,11 +18,12 @@ tests/test_simcore.py and tests/test_mpc_compiled.py bounds). CVODES controls ea
 error; over a lightly damped mode the steps' errors add up for the mode's decay time, so its global
 error is up to the number of steps in that time times the local one. On the 2-element arm (the
 closed loop's least damped mode -7.1 +- 1307j, decay time 0.14 s, ~2000 steps) the default BDF at
-the requested tolerance was 2100 times it (``eta2_dot``, MPC loop, replayed moves), Adams 180-470
-(2- and 3-element arms); Adams at a hundredth is within 5 times the requested tolerance there and
-on the IST arm, within 30 on a 5 s tracking run of the 2-element arm, DOP853 10-55. The loops are
-not stiff at these tolerances (the steps, ~50-70 us, resolve the fastest mode, ``|h lambda| < 0.2``),
-and Adams' higher orders take fewer steps than BDF: no slower than BDF at the requested tolerance.
+the requested tolerance was 2100 times it (``eta2_dot``; MPC loop, replayed moves) and 1900 (5 s
+path-following run), Adams 180-470 (MPC loop, 2- and 3-element arms); Adams at a hundredth is
+within 5 times the requested tolerance on all of them and on the IST arm, DOP853 within 10-55. The
+loops are not stiff at these tolerances (the steps, ~50-70 us, resolve the fastest mode,
+``|h lambda| < 0.2``), and Adams' higher orders take fewer steps than BDF: no slower than BDF at
+the requested tolerance.
 """
 
 from __future__ import annotations

@@ -109,6 +109,10 @@ def test_path_following_speed_assigned_law_on_a_larger_arm():
     a = simulate_path_following(spec, arm, "nonlinear", controller=ctrl)
     b = simcore.simulate_path_following(spec, arm, "nonlinear", controller=ctrl)
     assert np.max(np.abs(b.tip - a.tip)) <= bound(1e-9, 1e-12, np.max(np.abs(a.tip)))
+    # every state, the lightly damped high mode's velocities too (flexopt.cvodes, *Method and tolerances*:
+    # CVODES' BDF at the requested tolerance was 3 times over this on eta2_dot)
+    bx = bound(1e-9, 1e-12, np.max(np.abs(a.x), axis=1))
+    assert np.all(np.abs(b.x - a.x) <= bx[:, None]), np.max(np.abs(b.x - a.x), axis=1) / bx
 
 
 @pytest.fixture(scope="module")
