@@ -85,6 +85,24 @@ def _torque_scale(design, run):
     return float(np.abs(design.K[0]) @ np.max(np.abs(run.x), axis=1))
 
 
+def _assert_loops_agree(d, a, b):
+    """Two closed loops within LOOP_TOL (module docstring): gamma, gamma_dot, y, the torque, the moves."""
+    for k in ("gamma", "gamma_dot", "y"):
+        ref = getattr(a, k)
+        assert np.max(np.abs(getattr(b, k) - ref)) <= LOOP_TOL * np.max(np.abs(ref)), k
+    assert np.max(np.abs(b.tau - a.tau)) <= LOOP_TOL * _torque_scale(d, a)
+    moves = np.array([[s.accel for s in r.steps] for r in (a, b)])
+    assert np.max(np.abs(moves[1] - moves[0])) <= LOOP_TOL * d.spec.amax
+
+
+def _assert_torque_is_the_law(d, b):
+    # the torque column is the law's on the compiled route's states, as the scipy route evaluates it (one sample
+    # at a time: the vectorised schedule sums the same series by the Chebyshev matrix, equal to rounding,
+    # ~degree^2 eps = 4e-13 relative, the bound of the gain test)
+    law = [MPCLaw(d, np.zeros(2), 0.0).torque(t, b.x[:, i], [b.gamma[i], b.gamma_dot[i]]) for i, t in enumerate(b.t)]
+    assert np.max(np.abs(b.tau - np.array(law))) <= 1e-12 * _torque_scale(d, b)
+
+
 def test_gain_expression_is_the_clamped_schedule(showcase):
     """The compiled L(v) is design.gain's function, clamped to [0, vmax] outside it: the recurrence and
     the scalar route's cos(k t) differ by rounding, <= degree^2 eps sum|c_k| (the recurrence's growth)."""
@@ -153,18 +171,9 @@ def test_closed_loop_agrees_with_the_scipy_oracle(showcase, drawn_arm, model, ar
     a, b = runs["scipy"], runs["compiled"]
     assert b.backend == "casadi.cvodes" and b.integration_time_s > 0  # no interval fell back to scipy
     assert np.array_equal(a.t, b.t) and len(a.steps) == len(b.steps) == round(DURATION / d.spec.sample_time)
-    for k in ("gamma", "gamma_dot", "y"):
-        ref = getattr(a, k)
-        assert np.max(np.abs(getattr(b, k) - ref)) <= LOOP_TOL * np.max(np.abs(ref)), k
-    assert np.max(np.abs(b.tau - a.tau)) <= LOOP_TOL * _torque_scale(d, a)
-    moves = np.array([[s.accel for s in r.steps] for r in (a, b)])
-    assert np.max(np.abs(moves[1] - moves[0])) <= LOOP_TOL * d.spec.amax
+    _assert_loops_agree(d, a, b)
     assert [s.status for s in a.steps] == [s.status for s in b.steps]
-    # the torque column is the law's on the compiled states, as the scipy route evaluates it (one sample at a
-    # time: the vectorised schedule sums the same series by the Chebyshev matrix, equal to rounding, ~degree^2
-    # eps = 4e-13 relative, the bound of the gain test)
-    law = [MPCLaw(d, np.zeros(2), 0.0).torque(t, b.x[:, i], [b.gamma[i], b.gamma_dot[i]]) for i, t in enumerate(b.t)]
-    assert np.max(np.abs(b.tau - np.array(law))) <= 1e-12 * _torque_scale(d, b)
+    _assert_torque_is_the_law(d, b)
     assert b.metrics()["torque_limit_held"] == a.metrics()["torque_limit_held"]
 
 
@@ -176,12 +185,7 @@ def test_larger_arm_on_both_routes(larger):
             for sim in ("scipy", "compiled"))
     assert b.backend == "casadi.cvodes"
     assert b.x.shape == a.x.shape == (10, a.t.size)
-    for k in ("gamma", "gamma_dot", "y"):
-        ref = getattr(a, k)
-        assert np.max(np.abs(getattr(b, k) - ref)) <= LOOP_TOL * np.max(np.abs(ref)), k
-    assert np.max(np.abs(b.tau - a.tau)) <= LOOP_TOL * _torque_scale(d, a)
-    moves = np.array([[s.accel for s in r.steps] for r in (a, b)])
-    assert np.max(np.abs(moves[1] - moves[0])) <= LOOP_TOL * d.spec.amax
+    _assert_loops_agree(d, a, b)
 
 
 def test_law_torques_is_the_scalar_law(showcase):
@@ -244,14 +248,8 @@ def test_interval_rerun_on_scipy_without_divergence(showcase, monkeypatch):
     assert len(calls) == len(b.steps) == round(duration / d.spec.sample_time)
     assert b.backend == "casadi.cvodes+scipy.solve_ivp[DOP853]"
     assert np.array_equal(b.t, pure.t)
-    for k in ("gamma", "gamma_dot", "y"):
-        ref = getattr(pure, k)
-        assert np.max(np.abs(getattr(b, k) - ref)) <= LOOP_TOL * np.max(np.abs(ref)), k
-    assert np.max(np.abs(b.tau - pure.tau)) <= LOOP_TOL * _torque_scale(d, pure)
-    moves = np.array([[s.accel for s in r.steps] for r in (pure, b)])
-    assert np.max(np.abs(moves[1] - moves[0])) <= LOOP_TOL * d.spec.amax
-    law = [MPCLaw(d, np.zeros(2), 0.0).torque(t, b.x[:, i], [b.gamma[i], b.gamma_dot[i]]) for i, t in enumerate(b.t)]
-    assert np.max(np.abs(b.tau - np.array(law))) <= 1e-12 * _torque_scale(d, b)  # as in the oracle test
+    _assert_loops_agree(d, pure, b)
+    _assert_torque_is_the_law(d, b)
 
 
 def test_path_end_is_cached_by_the_exosystems_content(monkeypatch):
