@@ -1,9 +1,10 @@
 """The compiled closed loop (flexopt.simcore) against today's solve_ivp route as the oracle.
 
-Bound on the tip difference: each route controls its local error per step to ``rtol |x| + atol``;
-over a stable closed loop the global error of a tolerance-controlled integrator stays within a
-small multiple of that (taken as 100, the usual 1-100x of global over local tolerance), and the
-two routes' errors add: ``2 * 100 * (rtol * max|tip| + atol)``. Tracking (rtol 1e-10, atol 1e-13,
+Bound on the tip difference: each route controls its local error per step to ``rtol |x| + atol``
+(CVODES to a hundredth of that, so that its global error is within the multiple DOP853's is:
+flexopt.cvodes, *Method and tolerances*); over a stable closed loop the global error of a
+tolerance-controlled integrator stays within a small multiple of that (taken as 100, the usual
+1-100x of global over local tolerance), and the two routes' errors add: ``2 * 100 * (rtol * max|tip| + atol)``. Tracking (rtol 1e-10, atol 1e-13,
 |tip| <= 0.35 m): 7e-9 m; path following (rtol 1e-9, atol 1e-12): 7e-8 m. The compiled route's
 joint reference is the planning model's response itself, the scipy route's its cubic Hermite
 interpolant at 1 ms (error h^4/384 max|theta''''|, ~1e-15 rad here), far below both.
