@@ -22,8 +22,9 @@ the requested tolerance was 2100 times it (``eta2_dot``; MPC loop, replayed move
 path-following run), Adams 180-470 (MPC loop, 2- and 3-element arms); Adams at a hundredth is
 within 5 times the requested tolerance on all of them and on the IST arm, DOP853 within 10-55. The
 loops are not stiff at these tolerances (the steps, ~50-70 us, resolve the fastest mode,
-``|h lambda| < 0.2``), and Adams' higher orders take fewer steps than BDF: no slower than BDF at
-the requested tolerance.
+``|h lambda| < 0.2``), and Adams' higher orders take fewer steps than BDF: it costs 0.8-0.9 times
+BDF at the requested tolerance on the MPC loops and a 5 s tracking run, 1.3 times on a 5 s path-following
+run of the IST arm (BDF at a hundredth: 1.0-1.9 times).
 """
 
 from __future__ import annotations
