@@ -177,3 +177,18 @@ def test_knowing_the_lag_stabilises_the_one_percent_arm_not_the_half_percent_one
     assert 1.0 < rho[0.005, "kalman_lag"]["spectral_radius"] < rho[0.005, "kalman"]["spectral_radius"]
     assert rho[0.005, "kalman"]["frequency_rad_s"] == pytest.approx(385.4, rel=0.01)
     assert rho[0.005, "kalman_lag"]["frequency_rad_s"] == pytest.approx(745.3, rel=0.01)
+
+
+def test_kalman_lag_without_a_lag_says_so_in_the_summary(law):
+    """The option on an ideal amplifier (no ``bandwidth_hz``) is the ``"kalman"`` filter
+    (test_without_a_lag_it_is_kalman): the problem's summary warns instead of reporting a filter the run
+    did not have."""
+    from flexopt.evaluate.problem import run_evaluation
+
+    for table, warned in (({"sensing": {"observer": "kalman_lag"}}, True),
+                          ({"sensing": {"observer": "kalman_lag"}, "actuator": {"bandwidth_hz": 200.0}}, False)):
+        req = read_evaluate(TableReader({**table, "duration": 0.02}, "evaluate"), DESIGN, "path")
+        summary = {"warnings": []}
+        run_evaluation(req, law, summary, {})
+        assert summary["evaluation"]["observer"] == "kalman_lag"
+        assert any("'kalman_lag' on an actuator without a lag" in w for w in summary["warnings"]) == warned

@@ -215,6 +215,44 @@ def test_a_subclass_that_changes_command_keeps_the_python_route(tracking):
         evaluate(ctl, plant, 0.3, route="fast")
 
 
+def test_an_override_the_compiled_law_does_not_see_keeps_the_python_route(path):
+    """A ``command`` set on the instance, or a subclass changing the path clock's advance (which
+    ``command`` calls and the compiled law reproduces, ``COMPILED_MIRRORS``), keeps the per-sample
+    route, so ``"auto"`` runs the law ``command`` runs."""
+    ctl = path()
+    orig = ctl.command
+    ctl.command = lambda m: 2.0 * orig(m)
+    assert compiled_law_of(ctl, np.zeros(3)) is None
+
+    base = path()
+
+    class SlowClock(PathFollowingSampled):
+        def _advance(self):
+            g, v = self._advanced(*self._z)
+            self._z = np.array([g, 0.5 * v])
+
+    slow = SlowClock(base._controller, DESIGN)
+    assert compiled_law_of(slow, np.zeros(3)) is None
+    plant = _plant(encoder_counts=None)
+    a = evaluate(SlowClock(base._controller, DESIGN), plant, 0.2, design_arm=DESIGN)
+    b = evaluate(SlowClock(base._controller, DESIGN), plant, 0.2, design_arm=DESIGN, route="python")
+    _equal(a, b)
+    same = path()
+    same.reset(1e-3)
+    assert compiled_law_of(same, np.zeros(3)) is not None  # the class itself stays compiled
+
+
+@pytest.mark.parametrize("kind", ["path", "mpc"])
+def test_a_gain_for_another_arm_is_refused_with_the_field(path, mpc, kind):
+    """A law designed on the 6-state IST arm, its observer on a 10-state model (design_arm): refused
+    before the run (field ``design_arm``), on either route, instead of reading the first 6 entries."""
+    ctl = path() if kind == "path" else MPCSampled(mpc)
+    assert ctl.state_size == DESIGN.n_x
+    for route in ("python", "compiled"):
+        with pytest.raises(InvalidInputError, match="design_arm"):
+            evaluate(ctl, _plant(), 0.1, design_arm=FlexibleArm(elements=2), route=route)
+
+
 def test_the_filter_summed_left_to_right_is_the_filter():
     """correct/predict in their fixed order against the matrix expressions: equal to a few ulps of
     the terms summed (each entry a sum of <= 6 products: |error| <= 6 eps sum |terms|)."""

@@ -19,7 +19,9 @@ pytestmark = pytest.mark.skipif(not KERNEL_AVAILABLE, reason="numba not installe
 YF = math.pi / 8
 #: kernel vs numpy, relative to the largest entry: the same arithmetic in another order (recurrences for the
 #: Chebyshev polynomials instead of cos/arccos, the state recursion instead of the Toeplitz product); measured
-#: <= 2.3e-11 on ``du_da``, where ``h_v G_v`` and the convolution nearly cancel
+#: <= 2.3e-11 on ``du_da``, where ``h_v G_v`` and the convolution nearly cancel, on the showcase's sizes (the
+#: tests' design); other horizons and subdivisions reach 2.7e-10 (horizon 0.13 s, Ts 13 ms, M 4): not a bound
+#: for every size
 KERNEL_TOL = 1e-10
 
 

@@ -29,7 +29,12 @@ def ordered_dot(a, x):
     """``sum_j a[j] x[j]`` summed left to right, in scalar arithmetic on any number type (floats,
     CasADi SX): the sampled laws' and the observer's products, so that the runner's per-sample and
     compiled routes round alike and no BLAS kernel (chosen at run time by the CPU, each summing in its
-    own order) decides the last bits of a loop that an encoder's quantisation makes sensitive to them."""
+    own order) decides the last bits of a loop that an encoder's quantisation makes sensitive to them.
+
+    Raises ``ValueError`` when ``a`` and ``x`` differ in length (a gain applied to another arm's state;
+    :func:`flexopt.evaluate.evaluate` checks a controller's ``state_size`` first, with the field)."""
+    if len(a) != len(x):
+        raise ValueError(f"a gain of {len(a)} entries applied to a state of {len(x)}")
     acc = a[0] * x[0]
     for j in range(1, len(a)):
         acc = acc + a[j] * x[j]
@@ -75,6 +80,12 @@ class Controller(Protocol):
 
     def reference(self, t: np.ndarray) -> np.ndarray: ...
 
+    # optional: ``state_size`` (int), the length of the design state a state-feedback law reads; the
+    # runner refuses an observer model of another size (field ``design_arm``). ``compiled_law(ts)``
+    # (-> CompiledLaw) puts the law on the runner's fused route; ``COMPILED_MIRRORS`` names the methods
+    # that law reproduces (default ``("command",)``): a subclass overriding one of them keeps the
+    # per-sample route.
+
 
 @dataclass(frozen=True)
 class CompiledLaw:
@@ -116,13 +127,17 @@ class CompiledLaw:
 
 
 def compiled_law_of(controller, ts: np.ndarray) -> CompiledLaw | None:
-    """``controller.compiled_law(ts)`` when the class that defines ``command`` also defines
-    ``compiled_law`` (a subclass that changes ``command`` alone keeps the per-sample route), else None.
-    Call after ``controller.reset(dt)``."""
+    """``controller.compiled_law(ts)`` when the law it compiles is the one ``command`` runs, else None
+    (the per-sample route). That holds when no method the compiled law reproduces
+    (``COMPILED_MIRRORS``, default ``("command",)``) is overridden below the class that defines
+    ``compiled_law``, nor set on the instance. Call after ``controller.reset(dt)``."""
     cls = type(controller)
-    owner = {name: next((c for c in cls.__mro__ if name in vars(c)), None) for name in ("command", "compiled_law")}
-    if owner["compiled_law"] is None or owner["compiled_law"] is not owner["command"]:
+    law_owner = next((c for c in cls.__mro__ if "compiled_law" in vars(c)), None)
+    if law_owner is None:
         return None
+    for name in getattr(controller, "COMPILED_MIRRORS", ("command",)):
+        if name in vars(controller) or next((c for c in cls.__mro__ if name in vars(c)), None) not in law_owner.__mro__:
+            return None
     return controller.compiled_law(np.asarray(ts, float))
 
 
@@ -283,6 +298,11 @@ class StateFeedback(OpenLoop):
         self._k = self.K.tolist()
         self._x_ref = x_ref
 
+    @property
+    def state_size(self) -> int:
+        """The length of the design state the gain reads."""
+        return self.K.size
+
     def command(self, m: Measurement) -> float:
         if m.x is None or m.x.shape != self.K.shape:
             raise InvalidInputError("K", f"the gain has {self.K.size} entries, the design state "
@@ -326,6 +346,8 @@ class PathFollowingSampled:
     """
 
     needs_state = True
+    #: what :meth:`compiled_law` reproduces (:func:`compiled_law_of`): the law and the clock's advance
+    COMPILED_MIRRORS = ("command", "_advance")
 
     def __init__(self, controller, arm, substeps: int = 4):
         spec = controller.spec
@@ -340,6 +362,11 @@ class PathFollowingSampled:
         y_final = float(self._exo.y_d(np.array([self._z0[0] + 1e3]))[0, 0])
         self.yf = self._scale * y_final
         self._gamma: list[float] = []
+
+    @property
+    def state_size(self) -> int:
+        """The length of the design state the gain ``K`` reads."""
+        return len(self._k)
 
     def reset(self, dt: float) -> None:
         self._dt = dt

@@ -112,6 +112,9 @@ def run_evaluation(req: EvaluateRequest | None, design, summary: dict, controlle
         return {}
     rho = None
     plant = req.plant
+    if plant.sensing.observer == "kalman_lag" and plant.actuator.bandwidth_hz is None:
+        add_warning(summary, "observer 'kalman_lag' on an actuator without a lag ([evaluate.actuator] bandwidth_hz "
+                             "unset): the filter is the 'kalman' one")
     if loop_gain is not None and plant.sensing.observer in ("kalman", "kalman_lag"):
         design_arm = kwargs.get("planning_arm") or plant.arm.design_model()
         rho = sampled_loop_spectral_radius(plant.arm, design_arm, loop_gain, plant.sensing, plant.actuator)

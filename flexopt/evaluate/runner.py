@@ -82,8 +82,9 @@ class Evaluation:
     status : Status
         ``optimal`` when the run completed (a reporting controller's own status, see :func:`evaluate`).
     wall_time_s : float
-        The sampled loop's wall time (on the compiled route with its law's per-sample tables; the
-        interval's build and the feedforward tables excluded) [s].
+        The sampled loop's wall time [s]: on the compiled route with its law's per-sample tables and
+        the build of the fused function (~5 ms); the plant interval's build and the feedforward tables
+        excluded.
     """
 
     t: np.ndarray
@@ -511,6 +512,11 @@ def evaluate(controller: Controller, plant: EvaluationPlant, duration: float, *,
     state_idx = None
     observer = None
     if controller.needs_state:
+        n_law = getattr(controller, "state_size", None)
+        if n_law is not None and n_law != design.n_x:
+            raise InvalidInputError("design_arm", f"the controller's gain reads a state of {n_law} entries, the "
+                                    f"observer's model (design_arm) has {design.n_x}: pass the arm the controller "
+                                    "was designed on as design_arm")
         if sen.observer in ("kalman", "kalman_lag"):
             observer = kalman_observer(design, sen, act)
         else:

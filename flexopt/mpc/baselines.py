@@ -49,8 +49,8 @@ from flexopt.mpc.closedloop import MPCRun, crossing_time, run_mpc, time_over
 from flexopt.mpc.design import MPCDesign
 from flexopt.mpc.fast import ReplayPlan
 from flexopt.mpc.model import PredictionModel
-# the smooth law's simulators (SIMULATORS): both integrate to rtol 1e-9, atol 1e-12 and agree on the torque to
-# ~1e-8 relative, far inside the bracket K_RTOL the search stops at
+# the smooth law's simulators (SIMULATORS): both asked for rtol 1e-9, atol 1e-12 (CVODES at a hundredth of
+# them), they agree on the torque to ~1e-8 relative, far inside the bracket K_RTOL the search stops at
 from flexopt.pathfollow.compiled import SIMULATORS
 from flexopt.pathfollow.simulation import PathFollowingResult, design_path_controller, simulate_path_following
 from flexopt.pathfollow.timing import SmoothTiming

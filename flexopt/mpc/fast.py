@@ -119,7 +119,7 @@ class StepResult:
     info : dict
         ``torque_slack`` (largest slack used [N m]) and ``softened`` (a slack above
         :data:`SLACK_REPORT` ``* umax``), ``linearise_time_s`` (time in the prediction's linearisation
-        [s]); with ``sqp_iterations > 1`` also ``sqp_converged``; with ``spec.robust = "disturbance"``
+        [s]; with ``one_call``, the default, the one compiled call that also builds the QP data); with ``sqp_iterations > 1`` also ``sqp_converged``; with ``spec.robust = "disturbance"``
         also ``disturbance`` (smallest and largest ``du_j`` [N m], the disturbance's torque the bounds were
         shifted by) and ``predicted_max_torque_with_disturbance`` (``max |u_j + du_j|`` of the plan [N m]).
     """

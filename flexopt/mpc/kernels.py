@@ -19,7 +19,9 @@ product:
 DAQP's warm-start working set. What a step runs (``FastMPC.one_call``) is :func:`step_data_kernel`:
 :func:`linearise_fused_kernel` (the same linearisation as :func:`linearise_kernel`, which is kept as its
 oracle, in fewer passes) and the QP data on the causal Jacobians, in one call. The tests compare every
-kernel with its numpy reference or oracle (agreement <= 1e-10 relative). Kernels are compiled on first use and cached on disk (``cache=True``); without
+kernel with its numpy reference or oracle (agreement <= 1e-10 relative on the showcase's sizes; the
+bound grows with the recursion's length and the cancellation in ``du_da``: 2.7e-10 measured at horizon
+0.13 s, Ts 13 ms, 4 subdivisions). Kernels are compiled on first use and cached on disk (``cache=True``); without
 Numba the numpy implementations are used (``KERNEL_AVAILABLE``). ``benchmarks/bench_mpc.py`` measures
 the kernels against their numpy references and the whole step (results in ``benchmarks/README.md``).
 """

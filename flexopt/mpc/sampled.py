@@ -81,6 +81,11 @@ class MPCSampled:
         self._steps: list = []
         self._gain_k = np.asarray(design.K, float)[0].tolist()
 
+    @property
+    def state_size(self) -> int:
+        """The length of the design state the inner law's ``K`` and the MPC read."""
+        return len(self._gain_k)
+
     # ------------------------------------------------------------------ Controller protocol
     def reset(self, dt: float) -> None:
         Ts = self.design.spec.sample_time

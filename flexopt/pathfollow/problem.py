@@ -39,8 +39,9 @@ and ``deflection_ratio`` (over the link length) are reported, with a ``warnings`
 ``gain_comparison`` sets the printed gain (30) against the LQR gain (:func:`gain_comparison`).
 ``simulator`` is the requested route, ``backend`` the primary run's integrator (``"casadi.cvodes"``,
 or the scipy route's when a compiled run diverged and was rerun there, or its timing law is not
-expressible in CasADi); every ``comparison`` entry has its own ``backend``. Both routes integrate
-to rtol 1e-9, atol 1e-12 and agree on the tip within ``100 (rtol |y| + atol)``.
+expressible in CasADi); every ``comparison`` entry has its own ``backend``. Both routes are asked for
+rtol 1e-9, atol 1e-12 (CVODES runs at a hundredth of them, :mod:`flexopt.cvodes`) and agree on the
+tip within ``2 * 100 (rtol |y| + atol)``.
 """
 
 from __future__ import annotations
