@@ -52,12 +52,17 @@ class Measurement:
         The design model's state: the observer's estimate (``"kalman"``; ``"kalman_lag"``: the
         design-model part of its estimate, without the lag's torque) or the true state
         (``"full_state"``); None for laws that ask for no state.
+    lag : float or None
+        The amplifier lag's state [N m] (the applied torque before friction): the observer's estimate of
+        it (``"kalman_lag"`` with a lagged actuator) or the true one (``"full_state"`` with a lagged
+        actuator); None otherwise (``"kalman"``, an ideal actuator, laws that ask for no state).
     """
 
     t: float
     theta: float
     y: float
     x: np.ndarray | None
+    lag: float | None = None
 
 
 @runtime_checkable
@@ -97,10 +102,13 @@ class CompiledLaw:
     rows : callable
         ``(k, n, x_k) -> ndarray (n, n_p)``: ``p`` at samples ``k .. k + n - 1``, called in order;
         ``x_k`` the design state at sample ``k`` (the observer's correction, as ``command()`` reads
-        it) when ``block`` is set, else None.
+        it) when ``block`` is set, else None. With ``lag_state`` it is called ``(k, n, x_k, lag_k)``,
+        ``lag_k`` as :attr:`Measurement.lag`.
     block : int or None
         Samples per ``rows`` call that need ``x_k`` (an MPC decides every ``block`` samples, ``k`` a
         multiple of it); None: ``rows`` depends on ``k`` alone.
+    lag_state : bool
+        With ``block``: ``rows`` also reads the lag state of the observer's estimate (default False).
     finish : callable
         ``(w_final) -> None``: leaves the controller as the per-sample route would (its reference,
         its last state).
@@ -113,6 +121,7 @@ class CompiledLaw:
     rows: Callable
     finish: Callable
     block: int | None = None
+    lag_state: bool = False
 
 
 def compiled_law_of(controller, ts: np.ndarray) -> CompiledLaw | None:

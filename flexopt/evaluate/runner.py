@@ -321,7 +321,10 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
             xm = xh if n_d == xh.size else xh[:n_d]
         elif state_idx is not None:
             xm = info[5:5 + nx][state_idx]
-        u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm)))
+        # the lag state: the filter's ("kalman_lag"), or the true applied torque ("full_state", a lagged actuator)
+        lag_m = float(xh[n_d]) if xh is not None and xh.size > n_d else \
+            (float(info[3]) if state_idx is not None and lag else None)
+        u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm, lag=lag_m)))
         tau_cmd[k], theta_meas[k] = ff_samples[k] + u_fb, theta_m
         if k == n_samples:
             break
@@ -403,15 +406,19 @@ def _compiled_loop(law: CompiledLaw, controller, step_fn, s, info, observer, sta
         if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
             _diverged(info, ts[k], nx)
         n = min(block, n_samples - k)
-        xm = None
+        xm = lag_m = None
         if law.block is not None:  # the design state at sample k as command() reads it
             theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
             if observer is not None:
                 xm = observer.correct(acc[i_xp:i_xp + n_xp], np.array([theta_m, info[0] + noise[k]]))
+                if observer.n_design < n_xp:  # the lag state (Measurement.lag)
+                    lag_m = float(xm[observer.n_design])
                 xm = xm if observer.n_design == n_xp else xm[:observer.n_design]
             elif state_idx is not None:
                 xm = info[5:5 + nx][state_idx]
-        P = np.asarray(law.rows(k, max(n, 1), xm), float).reshape(max(n, 1), law.n_p)
+                lag_m = float(info[3]) if lag else None  # the true applied torque (Measurement.lag)
+        rows = law.rows(k, max(n, 1), xm, lag_m) if law.lag_state else law.rows(k, max(n, 1), xm)
+        P = np.asarray(rows, float).reshape(max(n, 1), law.n_p)
         if n == 0:
             break
         fn = maps.get(n)

@@ -51,6 +51,18 @@ reads that as a forcing, and without the weight the moves alternate by ~5 1/s^2 
 sample; the command then overshoots umax by up to 30 %. The measurements are in docs/guide/mpc.md
 ("On the evaluation plant").
 
+Amplifier lag and hold (``spec.actuator_lag_hz``, ``spec.inner_rate_hz``; off by default): the torque
+rows bound the *command* of the inner law sampled at ``inner_rate_hz``, held over each period and
+passed through the first-order lag to the (linear design) arm, started from the lag state given to
+:meth:`FastMPC.step` (``lag_torque``; without it, the command now: the lag at rest). The command is
+affine in the continuous prediction's torque (:class:`~flexopt.mpc.model.LagCorrection`), so the
+linearisation's torque and Jacobian are corrected in place, ``c = u + T [u0; u] + t_tau tau0``,
+``dc/da = (I + T_1) du/da``, before the QP data are built (the two-call route: linearisation kernel,
+then the QP data kernel); the robust option's ``du`` goes through ``I + T_1`` too, and its one-sample
+prediction of the error state adds the lag's ``d = x - x_c``. What is bounded is the command, not the
+applied torque: the amplifier saturates its input, and a first-order lag of a command within
+``+-umax`` stays within it. The reference (IPOPT) form stays lag-free.
+
 BLAS threads: :func:`~flexopt.mpc.closedloop.run_mpc` holds one BLAS thread around its whole loop
 (the thread hand-off and the limit's entry each cost more than a step: ``benchmarks/README.md``);
 :meth:`FastMPC.step` does not, so a caller running its own loop should hold it the same way.
@@ -254,7 +266,9 @@ class FastMPC:
                                spec.vmax, self._vm, float(g), float(r)])
         #: the linearisation and the QP data in one compiled call (kernels.step_data_kernel; False: the
         #: linearisation kernel and the QP data kernel in two calls, the reference it is tested against)
-        self.one_call = m.kernel == "numba" and step_data_kernel is not None
+        self.one_call = m.kernel == "numba" and step_data_kernel is not None and m.lag is None
+        self._tau0 = None  # the lag state of the current step (spec.actuator_lag_hz; None: the command now)
+        self._uc1 = None  # the continuous torques of the first sample before the lag correction (robust option)
         lb = self._linbuf
         self._step_args = m.fused_constants + (lb.u, lb.du_da, lb.e, lb.de_da, lb.gamma, lb.gamma_dot, lb.xt0,
                                                self._kpar, self._P_const, self._Gv_colsum, self._P, self._q, self._A,
@@ -327,6 +341,8 @@ class FastMPC:
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar, out=self._linbuf)
         else:
             lin = m.linearise(x, gamma, gamma_dot, omega, a_bar)
+        if m.lag is not None:  # the command through the hold and the amplifier lag (module docstring)
+            self._lag_correct(lin)
         if not one:
             self._t_lin += time.perf_counter() - t0
         self._lin, self._abar_lin = lin, a_bar  # a_bar is never modified in place (plans are replaced)
@@ -344,6 +360,20 @@ class FastMPC:
         ok = qp_data_kernel(lin.u, lin.du_da, lin.e, lin.de_da, self._abar_lin, par, self._P_const, self._Gv_colsum,
                             self._P, self._q, self._A, self._l, self._u)
         return self._P, self._q, self._A, self._l, self._u, bool(ok)
+
+    @property
+    def lag_aware(self) -> bool:
+        """True when the prediction has the amplifier lag and the hold (``spec.actuator_lag_hz``)."""
+        return self.model.lag is not None
+
+    def _lag_correct(self, lin) -> None:
+        """Turn the linearisation's continuous torque and its Jacobian into the held, lagged law's command, in place."""
+        L, M = self.model.lag, self.model.M
+        self._uc1 = (float(lin.u0), lin.u[:M].copy(), lin.du_da[:M].copy())
+        tau0 = float(lin.u0) if self._tau0 is None else self._tau0
+        corr = L.T[:, 0] * lin.u0 + L.T1 @ lin.u + L.t_tau * tau0
+        lin.du_da[:] += L.T1 @ lin.du_da
+        lin.u[:] += corr
 
     def _qp_numpy(self, lin, gamma_dot, a_bar):
         """:meth:`_qp` in numpy (the reference for the kernel)."""
@@ -405,10 +435,12 @@ class FastMPC:
         else:  # the first step after reset(): the first move's own bounds (they persist in the QP data)
             l[0], u[0] = -1.0, 1.0
 
-    def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
+    def step(self, x, gamma: float, gamma_dot: float, omega=None, lag_torque: float | None = None) -> StepResult:
         """Solve the MPC at state ``x`` (shape (n,)), path variable ``gamma`` and speed ``gamma_dot``.
 
-        ``omega`` (shape (q,)) defaults to ``exosystem.omega(gamma)``. Never raises on a failed
+        ``omega`` (shape (q,)) defaults to ``exosystem.omega(gamma)``. ``lag_torque``: the amplifier lag's
+        state (the applied torque's estimate, e.g. a ``"kalman_lag"`` filter's) with ``spec.actuator_lag_hz``
+        (None: the command now, the lag at rest); ignored without it. Never raises on a failed
         solve: the status is reported and the shifted previous plan applied.
         """
         t_start = time.perf_counter()
@@ -428,8 +460,12 @@ class FastMPC:
         n_it = max(1, self.sqp_iterations)
         done = False
         robust = self.robust != "none"
+        lag = self.model.lag
+        self._tau0 = None if lag is None or lag_torque is None else float(lag_torque)
         if robust:
-            du = self.model.Uf @ self._disturbance(x, gamma_dot, omega)
+            du = du_c = self.model.Uf @ self._disturbance(x, gamma_dot, omega)
+            if lag is not None:  # the forcing's torque reaches the command through the hold and the lag as well
+                du = du_c + lag.T1 @ du_c
         for it in range(n_it):
             P, q, A, l, u, finite = self._qp(x, gamma, gamma_dot, omega, a_bar)
             if robust:
@@ -504,6 +540,10 @@ class FastMPC:
         if robust:  # the error state predicted one sample ahead for the move applied, with the disturbance
             m = self.model
             xn = m.error_state_after_sample(x, gamma, gamma_dot, omega, res.accel) + m.Psi[m.M] @ self._f
+            if lag is not None and self._uc1 is not None:  # + d = x - x_c of the held, lagged law over the sample
+                u0, u1, J1 = self._uc1
+                uc = u1 + J1 @ (res.plan - self._abar_lin) + du_c[:m.M]
+                xn = xn + lag.state_after_sample(u0, uc, u0 if self._tau0 is None else self._tau0)
             self._xt_next = xn if np.all(np.isfinite(xn)) else None
             self._a_prev = res.accel
         return res
@@ -523,7 +563,7 @@ class ReplayPlan(FastMPC):
     def reset(self, plan=None) -> None:
         self._k = 0
 
-    def step(self, x, gamma: float, gamma_dot: float, omega=None) -> StepResult:
+    def step(self, x, gamma: float, gamma_dot: float, omega=None, lag_torque: float | None = None) -> StepResult:
         a = float(self._fixed[min(self._k, self._fixed.size - 1)])
         self._k += 1
         return StepResult(a, self._fixed, Status.OPTIMAL, "replay", False, 0.0, 0.0, 0)

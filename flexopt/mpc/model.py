@@ -49,7 +49,7 @@ from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
 from flexopt.pathfollow.schedule import GainSchedule, RationalSchedule
 
-__all__ = ["PredictionModel", "Linearisation", "Prediction", "PathTerms"]
+__all__ = ["PredictionModel", "Linearisation", "Prediction", "PathTerms", "LagCorrection"]
 
 #: trailing Chebyshev coefficients of ``[Pi; Gamma]`` below this fraction of the largest are dropped
 SCHEDULE_TRUNCATION = 1e-11
@@ -128,6 +128,116 @@ class Prediction:
     gamma_dot: np.ndarray
 
 
+class LagCorrection:
+    """The inner law's command on the real loop, as a correction of the continuous prediction's torque.
+
+    The continuous prediction has ``x_c' = A x_c + B u_c``, ``u_c = K x_c + L omega`` (the torque
+    ``u_c = K xt + Gamma omega`` of the error coordinates). On the loop, the law is sampled every
+    ``h = 1 / inner_rate_hz`` and held, ``c_i = K x(t_i) + L omega(t_i)``, and reaches the arm through
+    ``tau' = w (c_i - tau)``. With ``d = x - x_c`` (``d(0) = 0``: both start from the state the step is
+    given) exactly, for the linear design model::
+
+        d'   = A d + B (tau - u_c(t))
+        tau' = w (u_c(t_i) + K d(t_i) - tau)      on [t_i, t_i + h)
+        c_i  = u_c(t_i) + K d(t_i)
+
+    a linear system driven by ``u_c`` and started from ``[0; tau_0]``. So the command at the
+    prediction points is ``c_j = u_c,j + (T U)_j + t_tau_j tau_0``, ``U = [u_c,0 .. u_c,nf]`` the
+    continuous torques at the prediction points: affine in the continuous prediction, with the
+    constant matrices below, and its Jacobian with respect to the plan is ``(I + T_1) du_c/da``
+    (``T_1`` the columns of ``j >= 1``; exact, no further linearisation). Inside each MPC sample
+    ``u_c`` is the degree-``subdivisions`` polynomial through its ``subdivisions + 1`` points (``u_c``
+    is smooth within a sample; its slope jumps where ``gamma_ddot`` does, at the samples); the
+    integral of each period is a 12-point Gauss-Legendre rule (exact for that polynomial). The
+    interpolation is the only approximation: its error is that of interpolating the continuous
+    loop's torque (fastest pole ~ -416 rad/s on the IST arm) on ``Ts / subdivisions`` spacing.
+
+    Attributes
+    ----------
+    T : ndarray, shape (nf, nf + 1)
+        ``K d`` at points ``j = 1 .. nf`` per ``U``.
+    t_tau : ndarray, shape (nf,)
+        ``K d`` at points ``j = 1 .. nf`` per unit of ``tau_0``.
+    D1 : ndarray, shape (n, M + 1)
+        ``d`` one MPC sample ahead per ``U[:M + 1]`` (the robust option's one-sample prediction).
+    d1_tau : ndarray, shape (n,)
+        ``d`` one MPC sample ahead per unit of ``tau_0``.
+    """
+
+    #: Gauss-Legendre nodes per inner period
+    NODES = 12
+
+    def __init__(self, A, B, K, spec: MPCSpec):
+        A = np.asarray(A, float)
+        B = np.asarray(B, float).reshape(-1, 1)
+        K = np.asarray(K, float).reshape(1, -1)
+        n = A.shape[0]
+        N, M = spec.n_steps, spec.subdivisions
+        nf, dt = N * M, spec.fine_step
+        h = 1.0 / spec.inner_rate_hz
+        r = int(round(dt / h))  # inner periods per prediction point (MPCSpec checks it is whole)
+        R = r * M  # per MPC sample
+        w = 2.0 * np.pi * spec.actuator_lag_hz
+        self.w, self.h, self.r = w, h, r
+        Aa = np.zeros((n + 1, n + 1))
+        Aa[:n, :n], Aa[:n, n] = A, B[:, 0]
+        Aa[n, n] = -w
+        # exact ZOH of the command c_i: [z; c]' with c constant
+        aug = np.zeros((n + 2, n + 2))
+        aug[:n + 1, :n + 1] = Aa * h
+        aug[n, n + 1] = w * h
+        E = expm(aug)
+        Phi, Gam = E[:n + 1, :n + 1], E[:n + 1, n + 1]
+        # the period's integral of exp(Aa (h - s)) [B; 0] u_c(t_i + s) ds by Gauss-Legendre
+        xg, wg = np.polynomial.legendre.leggauss(self.NODES)
+        sg = 0.5 * h * (xg + 1.0)
+        Bu = np.r_[B[:, 0], 0.0]
+        Eg = np.array([expm(Aa * (h - si)) @ Bu for si in sg]) * (0.5 * h * wg)[:, None]  # (NODES, n+1)
+        nodes = dt * np.arange(M + 1)
+
+        def lagrange(s):  # weights of the M + 1 points of a sample at local times s, shape (len(s), M + 1)
+            s = np.atleast_1d(s)[:, None]
+            out = np.ones((s.shape[0], M + 1))
+            for l in range(M + 1):
+                for k in range(M + 1):
+                    if k != l:
+                        out[:, l] *= (s[:, 0] - nodes[k]) / (nodes[l] - nodes[k])
+            return out
+
+        Ka = np.r_[K[0], 0.0]
+        Zq = np.zeros((n + 1, nf + 1))
+        zt = np.zeros(n + 1)
+        zt[n] = 1.0
+        T, t_tau = np.zeros((nf, nf + 1)), np.zeros(nf)
+        for q in range(N * R):
+            m, p = divmod(q, R)
+            cols = slice(m * M, m * M + M + 1)
+            ell = lagrange(p * h)[0]  # u_c at the sample
+            Xi = Eg.T @ lagrange(p * h + sg)  # (n+1, M+1)
+            kz = Ka @ Zq
+            Zn = Phi @ Zq + np.outer(Gam, kz)
+            Zn[:, cols] += np.outer(Gam, ell) - Xi
+            zt = Phi @ zt + Gam * (Ka @ zt)
+            Zq = Zn
+            if (q + 1) % r == 0:
+                j = (q + 1) // r
+                T[j - 1], t_tau[j - 1] = Ka @ Zq, Ka @ zt
+            if q + 1 == R:
+                self.D1, self.d1_tau = Zq[:n, :M + 1].copy(), zt[:n].copy()
+        self.T, self.t_tau = T, t_tau
+        self.T1 = np.ascontiguousarray(T[:, 1:])
+
+    def command(self, u0: float, u, tau0: float) -> np.ndarray:
+        """The command at points ``j = 1 .. nf`` from the continuous torques ``u0`` (now) and ``u`` (shape (nf,))
+        and the lag state ``tau0``, shape (nf,)."""
+        return u + self.T[:, 0] * u0 + self.T1 @ u + self.t_tau * tau0
+
+    def state_after_sample(self, u0: float, u, tau0: float) -> np.ndarray:
+        """``d = x - x_c`` one MPC sample ahead from the continuous torques ``u0`` and ``u[:M]``, shape (n,)."""
+        M = self.D1.shape[1] - 1
+        return self.D1[:, 0] * u0 + self.D1[:, 1:] @ np.asarray(u, float)[:M] + self.d1_tau * tau0
+
+
 class PredictionModel:
     """Constant matrices of the prediction (built once) and vectorised evaluators of the path terms.
 
@@ -198,6 +308,8 @@ class PredictionModel:
         self.Psi = Psi
         #: torque after tau_j (j = 1 .. nf) per unit of a constant forcing f: rows K Psi_j, shape (nf, n)
         self.Uf = np.einsum("n,pnm->pm", self.K[0], Psi[1:])
+        #: the amplifier lag and the inner law's hold (spec.actuator_lag_hz; None: the continuous law)
+        self.lag = None if spec.actuator_lag_hz is None else LagCorrection(A, B, self.K, spec)
         Fu = np.einsum("n,pnm->pm", self.K[0], Fp)  # (nf+1, n): K Phi^p
         Fe = np.einsum("n,pnm->pm", self.Ce[0], Fp)
         self.Ux, self.Yx = Fu[1:], Fe[1:]  # rows j = 1..nf acting on xt0

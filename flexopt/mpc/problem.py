@@ -27,6 +27,8 @@ MPC's sample intervals included) and an ``[mpc]`` table (every key checked, erro
     robust_rate = 5.0       # with robust: largest change of the first move from the last [1/s^2]
     robust_move_weight = 0.5  # with robust: cost Ts*w*(a_i - a_{i-1})^2 on the moves' changes, >= 0
     robust_gain = 1.0       # with robust: update gain of the mismatch estimate, (0, 1]; 1 = unfiltered
+    actuator_lag_hz = 200.0 # optional: the fast form predicts the inner law held at inner_rate_hz through
+    inner_rate_hz = 1000.0  # this first-order amplifier lag (both or neither; default: continuous, lag-free)
     baselines = false       # also the fastest smooth law within umax and the offline optimum
                             # (flexopt.mpc.baselines; summary key "baselines"; a few s more)
     compare_robust = false  # also run the robust fast form (robust = "disturbance", the robust_* keys
@@ -109,7 +111,8 @@ OFFLINE_PLAN_MARGIN_S = 0.09
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
                 "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp", "robust", "robust_margin",
-                "robust_growth", "robust_rate", "robust_gain", "robust_move_weight", "speed_target"}
+                "robust_growth", "robust_rate", "robust_gain", "robust_move_weight", "speed_target",
+                "actuator_lag_hz", "inner_rate_hz"}
 
 
 def _prefixed(exc: InvalidInputError) -> InvalidInputError:
@@ -178,6 +181,8 @@ def read_mpc_problem(doc: dict):
             robust_gain=t.number("robust_gain", ROBUST_GAIN, positive=True, maximum=1.0),
             robust_move_weight=t.number("robust_move_weight", ROBUST_MOVE_WEIGHT, nonnegative=True),
             speed_target=t.number("speed_target", None, positive=True),
+            actuator_lag_hz=t.number("actuator_lag_hz", None, positive=True),
+            inner_rate_hz=t.number("inner_rate_hz", None, positive=True),
         )
         opts = {"output_rate": t.number("output_rate", 2000.0, minimum=1000.0),
                 "path_end_tol": t.number("path_end_tol", 1e-3, positive=True, maximum=0.5),

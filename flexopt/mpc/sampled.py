@@ -80,6 +80,8 @@ class MPCSampled:
         self._gamma: list[float] = []
         self._steps: list = []
         self._gain_k = np.asarray(design.K, float)[0].tolist()
+        #: the MPC predicts the held law through the amplifier lag (spec.actuator_lag_hz): it reads the lag state
+        self._lag_aware = bool(getattr(self.fast, "lag_aware", False))
 
     # ------------------------------------------------------------------ Controller protocol
     def reset(self, dt: float) -> None:
@@ -90,6 +92,11 @@ class MPCSampled:
             raise InvalidInputError("mpc.sample_time", f"must be a whole number of control periods: {Ts:g} s at "
                                                        f"{1.0 / dt:g} Hz is {ratio:.6g} periods; choose a sample time "
                                                        "or a rate_hz that divide")
+        rate = self.design.spec.inner_rate_hz
+        if self._lag_aware and abs(rate * dt - 1.0) > 1e-9:
+            raise InvalidInputError("mpc.inner_rate_hz", f"the MPC predicts an inner law at {rate:g} Hz, but the "
+                                                         f"plant's control rate is {1.0 / dt:g} Hz: set inner_rate_hz "
+                                                         "to the plant's rate_hz")
         self._dt, self._every = dt, n
         self._k = 0
         self._z = np.array([self._exo.gamma0, 0.0])
@@ -108,7 +115,8 @@ class MPCSampled:
         g, v = float(self._z[0]), float(self._z[1])
         omega = self._exo.omega(g)
         if self._k % self._every == 0:
-            res = self.fast.step(m.x, g, v, omega)
+            res = self.fast.step(m.x, g, v, omega, lag_torque=getattr(m, "lag", None)) if self._lag_aware else \
+                self.fast.step(m.x, g, v, omega)
             self._steps.append(res)
             self._accel = float(res.accel)
         self._gamma.append(g)
@@ -127,10 +135,11 @@ class MPCSampled:
         ``gamma_ddot``, computed as :meth:`command` computes them."""
         d, exo, K = self.design, self._exo, self._gain_k
 
-        def rows(k, n, x):
+        def rows(k, n, x, lag=None):
             g, v = float(self._z[0]), float(self._z[1])
             if self._k % self._every == 0:
-                res = self.fast.step(x, g, v, exo.omega(g))
+                res = self.fast.step(x, g, v, exo.omega(g), lag_torque=lag) if self._lag_aware else \
+                    self.fast.step(x, g, v, exo.omega(g))
                 self._steps.append(res)
                 self._accel = float(res.accel)
             h, a = self._dt, self._accel
@@ -145,7 +154,7 @@ class MPCSampled:
 
         return CompiledLaw(0, 1, np.zeros(0), lambda w, p, theta, y, x: (ordered_dot(K, [x[i] for i in range(len(K))])
                                                                         + p[0], []), rows, lambda w: None,
-                           block=self._every)
+                           block=self._every, lag_state=self._lag_aware)
 
     def reference(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, float)

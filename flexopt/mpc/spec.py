@@ -144,6 +144,20 @@ class MPCSpec:
         speed_target <= vmax``; None (default) is the path's ``v_d`` (:attr:`MPCDesign.speed_target
         <flexopt.mpc.design.MPCDesign.speed_target>`). At ``v_d < vmax`` the cost holds the MPC back from
         the speeds up to ``vmax`` that the torque limit allows (and that the offline optimum uses).
+    actuator_lag_hz : float or None
+        None (default): the fast form predicts the inner law acting continuously on the arm. A bandwidth
+        ``> 0`` [Hz]: it predicts the command of the inner law sampled at ``inner_rate_hz``, held over
+        each control period and passed through the amplifier's first-order lag ``tau_a' = w (u -
+        tau_a)``, ``w = 2 pi actuator_lag_hz``, to the (linear design) arm, started from the lag state
+        the step is given (``FastMPC.step(..., lag_torque=)``; without it the command now, i.e. the lag at
+        rest); the torque rows bound that command (what the amplifier saturates on; a first-order lag
+        of a command within ``+-umax`` stays within it). The correction is exact for the linear design
+        model and affine in the continuous prediction's torque (:mod:`flexopt.mpc.model`). The
+        reference (IPOPT) form ignores it (lag-free).
+    inner_rate_hz : float or None
+        The inner law's rate [Hz] (the evaluation plant's ``rate_hz``), needed with
+        ``actuator_lag_hz`` and only with it; the prediction's point spacing ``sample_time /
+        subdivisions`` must be a whole number of its periods.
     """
 
     umax: float
@@ -166,6 +180,8 @@ class MPCSpec:
     robust_gain: float = ROBUST_GAIN
     robust_move_weight: float = ROBUST_MOVE_WEIGHT
     speed_target: float | None = None
+    actuator_lag_hz: float | None = None
+    inner_rate_hz: float | None = None
 
     def __post_init__(self):
         for name in ("umax", "vmax", "amax", "horizon", "sample_time"):
@@ -198,12 +214,39 @@ class MPCSpec:
                                                         f"{self.vmax:g}, got {self.speed_target!r}: lower it to at "
                                                         "most vmax, or leave it out for the path's v_d")
             object.__setattr__(self, "speed_target", float(self.speed_target))
+        self._check_lag()
         unknown = set(self.daqp) - set(DAQP_SETTING_NAMES)
         if unknown:
             raise InvalidInputError(f"daqp.{sorted(unknown)[0]}",
                                     f"unknown setting (known: {', '.join(DAQP_SETTING_NAMES)})")
         for k, v in self.daqp.items():
             number(f"daqp.{k}", v)
+
+    def _check_lag(self) -> None:
+        """Validate ``actuator_lag_hz`` and ``inner_rate_hz`` (both or neither; the fine step a whole number of
+        inner periods)."""
+        for name in ("actuator_lag_hz", "inner_rate_hz"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0.0
+            if not ok:
+                raise InvalidInputError(name, f"must be a finite frequency > 0 [Hz] or left out, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.actuator_lag_hz is None:
+            if self.inner_rate_hz is not None:
+                raise InvalidInputError("inner_rate_hz", f"is only used with actuator_lag_hz, got {self.inner_rate_hz!r}"
+                                                         " without it: set actuator_lag_hz too, or leave it out")
+            return
+        if self.inner_rate_hz is None:
+            raise InvalidInputError("inner_rate_hz", "is needed with actuator_lag_hz (the inner law's rate, e.g. the "
+                                                     "evaluation plant's rate_hz = 1000): set it")
+        ratio = self.fine_step * self.inner_rate_hz
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise InvalidInputError("inner_rate_hz", f"the prediction's point spacing sample_time / subdivisions = "
+                                                     f"{self.fine_step:g} s must be a whole number of inner periods; "
+                                                     f"at {self.inner_rate_hz:g} Hz it is {ratio:.6g}: choose a rate "
+                                                     "or subdivisions that divide")
 
     @property
     def n_steps(self) -> int:
