@@ -18,6 +18,11 @@ That margin was measured with the ``"kalman"`` filter, which predicts with the c
 had no lag; with ``"kalman_lag"`` (the lag in the filter, the estimate nearer the true state) the
 same robust MPC exceeds umax by up to 6 % on those draws, as it does on the true state: its prediction
 has no amplifier lag (docs/design-notes.md, "The Kalman filter that knows the amplifier's lag").
+With ``MPCSpec.actuator_lag_hz`` (and ``inner_rate_hz``, which :meth:`MPCSampled.reset` checks against
+the plant's rate) the fast form predicts the held, lagged command instead, started from the lag state the
+runner hands over (:attr:`~flexopt.evaluate.controllers.Measurement.lag`: the ``"kalman_lag"`` filter's
+estimate, the true one with ``"full_state"``; none with ``"kalman"``, where the MPC takes the command now);
+measured in docs/design-notes.md ("The MPC's prediction through the amplifier lag").
 """
 
 from __future__ import annotations
