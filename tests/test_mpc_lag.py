@@ -239,3 +239,21 @@ def test_lag_state_reaches_the_mpc(designs):
     run_design(MPCSampled(on, fast, plan_on, y_final=MPC_SHOWCASE["yf"]), plant, 0.05, planning_arm=FlexibleArm(),
                window_s=0.01)
     assert got and all(t is None for t in got)
+
+
+def test_full_state_hands_over_the_true_lag_state(designs):
+    """With "full_state" (an arm without appended modes) the lag state the MPC gets is the plant's own:
+    the applied torque at the sample, before the new command acts (``Evaluation.tau``), on both routes."""
+    on, plan_on = designs[2], designs[3]
+    setup = dataclasses.replace(LAB, residual_modes=0, observer="full_state")
+    for route in ("compiled", "python"):
+        fast = FastMPC(on)
+        got = []
+        orig = fast.step
+        fast.step = lambda x, g, v, omega=None, lag_torque=None: (got.append(lag_torque),
+                                                                   orig(x, g, v, omega, lag_torque=lag_torque))[1]
+        ctl = MPCSampled(on, fast, plan_on, y_final=MPC_SHOWCASE["yf"])
+        ev = evaluate(ctl, setup.plant(FlexibleArm(), torque_limit=UMAX), 0.05, design_arm=FlexibleArm(),
+                      window_s=0.01, route=route)
+        assert len(got) == 6 and np.array_equal(np.array(got), ev.tau[::10]), route
+        assert np.any(np.array(got) != 0.0)
