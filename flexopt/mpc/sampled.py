@@ -22,7 +22,7 @@ With ``MPCSpec.actuator_lag_hz`` (and ``inner_rate_hz``, which :meth:`MPCSampled
 the plant's rate) the fast form predicts the held, lagged command instead, started from the lag state the
 runner hands over (:attr:`~flexopt.evaluate.controllers.Measurement.lag`: the ``"kalman_lag"`` filter's
 estimate, the true one with ``"full_state"``; none with ``"kalman"``, where the MPC takes the command now);
-measured in docs/design-notes.md ("The MPC's prediction through the amplifier lag").
+measured in docs/design-notes.md ("The MPC's prediction through the amplifier lag and the hold").
 """
 
 from __future__ import annotations
