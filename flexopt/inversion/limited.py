@@ -38,7 +38,7 @@ from flexopt.engine.verify import limit_entry, local_maxima, refine
 from flexopt import validate
 from flexopt.errors import InvalidInputError, NoSolutionError, SolverError
 from flexopt.inversion.backends import EqualityQP, check_conditions, compress, solve_qp
-from flexopt.inversion.program import InversionProgram, TorqueFunction
+from flexopt.inversion.program import UNIT_GRID_MAX, InversionProgram, TorqueFunction, unit_grid
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.solve import make_result
 from flexopt.inversion.factory import make_program
@@ -158,11 +158,20 @@ class _Prepared:
         # verification grid for the closed-form quantities (>= 10x denser than the constraint points),
         # inside [0, tf) when the torque is cut at tf: the grid make_result's peak search takes too
         last = np.nextafter(end, 0) if prog.form != "finite" else end
-        self.t_dense = np.linspace(0.0, last, max(20 * n_points, 20_001))
+        n_dense = max(20 * n_points, 20_001)
+        self._vander = self._energy = None
+        if isinstance(prog, InversionProgram) and prog.form != "finite" and n_dense * prog.p <= UNIT_GRID_MAX:
+            # the grid in normalised time (the one make_result's peak search lays): its Vandermonde matrix is the
+            # same for every tf, kept once per (grid size, p); the times sit within an ulp of
+            # linspace(0, last, n_dense)
+            xs, self._vander = unit_grid(n_dense, prog.p)
+            self.t_dense = np.minimum((xs + 1.0) * (0.5 * tf), last)
+        else:
+            self.t_dense = np.linspace(0.0, last, n_dense)
         self.points = np.linspace(0.0, last, n_points)
         for a in (self.t_dense, self.points):
             a.setflags(write=False)
-        self._vander = self._energy = None
+        self._energy_rows = None
         self._rows: dict = {}
         self._states: dict = {}
 
@@ -177,10 +186,17 @@ class _Prepared:
 
     @property
     def energy(self):
-        """The energy objective's factor (:func:`_energy_factor`), computed on first use."""
+        """The energy objective's factor (:func:`_energy_factor`, scaled), computed on first use."""
         if self._energy is None:
-            self._energy = _energy_factor(self.prog)
+            self._energy, self._energy_rows = _energy_factor(self.prog)
         return self._energy
+
+    @property
+    def energy_rows(self):
+        """``(R, r)``: the unscaled p + 1-row factor with ``||R c + r||^2`` the energy of ``c`` (:func:`_energy_factor`)."""
+        if self._energy_rows is None:
+            self._energy, self._energy_rows = _energy_factor(self.prog)
+        return self._energy_rows
 
     def torque_rows(self, derivative: int):
         """``torque_matrix(points, derivative)`` at the initial constraint points, computed once."""
@@ -266,6 +282,7 @@ class _LimitedProgram:
         self.end = prep.end
         self.t_dense, self.points = prep.t_dense, prep.points
         self.sim = None
+        self.last_torque = None
         if limits.tip_deflection is not None or limits.joint_speed is not None:
             # the state limits' model: the IST arm when none is given (built only when a state is limited)
             self.t_sim, self.sim, self.sim_points = prep.state_response(arm if arm is not None else FlexibleArm())
@@ -299,7 +316,9 @@ class _LimitedProgram:
     def verify(self, c):
         """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
         lim = self.limits
-        values = {"torque": (np.abs(self.prep.values(c)), self.t_dense),
+        tau = np.abs(self.prep.values(c))
+        self.last_torque = (c, tau)  # |tau| of the last c verified: the result's peak search reuses it
+        values = {"torque": (tau, self.t_dense),
                   "torque_rate": (np.abs(self.prep.values(c, derivative=1)), self.t_dense)}
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
@@ -321,15 +340,21 @@ class _LimitedProgram:
 
 
 def _energy_factor(prog):
-    """``(R~, r~) / e`` with ``||R~ c + r~|| = ||R c + r||`` in only p + 1 rows (QR of ``[R r]``) and
-    ``e`` the norm of the unconstrained minimum-energy plan's residual (the objective's scale)."""
-    R, r = prog.energy_operator
+    """``((R~, r~) / e, (R~, r~))`` with ``||R~ c + r~|| = ||R c + r||`` in only p + 1 rows (QR of ``[R r]``) and
+    ``e`` the norm of the unconstrained minimum-energy plan's residual (the objective's scale).
+
+    ``(R, r)``: the program's ``energy_factor`` (p + k rows from tf-independent factors, the same norm as the
+    quadrature's to rounding) when it has one, else its ``energy_operator`` (the quadrature's rows)."""
+    fac = getattr(prog, "energy_factor", None)
+    R, r = fac if fac is not None else prog.energy_operator
     # the p + 1-row factor first: the same norm for every c, so the same minimiser and scale, from a
     # (p + 1) x p system instead of the quadrature's thousands of rows
     small = compress(EqualityQP(R=R, r=r, A=prog.A_eq, b=prog.b_eq))
-    c = solve_qp(small, "analytic").c
+    # a scale only (the minimiser of every program it enters does not depend on it): the null-space solve on
+    # the (p + 1)-row system without the analytic method's preconditioning and refinement steps
+    c = solve_qp(small, "analytic", {"precondition": False}).c
     scale = max(float(np.linalg.norm(small.R @ c + small.r)), 1e-300)
-    return small.R / scale, small.r / scale
+    return (small.R / scale, small.r / scale), (small.R, small.r)
 
 
 #: family method -> (engine backend, default options; the caller's options update them). Not
@@ -397,6 +422,7 @@ class _Exchange:
     report: dict | None
     constraint_points: int
     history: list
+    torque_values: np.ndarray | None = None  # |tau| of c on the dense grid (its last verification)
 
 
 def _design(prep, limits, arm, objective, method, options, max_rounds) -> _Exchange:
@@ -446,8 +472,10 @@ def _design(prep, limits, arm, objective, method, options, max_rounds) -> _Excha
     worst, viol, report, s = out.report
     if out.exhausted:
         status, bstat = Status.INACCURATE, bstat + " (limit refinement did not converge)"
-    return _Exchange(out.solution[0], s, status, bstat, last["total"], out.rounds, worst, viol, report,
-                     len(state["pts"]) + len(state["sim"]), history)
+    c = out.solution[0]
+    tau = lp.last_torque[1] if lp.last_torque is not None and lp.last_torque[0] is c else None
+    return _Exchange(c, s, status, bstat, last["total"], out.rounds, worst, viol, report,
+                     len(state["pts"]) + len(state["sim"]), history, tau)
 
 
 def _check(plant, plan, limits, objective, method):
@@ -527,7 +555,8 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
                           f"({ex.status.value}); the limits may still be met: try other solver options or the other "
                           "method", backend=method, backend_status=ex.backend_status, status=ex.status)
     res = make_result(prog, ex.c, method, ex.status, ex.backend_status, ex.solve_time_s,
-                      prog.conditions_condition, grid=(prep.t_dense, prep.vander), energy_operator=True)
+                      prog.conditions_condition, grid=(prep.t_dense, prep.vander),
+                      energy_operator=prep.energy_rows if objective == "energy" else True, grid_values=ex.torque_values)
     return LimitedDesign(result=res, limits=limits, objective=objective, worst=ex.worst, violations=ex.violations,
                          iterations=ex.rounds, constraint_points=ex.constraint_points, solve_time_s=ex.solve_time_s,
                          history=ex.history, limit_report=ex.report, solves=ex.rounds)

@@ -34,7 +34,9 @@ from numpy.polynomial import legendre as npleg
 from flexopt.inversion.backends import matrix_condition
 from flexopt.inversion.spec import InversionSpec
 
-__all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre"]
+__all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre", "unit_grid",
+           "UNIT_GRID_MAX",
+           "energy_intervals"]
 
 
 @lru_cache(maxsize=16)
@@ -54,6 +56,64 @@ def composite_gauss_legendre(a: float, b: float, intervals: int, nodes: int = 16
     x = (edges[:-1, None] + 0.5 * h[:, None] * (xg[None, :] + 1.0)).ravel()
     w = (0.5 * h[:, None] * wg[None, :]).ravel()
     return x, w
+
+
+#: largest grid x basis size whose normalised-time Vandermonde matrix is kept (:func:`unit_grid`; 16 MB)
+UNIT_GRID_MAX = 2_000_000
+
+
+@lru_cache(maxsize=4)
+def unit_grid(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x = linspace(-1, 1, n)`` and ``legvander(x, p - 1)``: a uniform grid in normalised time
+    ``x = 2 t / tf - 1`` and its Vandermonde matrix, the same for every tf (read-only, the last few
+    ``(n, p)`` kept). The times of the grid are ``min((x + 1) tf / 2, t_end)``, within an ulp of
+    ``linspace(0, t_end, n)`` for ``t_end`` = tf less an ulp."""
+    x = np.linspace(-1.0, 1.0, n)
+    V = npleg.legvander(x, p - 1)
+    x.setflags(write=False)
+    V.setflags(write=False)
+    return x, V
+
+
+#: the largest number of quadrature pieces (:attr:`InversionProgram.quadrature_intervals` caps there too)
+_MAX_INTERVALS = 4000
+
+
+def energy_intervals(needed: int) -> int:
+    """The number of 16-node pieces on ``[0, 1]`` of :attr:`InversionProgram.energy_factor`: the smallest
+    ``ceil(16 * 2**(k / 4))`` at least ``needed`` (at most 4000), so that the plans of a sweep over tf share a
+    few node sets (each at least as fine as the program's own quadrature, whose error is below rounding)."""
+    k = 0
+    while True:
+        n = int(np.ceil(16.0 * 2.0 ** (k / 4.0)))
+        if n >= needed or n >= _MAX_INTERVALS:
+            return min(n, _MAX_INTERVALS)
+        k += 1
+
+
+@lru_cache(maxsize=8)
+def _unit_energy_basis(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(u, sqrt(w), Q, R)``: the composite Gauss-Legendre nodes and root weights on ``[0, 1]``
+    (:func:`composite_gauss_legendre`) and factors ``Q R = sqrt(w) legvander(2 u - 1, p - 1)``, ``Q`` with
+    orthonormal columns: what the energy of every plan with these nodes and ``p`` shares, whatever its tf
+    (read-only, the last few kept).
+
+    The shifted Legendre polynomials are orthogonal on ``[0, 1]`` with ``int L_k^2 = 1 / (2k + 1)``, and the
+    quadrature integrates their products exactly while ``2 (p - 1) <= 31`` per piece (to far below rounding
+    on the >= 2p pieces used beyond), so ``R = diag(1 / sqrt(2k + 1))`` and ``Q`` is the scaled matrix itself;
+    checked (``|Q^T Q - I| <= 64 p u``), else ``Q R`` is a Householder QR."""
+    u, w = composite_gauss_legendre(0.0, 1.0, intervals)
+    sw = np.sqrt(w)
+    B = sw[:, None] * npleg.legvander(2.0 * u - 1.0, p - 1)
+    d = np.sqrt(2.0 * np.arange(p) + 1.0)
+    Q = B * d
+    if np.max(np.abs(Q.T @ Q - np.eye(p))) <= 64 * p * np.finfo(float).eps:
+        R = np.diag(1.0 / d)
+    else:
+        Q, R = np.linalg.qr(B)
+    for a in (u, sw, Q, R):
+        a.setflags(write=False)
+    return u, sw, Q, R
 
 
 def legendre_endpoint_derivatives(p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -84,11 +144,14 @@ def _legendre_derivative_powers(p: int) -> tuple[np.ndarray, ...]:
     Depends on ``p`` only, so it is computed once per ``p`` (read-only arrays) instead of once per
     program; the entries are those ``legder`` returns, padded to ``p`` rows.
     """
-    eye = np.eye(p)
     out = []
+    dr = np.eye(p)
     for r in range(p):
+        # legder(I, r) runs its one-derivative step r times on the same array: one step on the previous
+        # order's result is the same arithmetic (bit for bit), in p steps instead of p (p - 1) / 2
+        if r:
+            dr = npleg.legder(dr, 1, scl=2.0, axis=0)
         d = np.zeros((p, p))
-        dr = npleg.legder(eye, r, scl=2.0, axis=0) if r else eye
         d[: dr.shape[0]] = dr
         d.setflags(write=False)
         out.append(d)
@@ -411,6 +474,55 @@ class InversionProgram:
         Phi, phi = self.torque_matrix(x, bounded=True)
         sw = np.sqrt(w)
         return Phi * sw[:, None], phi * sw * self.yf
+
+    @cached_property
+    def energy_factor(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(R, r)`` with ``||R c + r|| = ||R_q c + r_q||`` (``(R_q, r_q)`` = :attr:`energy_operator`, to rounding)
+        in ``p + k`` rows, ``k`` the real columns of the stable modes; None for the finite form (its tails).
+
+        The torque inside ``[0, tf)`` is ``B K c`` with ``B = [V, Re E, Im E]`` (``V`` the Legendre
+        Vandermonde matrix, ``E = e^{z t}`` of the stable modes; a real ``z`` has no imaginary column) and
+        ``K = [tau_p coefficients; Re W; -Im W]``, ``W = F / N'(z)``; with the quadrature in normalised time
+        ``t = u tf``, ``sqrt(w) B = sqrt(tf) [sqrt(w_u) V, sqrt(w_u) E]``, whose polynomial block and its QR
+        factors ``Q R_v`` do not depend on tf (:func:`_unit_energy_basis`, kept per node count and ``p``). Per tf
+        only the modes' columns are projected out of ``Q`` (classical Gram-Schmidt, with a second pass
+        when a column loses more than half its norm, ``C``) and their remainder factored (``R_e``): ``sqrt(w) B = sqrt(tf) [Q, Q_e]
+        [[R_v, C], [0, R_e]]``, so ``R = sqrt(tf) [[R_v, C], [0, R_e]] K`` and ``r = 0`` (no term in ``yf``
+        inside ``[0, tf)``). Both factorisations are backward stable: ``R`` and the operator's own QR factor agree
+        to ``O(u)`` of ``||R_q||``. Nodes: :func:`energy_intervals` of :attr:`quadrature_intervals` pieces.
+        """
+        if self.form == "finite":
+            return None
+        p, tf = self.p, self.tf
+        u, sw, Q, Rv = _unit_energy_basis(energy_intervals(self.quadrature_intervals), p)
+        cols, rows = [], []
+        for zd in self.stable:  # as torque_matrix(bounded=True) inside [0, tf): the stable modes only
+            W = zd.F / zd.dN
+            if zd.z.imag == 0.0:
+                cols.append(np.exp(zd.z.real * tf * u))
+                rows.append(W.real)
+            else:
+                e = np.exp(zd.z * tf * u)
+                cols += [e.real, e.imag]
+                rows += [W.real, -W.imag]
+        T = self._tau_p_coeffs
+        if not cols:
+            R = np.sqrt(tf) * (Rv @ T)
+        else:
+            Ew = sw[:, None] * np.column_stack(cols)
+            norms = np.linalg.norm(Ew, axis=0)
+            C = Q.T @ Ew
+            Ew -= Q @ C
+            if np.any(np.linalg.norm(Ew, axis=0) < 0.5 * norms):
+                # much of a column was in the polynomials' span: project once more ("twice is enough"; one
+                # pass already leaves only O(u) of the span when a column keeps half its norm or more)
+                C2 = Q.T @ Ew
+                Ew -= Q @ C2
+                C += C2
+            Re = np.linalg.qr(Ew, mode="r")
+            Km = np.array(rows)
+            R = np.sqrt(tf) * np.vstack([Rv @ T + C @ Km, Re @ Km])
+        return R, np.zeros(R.shape[0])
 
     # ---------------------------------------------------------------- reports
     def polish(self, c, digits: int = 60, steps: int = 2) -> np.ndarray:

@@ -11,7 +11,8 @@ from scipy.optimize import minimize_scalar
 from flexopt.arm.model import FlexibleArm
 from flexopt.errors import InvalidInputError, SolverError
 from flexopt.inversion.backends import INACCURATE_CONDITION, EqualityQP, solve_qp
-from flexopt.inversion.program import InversionProgram, TorqueFunction, composite_gauss_legendre
+from flexopt.inversion.program import (UNIT_GRID_MAX, InversionProgram, TorqueFunction, composite_gauss_legendre,
+                                       unit_grid)
 from flexopt.inversion.result import InversionResult
 from flexopt.inversion.factory import make_program
 from flexopt.inversion.spec import InversionSpec, OutputPlan
@@ -98,21 +99,6 @@ def stable_inversion(plant, plan: OutputPlan, method: str = "analytic", options:
     return make_result(prog, sol.c, method, sol.status, sol.backend_status, sol.solve_time_s, cond)
 
 
-#: largest grid x basis size whose normalised-time Vandermonde matrix is kept (:func:`_unit_grid`; 16 MB)
-_UNIT_GRID_MAX = 2_000_000
-
-
-@lru_cache(maxsize=4)
-def _unit_grid(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
-    """``x = linspace(-1, 1, n)`` and ``legvander(x, p - 1)``: the peak search's grid in normalised time,
-    the same for every tf (read-only, the last few ``(n, p)`` kept)."""
-    x = np.linspace(-1.0, 1.0, n)
-    V = npleg.legvander(x, p - 1)
-    x.setflags(write=False)
-    V.setflags(write=False)
-    return x, V
-
-
 @lru_cache(maxsize=4)
 def _unit_quadrature(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The composite Gauss-Legendre nodes and weights of :func:`composite_gauss_legendre` on ``[0, 1]`` and
@@ -130,13 +116,17 @@ def _conditions_condition(prog) -> float:
 
 
 def make_result(prog: InversionProgram, c, method: str, status, backend_status: str, solve_time_s: float,
-                condition_number: float, grid: tuple | None = None, energy_operator: bool = False) -> InversionResult:
+                condition_number: float, grid: tuple | None = None, energy_operator: bool | tuple = False,
+                grid_values: np.ndarray | None = None) -> InversionResult:
     """Assemble an :class:`InversionResult` from a program and its coefficients (reports included).
 
     ``grid``: optional ``(t, V)``, a grid and its Vandermonde matrix (:meth:`TorqueFunction.on_grid`)
     built once for many coefficient vectors; used for the peak search when ``t`` is its grid.
     ``energy_operator``: the energy as ``||R c + r||^2`` from the program's ``energy_operator`` (the same
-    quadrature, one product; for programs that hold it already) instead of evaluating the torque there.
+    quadrature, one product; for programs that hold it already) instead of evaluating the torque there, or a
+    factor ``(R, r)`` given with the same norm (e.g. its compressed p + 1 rows).
+    ``grid_values``: ``|tau|`` of ``c`` on ``grid``'s times when the caller has them (a limited design's last
+    verification, the same evaluation :meth:`TorqueFunction.on_grid` makes here), used with ``grid``.
     """
     plan, plant = prog.plan, prog.plant
     tf = plan.tf
@@ -149,12 +139,13 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     values = None
     if grid is not None and grid[1] is not None and grid[0].size == n and grid[0][0] == 0.0 and grid[0][-1] == t1 \
             and isinstance(fun, TorqueFunction):
-        values = fun.on_grid(grid[0], grid[1])  # the same grid as linspace(0, t1, n): its matrix is built already
-    elif isinstance(fun, TorqueFunction) and prog.form != "finite" and n * prog.p <= _UNIT_GRID_MAX:
+        # the same grid as linspace(0, t1, n): its matrix is built already (and the values, when given)
+        values = fun.on_grid(grid[0], grid[1]) if grid_values is None else grid_values
+    elif isinstance(fun, TorqueFunction) and prog.form != "finite" and n * prog.p <= UNIT_GRID_MAX:
         # the grid in normalised time, x = 2 j / (n - 1) - 1, whose Vandermonde matrix is the same for every
         # tf: the samples sit within an ulp of linspace(0, t1, n) (t1 = tf less an ulp), and the peak is
         # refined on the scalar closed form after
-        xs, V = _unit_grid(n, prog.p)
+        xs, V = unit_grid(n, prog.p)
         values = fun.on_grid(np.minimum((xs + 1.0) * (0.5 * tf), t1), V)
     peak, peak_t = peak_abs(fun, 0.0, t1, n, values)
     bounded_peak = peak
@@ -162,8 +153,8 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         bounded_peak, _ = peak_abs(prog.torque_function(c, bounded=True), 0.0, np.nextafter(tf, 0), n)
     amps = prog.cancellation_amplitudes(c)
     residual = float(amps.max() / bounded_peak) if amps.size else 0.0
-    if energy_operator and prog.form != "printed":
-        R, r = prog.energy_operator
+    if energy_operator is not False and prog.form != "printed":
+        R, r = prog.energy_operator if energy_operator is True else energy_operator
         energy = float(np.sum((R @ c + r) ** 2))
     elif isinstance(fun, TorqueFunction) and prog.form == "laplace" and not prog.tail_length:
         # the program's quadrature in normalised time (its nodes do not depend on tf, only their number):
