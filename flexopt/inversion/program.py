@@ -680,7 +680,9 @@ class TorqueFunction:
     def on_grid(self, t: np.ndarray, V: np.ndarray) -> np.ndarray:
         """The values at the times ``t`` given ``V = legvander(2 t / tf - 1, q)`` of those times, ``q + 1 >=
         len(poly)`` (a grid's Vandermonde matrix, built once by the caller for many coefficient vectors):
-        the polynomial part is one product instead of a recurrence over the grid."""
+        the polynomial part is one product instead of a recurrence over the grid. ``V`` may instead hold only
+        the rows of the times before tf (as many rows as those times, fewer than ``t``; a grid that runs past tf),
+        used as ``V[t < tf]`` is (give them C-ordered, as that copy is, for the same products bit for bit)."""
         t = np.asarray(t, dtype=float)
         poly = np.zeros(V.shape[1])
         poly[: self.poly.size] = self.poly
@@ -689,7 +691,11 @@ class TorqueFunction:
             return self._modes(V @ poly, self.inside, t)
         out = np.zeros(t.shape)
         ti = t[m]
-        out[m] = self._modes(V[m] @ poly, self.inside, ti)
+        if V.shape[0] == t.size:
+            V = V[m]
+        elif V.shape[0] != ti.size:
+            raise ValueError(f"V has {V.shape[0]} rows: neither the grid's {t.size} nor its {ti.size} before tf")
+        out[m] = self._modes(V @ poly, self.inside, ti)
         if self.finite:
             ta = t[~m]
             out[~m] = self._modes(np.full(ta.shape, self.const_after), self.after, ta)
