@@ -139,3 +139,163 @@ def test_direct_dense_method_matches_cvxpy():
     a, b = direct_design(pl, fastest, "cvxpy"), direct_design(pl, fastest, "dense")
     assert b.n_solves <= 20 and abs(a.tf - b.tf) <= fastest.time_tol * a.tf
     assert b.limit_violations["torque"]["ratio"] <= 1.0 + 1e-3
+
+
+# --- the tf-independent factors of the limited design (normalised time) -----------------------------------
+
+from flexopt.engine import conic  # noqa: E402
+from flexopt.inversion import program as program_module  # noqa: E402
+from numpy.polynomial import legendre as npleg  # noqa: E402
+
+#: a plant with a complex pair of stable zeros (-3 +- 40j) besides a real one on each side: the energy
+#: factor's real and imaginary mode columns
+COMPLEX_NUM = np.polymul(np.polymul([1.0, 6.0, 1609.0], [1.0, 30.0]), [-1.0, 60.0]) * 1e-3
+COMPLEX_DEN = [1.0, 0.0, 20000.0, 0.0, 4e7, 0.0, 0.0]
+
+
+def _clear_design_caches():
+    limited._PREPARED.clear()
+    conic._LD_MAPS.clear()
+    program_module.unit_grid.cache_clear()
+    program_module._unit_energy_basis.cache_clear()
+    program_module._legendre_derivative_powers.cache_clear()
+
+
+def test_derivative_powers_in_p_steps_equal_legder_of_the_identity():
+    """One derivative step on the previous order's result is the arithmetic legder(I, r) makes: bit for bit."""
+    for p in (1, 2, 12, 20, 24):
+        new = program_module._legendre_derivative_powers.__wrapped__(p)
+        for r in range(p):
+            d = np.zeros((p, p))
+            dr = npleg.legder(np.eye(p), r, scl=2.0, axis=0) if r else np.eye(p)
+            d[: dr.shape[0]] = dr
+            np.testing.assert_array_equal(new[r], d)
+
+
+@pytest.mark.parametrize("num,den", [(NUM, DEN), (COMPLEX_NUM, COMPLEX_DEN)])
+@pytest.mark.parametrize("form", ["laplace", "printed"])
+@pytest.mark.parametrize("tf,p", [(1.9, 14), (2.2, 20), (3.0, 24)])
+def test_energy_factor_has_the_quadrature_operators_norm(num, den, form, tf, p):
+    """``energy_factor`` (p + k rows from the tf-independent Legendre factors) against the quadrature's
+    ``energy_operator`` (thousands of rows): the same norm for every c to the rounding of the two
+    factorisations, both backward stable (Householder QR / orthonormal projection: O(N p u) in the worst case
+    on N nodes, seen ~u); 1e-13 of ||R|| ||c|| (~450 u) leaves a margin. The node sets differ (a ladder of
+    node counts) but both quadratures are converged below rounding (>= 1 piece per 2 / |z| seconds)."""
+    pl = TransferFunctionPlant(num, den)
+    prog = make_program(InversionSpec(pl, OutputPlan(tf=tf, yf=-0.35, coefficients=p, cancellation=form,
+                                                     initial_conditions="rest")))
+    R, r = prog.energy_operator
+    Rf, rf = prog.energy_factor
+    assert Rf.shape == (p + sum(1 if zd.z.imag == 0 else 2 for zd in prog.stable), p) and not rf.any()
+    scale = np.linalg.norm(R, 2)
+    rng = np.random.default_rng(1)
+    for c in rng.standard_normal((25, p)):
+        got, want = np.linalg.norm(Rf @ c + rf), np.linalg.norm(R @ c + r)
+        assert abs(got - want) <= 1e-13 * scale * np.linalg.norm(c)
+
+
+def test_energy_factor_is_none_for_the_finite_form():
+    prog = make_program(InversionSpec(TransferFunctionPlant(NUM, DEN), OutputPlan(tf=2.2, yf=-0.35, coefficients=20,
+                                                                                  cancellation="finite")))
+    assert prog.energy_factor is None
+
+
+def test_energy_node_counts_form_a_ladder_at_least_as_fine_as_the_quadrature():
+    counts = [program_module.energy_intervals(n) for n in range(1, 4100)]
+    assert all(c >= min(n, 4000) for n, c in zip(range(1, 4100), counts)) and max(counts) == 4000
+    assert np.all(np.diff(counts) >= 0) and len(set(counts)) <= 40  # a few node sets for any sweep
+    # two tfs of a sweep share one node set (and its cached factors); p is part of the key
+    progs = [make_program(InversionSpec(TransferFunctionPlant(NUM, DEN), _plan(tf=tf))) for tf in (2.21, 2.22)]
+    assert len({program_module.energy_intervals(pr.quadrature_intervals) for pr in progs}) == 1
+    a = program_module._unit_energy_basis(256, 20)
+    assert program_module._unit_energy_basis(256, 20) is a and program_module._unit_energy_basis(256, 24)[2].shape[1] == 24
+    fresh = program_module._unit_energy_basis.__wrapped__(256, 20)  # the same computation, not cached
+    for x, y in zip(a, fresh):
+        np.testing.assert_array_equal(x, y)
+    u, sw, Q, Rv = a
+    assert np.max(np.abs(Q.T @ Q - np.eye(20))) <= 64 * 20 * EPS  # the analytic orthonormal factor, checked
+    with pytest.raises(ValueError):
+        Q[0, 0] = 0.0  # shared, so read-only
+
+
+def test_dense_grid_in_normalised_time_is_shared_over_tf_and_within_an_ulp_of_linspace():
+    pl = TransferFunctionPlant(NUM, DEN)
+    limited._PREPARED.clear()
+    a = limited._prepare(pl, _plan(tf=2.2), "dense", 300)
+    b = limited._prepare(pl, _plan(tf=2.3), "dense", 300)
+    assert a.vander is b.vander  # one Vandermonde matrix for every tf (same grid size and p)
+    c = limited._prepare(pl, _plan(tf=2.2, p=24), "dense", 300)
+    assert c.vander.shape == (a.t_dense.size, 24)
+    for prep in (a, b):
+        tf = prep.prog.tf
+        ref = np.linspace(0.0, np.nextafter(tf, 0), prep.t_dense.size)
+        assert prep.t_dense[0] == 0.0 and prep.t_dense[-1] == ref[-1]
+        assert np.max(np.abs(prep.t_dense - ref)) <= 2 * np.spacing(tf)
+        np.testing.assert_array_equal(prep.vander, npleg.legvander(np.linspace(-1.0, 1.0, ref.size), 19))
+
+
+def test_finite_form_keeps_only_the_rows_before_tf_with_the_same_values():
+    """The finite form's grid runs past tf: its matrix keeps the rows before tf (C-ordered, what on_grid's
+    ``V[t < tf]`` copied per call); the values equal the whole matrix's bit for bit."""
+    prog = make_program(InversionSpec(TransferFunctionPlant(NUM, DEN), OutputPlan(tf=2.2, yf=-0.35, coefficients=20,
+                                                                                  cancellation="finite")))
+    prep = limited._Prepared(prog, 300)
+    t = prep.t_dense
+    full = npleg.legvander(2.0 * t / prog.tf - 1.0, prog.p - 1)
+    assert prep.vander.shape == (int(np.sum(t < prog.tf)), prog.p) and prep.vander.flags.c_contiguous
+    c = np.random.default_rng(2).standard_normal(prog.p)
+    for k in (0, 1):
+        f = TorqueFunction(prog, c, derivative=k)
+        np.testing.assert_array_equal(f.on_grid(t, prep.vander), f.on_grid(t, full))
+    with pytest.raises(ValueError):
+        f.on_grid(t, full[:10])
+
+
+@pytest.mark.parametrize("form", ["laplace", "finite"])
+def test_cached_limited_design_is_bit_identical_to_one_with_every_cache_cleared(form):
+    """The caches (dense grid, energy factors, prepared programs, least-distance maps, derivative powers)
+    give the answer an empty cache gives, bit for bit: never stale for a new tf, a new limit, a new plant
+    object with equal coefficients, another p."""
+    pl = TransferFunctionPlant(NUM, DEN)
+
+    def plan(tf, p=20):
+        return OutputPlan(tf=tf, yf=-0.35, coefficients=p, initial_conditions="rest", cancellation=form)
+
+    cases = [(pl, plan(2.2), Limits(torque=TAU)), (pl, plan(2.35), Limits(torque=TAU)),
+             (pl, plan(2.35), Limits(torque=1.02 * TAU)), (TransferFunctionPlant(NUM, DEN), plan(2.35), Limits(torque=TAU)),
+             (pl, plan(2.35, p=22), Limits(torque=TAU))]
+    warm = [design_with_limits(*case, "energy", "dense") for case in cases]
+    for case, w in zip(cases, warm):
+        _clear_design_caches()
+        cold = design_with_limits(*case, "energy", "dense")
+        np.testing.assert_array_equal(w.result.basis_coefficients, cold.result.basis_coefficients)
+        assert (w.worst, w.violations, w.result.energy, w.result.peak_torque) == \
+            (cold.worst, cold.violations, cold.result.energy, cold.result.peak_torque)
+    coeffs = [w.result.basis_coefficients for w in warm]
+    assert np.max(np.abs(coeffs[1] - coeffs[0])) > 1e-6  # a new tf
+    assert np.max(np.abs(coeffs[2] - coeffs[1])) > 1e-9 or form == "finite" or warm[1].violations["torque"] == 0
+    np.testing.assert_array_equal(coeffs[3], coeffs[1])  # a new plant object with equal coefficients
+    assert coeffs[4].size == 22
+
+
+def test_energy_factor_route_equals_the_quadrature_route_to_the_conditioning():
+    """The limited design with the p + k-row energy factor against the same design on the quadrature's
+    operator (the route before): the coefficients agree to ~(cond(A_eq) + cond(R Z)^2) u relative, cond(A_eq)
+    ~ 8e3 and cond(R Z) ~ 10 on these plans (Z the equalities' null space), i.e. ~2e-12; 2e-11 with margin
+    (seen <= 6e-14). Same status and number of rounds, violations and peak to the same relative digits."""
+    pl = TransferFunctionPlant(NUM, DEN)
+    for tf in (1.9, 2.2, 2.6, 3.0):
+        limited._PREPARED.clear()
+        new = design_with_limits(pl, _plan(tf=tf), Limits(torque=TAU), "energy", "dense")
+        prep = limited._prepare(pl, _plan(tf=tf), "dense", 300)
+        R, r = prep.prog.energy_operator
+        small = limited.compress(limited.EqualityQP(R=R, r=r, A=prep.prog.A_eq, b=prep.prog.b_eq))
+        c = limited.solve_qp(small, "analytic", {"precondition": False}).c
+        s = np.linalg.norm(small.R @ c + small.r)
+        prep._energy, prep._energy_rows = (small.R / s, small.r / s), (small.R, small.r)  # the quadrature route
+        old = design_with_limits(pl, _plan(tf=tf), Limits(torque=TAU), "energy", "dense")
+        ca, cb = new.result.basis_coefficients, old.result.basis_coefficients
+        assert np.max(np.abs(ca - cb)) <= 2e-11 * np.max(np.abs(cb))
+        assert (new.result.status, new.iterations) == (old.result.status, old.iterations)
+        assert new.violations["torque"] == pytest.approx(old.violations["torque"], abs=1e-9)
+        assert new.result.energy == pytest.approx(old.result.energy, rel=1e-10)
