@@ -6,10 +6,13 @@ measured in the same run (no timed assertions anywhere; BLAS on one thread, as `
 * the exact case of §5.1 (and p = 20): median wall time of the whole ``stable_inversion`` call
   (a new ``tf`` each call, so nothing of the plan is reused; the plant's zeros are refined once per
   numerator) and of the backend solve alone, ratio to the analytic method;
-* the torque-limited design (20 coefficients, tf = 2.2 s) per method: a cold call (the first on its
-  plan), a sweep over ``tf`` (a program built per design) and, for ``dense``, a sweep over the limit on
-  one plan (built once, re-solved), each as a ratio to python-control's optimal-trajectory solver
-  (collocation, N = 40) on the same task (|tau| <= 6.139e-3 N m, yf = -0.35 m, arm model);
+* the torque-limited design (20 coefficients, tf = 2.2 s) per method: a cold call (the first in the
+  process: its per-p tables and the dense grid's matrix built, DAQP imported), one call on a new plan in
+  a warm process, a sweep over ``tf`` (20 values in [1.9, 3.0] s, every design's program built; every
+  4th for the slow methods) and, for ``dense``, a sweep over the limit on one plan (built once,
+  re-solved), each as a ratio to python-control's optimal-trajectory solver (collocation, N = 40; its
+  first run, the warmed-up second run printed too) on the same task (|tau| <= 6.139e-3 N m, yf = -0.35 m,
+  arm model);
 * the whole minimum-time search (24 coefficients) per method, with the programs it solved.
 """
 
@@ -76,33 +79,48 @@ def limited(repeat: int) -> None:
     from flexopt.limits import Limits
 
     lim = Limits(torque=6.139e-3)
+    arm = FlexibleArm()
     t0 = time.perf_counter()
-    collocation_design(FlexibleArm(), -0.35, 6.139e-3, tf=1.65, n_points=40)
+    collocation_design(arm, -0.35, 6.139e-3, tf=1.65, n_points=40)
     t_coll = time.perf_counter() - t0
-    print(f"python-control collocation (N = 40, tf = 1.65 s, same limit): {t_coll:.2f} s")
+    t0 = time.perf_counter()
+    collocation_design(arm, -0.35, 6.139e-3, tf=1.65, n_points=40)
+    t_warm = time.perf_counter() - t0
+    print(f"python-control collocation (N = 40, tf = 1.65 s, same limit): {t_coll:.2f} s (first run, the baseline of "
+          f"every ratio below), {t_warm:.2f} s warmed up (ratios against it: x {t_coll / t_warm:.2f} smaller)")
 
     def plan(tf):
         return OutputPlan(tf=tf, yf=-0.35, coefficients=20, initial_conditions="rest")
 
+    tfs = [1.9 + 1.1 * k / 19 for k in range(20)]  # the tf sweep: 20 values in [1.9, 3.0] s
     search = OutputPlan(tf=2.0, yf=-0.35, coefficients=24, initial_conditions="rest", cancellation="finite")
     for i, method in enumerate(("dense", "cvxpy", "casadi")):
         t0 = time.perf_counter()
         d = design_with_limits(PLANT, plan(2.2 + 1e-4 * (i + 1)), lim, "energy", method)
         t_cold = time.perf_counter() - t0
-        t_tf, _ = _median(lambda k: design_with_limits(PLANT, plan(2.2 + 0.01 * (k + 1)), lim, "energy", method), repeat)
-        line = (f"  {method:7s} limited design p = 20: cold {t_cold * 1e3:7.1f} ms (x{t_coll / t_cold:6.0f} faster than "
-                f"collocation), tf sweep {t_tf * 1e3:7.1f} ms (x{t_coll / t_tf:6.0f})")
+        t0 = time.perf_counter()
+        design_with_limits(PLANT, plan(2.2 + 2e-4 * (i + 1)), lim, "energy", method)
+        t_one = time.perf_counter() - t0
+        sweep = tfs if method == "dense" else tfs[::4]
+        ts = []
+        for k, tf in enumerate(sweep):
+            t0 = time.perf_counter()
+            design_with_limits(PLANT, plan(tf + 1e-9 * i), lim, "energy", method)
+            ts.append(time.perf_counter() - t0)
+        t_tf = statistics.median(ts)
+        line = (f"  {method:7s} limited design p = 20: cold {t_cold * 1e3:7.2f} ms (x{t_coll / t_cold:6.0f} faster than "
+                f"collocation), one new plan {t_one * 1e3:7.2f} ms (x{t_coll / t_one:6.0f}), tf sweep ({len(sweep)} "
+                f"values in [1.9, 3.0] s) median {t_tf * 1e3:7.2f} ms (x{t_coll / t_tf:6.0f}), max {max(ts) * 1e3:.2f} ms")
         if method == "dense":
             design_with_limits(PLANT, plan(2.2), lim, "energy", method)
             t_lim, _ = _median(lambda k: design_with_limits(PLANT, plan(2.2), Limits(torque=6.139e-3 * (1 + 0.01 * (k + 1))),
-                                                            "energy", method), repeat)
-            line += f", limit sweep {t_lim * 1e3:6.1f} ms (x{t_coll / t_lim:6.0f})"
+                                                            "energy", method), max(repeat, 5))
+            line += f", limit sweep {t_lim * 1e3:6.2f} ms (x{t_coll / t_lim:6.0f})"
         print(line + f"; {d.solves} solves")
-        t0 = time.perf_counter()
-        m = minimum_time(PLANT, search, lim, method=method)
-        t_min = time.perf_counter() - t0
-        print(f"          minimum-time search p = 24: {t_min:6.2f} s (x{t_coll / t_min:.1f}), {m.solves} solves "
-              f"({len(m.history)} times tried), tf = {m.tf:.5f} s, bracket [{m.bracket[0]:.5f}, {m.bracket[1]:.5f}]")
+        t_min, m = _median(lambda k: minimum_time(PLANT, search, lim, method=method), repeat if method == "dense" else 1)
+        print(f"          minimum-time search p = 24: {t_min * 1e3:8.1f} ms (x{t_coll / t_min:.0f}), {m.solves} solves "
+              f"({len(m.history)} times tried), tf = {m.tf:.5f} s, bracket [{m.bracket[0]:.5f}, {m.bracket[1]:.5f}]"
+              + (f" (median of {repeat})" if method == "dense" else ""))
 
 
 def main() -> None:

@@ -299,3 +299,17 @@ def test_energy_factor_route_equals_the_quadrature_route_to_the_conditioning():
         assert (new.result.status, new.iterations) == (old.result.status, old.iterations)
         assert new.violations["torque"] == pytest.approx(old.violations["torque"], abs=1e-9)
         assert new.result.energy == pytest.approx(old.result.energy, rel=1e-10)
+
+
+@pytest.mark.parametrize("num,den", [(NUM, DEN), (COMPLEX_NUM, COMPLEX_DEN)])
+@pytest.mark.parametrize("form", ["laplace", "finite"])
+def test_torque_and_rate_together_equal_each_on_its_own(num, den, form):
+    """The verification evaluates the torque and its rate sharing each mode's exponential: the same values
+    as each function's own on_grid, bit for bit (real and complex modes, a grid past tf)."""
+    prog = make_program(InversionSpec(TransferFunctionPlant(num, den), OutputPlan(tf=2.2, yf=-0.35, coefficients=20,
+                                                                                  cancellation=form)))
+    prep = limited._Prepared(prog, 300)
+    c = np.random.default_rng(3).standard_normal(prog.p)
+    tau, rate = prep.values_together(c)
+    np.testing.assert_array_equal(tau, prep.values(c))
+    np.testing.assert_array_equal(rate, prep.values(c, derivative=1))

@@ -248,6 +248,16 @@ class _Prepared:
             return self.prog.torque_values(c, self.t_dense, derivative=derivative)
         return TorqueFunction(self.prog, c, derivative=derivative).on_grid(self.t_dense, V)
 
+    def values_together(self, c) -> tuple[np.ndarray, np.ndarray]:
+        """``(tau, tau')`` of ``c`` on the dense grid: :meth:`values` for derivatives 0 and 1, bit for bit, the
+        modes' exponentials computed once for both (:meth:`TorqueFunction.on_grid_together`)."""
+        V = self.vander
+        if V is None:
+            return self.values(c), self.values(c, derivative=1)
+        f0, f1 = (TorqueFunction(self.prog, c, derivative=k) for k in (0, 1))
+        tau, rate = TorqueFunction.on_grid_together([f0, f1], self.t_dense, V)
+        return tau, rate
+
 
 #: prepared programs, least recently used last out (each holds ~2 (20 n_points x p) doubles)
 _PREPARED: OrderedDict = OrderedDict()
@@ -324,10 +334,9 @@ class _LimitedProgram:
     def verify(self, c):
         """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
         lim = self.limits
-        tau = np.abs(self.prep.values(c))
+        tau, rate = (np.abs(v) for v in self.prep.values_together(c))
         self.last_torque = (c, tau)  # |tau| of the last c verified: the result's peak search reuses it
-        values = {"torque": (tau, self.t_dense),
-                  "torque_rate": (np.abs(self.prep.values(c, derivative=1)), self.t_dense)}
+        values = {"torque": (tau, self.t_dense), "torque_rate": (rate, self.t_dense)}
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
             values.update({name: (np.abs(self.sim[name] @ cc), self.t_sim) for name in ("tip_deflection", "joint_speed")})

@@ -664,6 +664,57 @@ class TorqueFunction:
                 val += (a * np.exp(z * (t - t0))).real
         return val
 
+    @staticmethod
+    def _modes_together(vals, modes_of, t):
+        """:meth:`_modes` for several functions whose modes have the same ``z`` and ``t0`` in the same order
+        (the derivatives of one plan's torque): each exponential computed once, each sum the same, bit for bit."""
+        for j, (z, _, t0) in enumerate(modes_of[0]):
+            if z.imag == 0.0:
+                e = np.exp(z.real * (t - t0))
+                for val, modes in zip(vals, modes_of):
+                    val += modes[j][1].real * e
+            else:
+                e = np.exp(z * (t - t0))
+                for val, modes in zip(vals, modes_of):
+                    val += (modes[j][1] * e).real
+        return vals
+
+    @staticmethod
+    def on_grid_together(funcs, t: np.ndarray, V: np.ndarray) -> list:
+        """``[f.on_grid(t, V) for f in funcs]`` for functions of one program (e.g. the torque and its rate of one
+        plan), bit for bit, with each mode's exponential on the grid computed once for all of them."""
+        same = all(len(f.inside) == len(funcs[0].inside) and len(f.after) == len(funcs[0].after)
+                   and all(a[0] == b[0] and a[2] == b[2] for a, b in zip(f.inside + f.after, funcs[0].inside + funcs[0].after))
+                   and f.tf == funcs[0].tf and f.finite == funcs[0].finite for f in funcs)
+        if not same:
+            return [f.on_grid(t, V) for f in funcs]
+        t = np.asarray(t, dtype=float)
+        polys = []
+        for f in funcs:
+            poly = np.zeros(V.shape[1])
+            poly[: f.poly.size] = f.poly
+            polys.append(poly)
+        f0 = funcs[0]
+        m = t < f0.tf
+        if m.all():
+            return TorqueFunction._modes_together([V @ poly for poly in polys], [f.inside for f in funcs], t)
+        outs = [np.zeros(t.shape) for _ in funcs]
+        ti = t[m]
+        if V.shape[0] == t.size:
+            V = V[m]
+        elif V.shape[0] != ti.size:
+            raise ValueError(f"V has {V.shape[0]} rows: neither the grid's {t.size} nor its {ti.size} before tf")
+        for out, val in zip(outs, TorqueFunction._modes_together([V @ poly for poly in polys],
+                                                                 [f.inside for f in funcs], ti)):
+            out[m] = val
+        if f0.finite:
+            ta = t[~m]
+            vals = TorqueFunction._modes_together([np.full(ta.shape, f.const_after) for f in funcs],
+                                                  [f.after for f in funcs], ta)
+            for out, val in zip(outs, vals):
+                out[~m] = val
+        return outs
+
     def __call__(self, t):
         t = np.asarray(t, dtype=float)
         m = t < self.tf
