@@ -156,7 +156,7 @@ COMPLEX_DEN = [1.0, 0.0, 20000.0, 0.0, 4e7, 0.0, 0.0]
 def _clear_design_caches():
     limited._PREPARED.clear()
     conic._LD_MAPS.clear()
-    program_module.unit_grid.cache_clear()
+    program_module._unit_grid.cache_clear()
     program_module._unit_energy_basis.cache_clear()
     program_module._legendre_derivative_powers.cache_clear()
 
@@ -223,7 +223,7 @@ def test_dense_grid_in_normalised_time_is_shared_over_tf_and_within_an_ulp_of_li
     limited._PREPARED.clear()
     a = limited._prepare(pl, _plan(tf=2.2), "dense", 300)
     b = limited._prepare(pl, _plan(tf=2.3), "dense", 300)
-    assert a.vander is b.vander  # one Vandermonde matrix for every tf (same grid size and p)
+    assert a.vander.base is b.vander.base  # one Vandermonde matrix for every tf (same grid size)
     c = limited._prepare(pl, _plan(tf=2.2, p=24), "dense", 300)
     assert c.vander.shape == (a.t_dense.size, 24)
     for prep in (a, b):
@@ -313,3 +313,19 @@ def test_torque_and_rate_together_equal_each_on_its_own(num, den, form):
     tau, rate = prep.values_together(c)
     np.testing.assert_array_equal(tau, prep.values(c))
     np.testing.assert_array_equal(rate, prep.values(c, derivative=1))
+
+
+def test_unit_grid_serves_every_p_from_one_matrix_with_legvanders_values():
+    """The exact inversion's peak search (p = 12) and a limited design (p = 20) share one grid matrix: its
+    first p columns, equal to legvander(x, p - 1) bit for bit (a column of the recurrence does not depend on
+    the degree), Fortran-ordered as legvander's; a size beyond the cap builds only p columns."""
+    program_module._unit_grid.cache_clear()
+    x, V12 = program_module.unit_grid(20001, 12)
+    _, V20 = program_module.unit_grid(20001, 20)
+    assert V12.base is V20.base and program_module._unit_grid.cache_info().currsize == 1
+    for V in (V12, V20):
+        np.testing.assert_array_equal(V, npleg.legvander(x, V.shape[1] - 1))
+        assert V.flags.f_contiguous and not V.flags.writeable
+    big = program_module.UNIT_GRID_MAX // 12
+    assert program_module.unit_grid(big, 12)[1].base.shape == (12, big)  # p columns only: within the cap
+    program_module._unit_grid.cache_clear()

@@ -273,11 +273,31 @@ DENSE_DAQP_LP = {**DENSE_DAQP, "eps_prox": 1e-2, "iter_limit": 100000}
 _RANK_TOL = 1e-13
 
 
+def _upper_solve(T: np.ndarray, B: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """``T^-1 B`` (``T^-T B`` when ``transpose``) for an upper triangular ``T``: LAPACK's ``dtrtrs`` called as
+    ``scipy.linalg.solve_triangular`` calls it (the same routine and arguments, so the same result bit for
+    bit), without its per-call validation (~50 us, more than the solve on these sizes); the checks it made
+    (finite data, a nonsingular ``T``) are made here."""
+    from scipy.linalg.lapack import dtrtrs  # deferred: SciPy's linear algebra only for this backend
+
+    T = np.asarray(T, dtype=float)
+    B = np.asarray(B, dtype=float)
+    if not (np.all(np.isfinite(T)) and np.all(np.isfinite(B))):
+        raise ValueError("array must not contain infs or NaNs")
+    if T.flags.f_contiguous:
+        x, info = dtrtrs(T, B, lower=0, trans=int(transpose), unitdiag=0)
+    else:  # the transposed (lower triangular) system in Fortran order, as solve_triangular does
+        x, info = dtrtrs(T.T, B, lower=1, trans=int(not transpose), unitdiag=0)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"singular matrix: resolution failed at diagonal {info - 1}")
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}-th argument of internal trtrs")
+    return x
+
+
 def _null_space(prog: ConicProgram):
     """``(x0, Z)``: the minimum-norm point of the equality rows and an orthonormal basis of their null
     space (QR of ``A_eq^T``), so that ``x = x0 + Z v`` meets them for every ``v`` to round-off."""
-    from scipy.linalg import solve_triangular  # deferred: SciPy's linear algebra only for this backend
-
     eq = prog.equalities
     n = prog.n
     if not np.any(eq):
@@ -290,7 +310,7 @@ def _null_space(prog: ConicProgram):
         raise SolverError("the equality rows are rank deficient (or more than the variables): the dense backend "
                           "eliminates them and needs them independent; use the cvxpy backend", backend="dense",
                           backend_status="rank-deficient equalities", status=Status.SOLVER_ERROR)
-    x0 = Q[:, :m] @ solve_triangular(Rq[:m, :m], beq, trans="T")
+    x0 = Q[:, :m] @ _upper_solve(Rq[:m, :m], beq, transpose=True)
     return x0, Q[:, m:]
 
 
@@ -308,8 +328,6 @@ def _least_distance_map(prog: ConicProgram) -> tuple[np.ndarray, np.ndarray]:
     rounds of a constraint exchange and over a sweep of limits: it is kept for the last
     :data:`_LD_MAPS_MAX` such data, keyed on their exact bytes (never stale: other data, another key).
     """
-    from scipy.linalg import solve_triangular  # deferred: SciPy's linear algebra only for this backend
-
     eq = prog.equalities
     key = (prog.n, prog.A[eq].tobytes(), prog.uba[eq].tobytes()) + (
         () if prog.R is None else (prog.R.shape, prog.R.tobytes(), prog.r.tobytes()))
@@ -331,7 +349,7 @@ def _least_distance_map(prog: ConicProgram) -> tuple[np.ndarray, np.ndarray]:
                               "backend needs a unique minimiser; use the cvxpy backend", backend="dense[daqp]",
                               backend_status="singular objective", status=Status.SOLVER_ERROR)
         q = Qr.T @ (prog.R @ x0 + prog.r)
-        G = Z @ solve_triangular(S, np.eye(k))  # x = xq + G w
+        G = Z @ _upper_solve(S, np.eye(k))  # x = xq + G w
         xq = x0 - G @ q
     for a in (G, xq):
         a.setflags(write=False)

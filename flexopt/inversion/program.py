@@ -62,14 +62,30 @@ def composite_gauss_legendre(a: float, b: float, intervals: int, nodes: int = 16
 UNIT_GRID_MAX = 2_000_000
 
 
-@lru_cache(maxsize=4)
+#: a grid's Vandermonde matrix is built with at least this many columns (:func:`unit_grid`)
+UNIT_GRID_MIN_COLUMNS = 32
+
+
 def unit_grid(n: int, p: int) -> tuple[np.ndarray, np.ndarray]:
     """``x = linspace(-1, 1, n)`` and ``legvander(x, p - 1)``: a uniform grid in normalised time
-    ``x = 2 t / tf - 1`` and its Vandermonde matrix, the same for every tf (read-only, the last few
-    ``(n, p)`` kept). The times of the grid are ``min((x + 1) tf / 2, t_end)``, within an ulp of
-    ``linspace(0, t_end, n)`` for ``t_end`` = tf less an ulp."""
+    ``x = 2 t / tf - 1`` and its Vandermonde matrix, the same for every tf (read-only). The times of the grid
+    are ``min((x + 1) tf / 2, t_end)``, within an ulp of ``linspace(0, t_end, n)`` for ``t_end`` = tf less an ulp.
+
+    One matrix of ``max(p, UNIT_GRID_MIN_COLUMNS)`` columns is built per grid size (the last few kept; ``p``
+    columns when that would exceed :data:`UNIT_GRID_MAX` entries) and its
+    first ``p`` columns returned (a Fortran-ordered view, as ``legvander``'s own result): column ``k`` of the
+    recurrence does not depend on the degree, so the values are ``legvander(x, p - 1)``'s bit for bit, and the
+    exact inversion's peak search (p = 12) and the limited designs (p = 20-24) share one matrix."""
+    n, p = int(n), int(p)
+    columns = max(p, UNIT_GRID_MIN_COLUMNS)
+    x, V = _unit_grid(n, columns if n * columns <= UNIT_GRID_MAX else p)  # never more than UNIT_GRID_MAX entries
+    return x, V[:, :p]
+
+
+@lru_cache(maxsize=4)
+def _unit_grid(n: int, columns: int) -> tuple[np.ndarray, np.ndarray]:
     x = np.linspace(-1.0, 1.0, n)
-    V = npleg.legvander(x, p - 1)
+    V = npleg.legvander(x, columns - 1)
     x.setflags(write=False)
     V.setflags(write=False)
     return x, V
