@@ -261,3 +261,27 @@ def test_dense_backend_with_an_inequality_the_equalities_imply(seed):
     a, b = solve_program(implied, "cvxpy"), solve_program(implied, "dense")
     assert a.status is Status.OPTIMAL and b.status is Status.OPTIMAL
     np.testing.assert_allclose(b.x, a.x, atol=1e-6)
+
+
+def test_dense_backend_linear_algebra_shortcuts_are_bit_identical_to_the_library_calls():
+    """The dense backend's triangular solves (LAPACK dtrtrs as scipy's solve_triangular calls it) and row norms
+    (the reduction np.linalg.norm makes) give the library calls' results bit for bit, and refuse what they
+    refuse (non-finite data, a singular factor)."""
+    from scipy.linalg import solve_triangular
+
+    from flexopt.engine import conic
+
+    rng = np.random.default_rng(0)
+    for n in (1, 3, 6, 14):
+        T = np.linalg.qr(rng.standard_normal((n + 5, n)), mode="r")[:n, :n]
+        for B in (rng.standard_normal(n), np.eye(n), rng.standard_normal((n, 3))):
+            for trans in (False, True):
+                for M in (T, np.asfortranarray(T)):
+                    np.testing.assert_array_equal(conic._upper_solve(M, B, transpose=trans),
+                                                  solve_triangular(M, B, trans="T" if trans else 0))
+        A = rng.standard_normal((40, n))
+        np.testing.assert_array_equal(conic._row_norms(A), np.linalg.norm(A, axis=1))
+    with pytest.raises(np.linalg.LinAlgError):
+        conic._upper_solve(np.diag([1.0, 0.0]), np.ones(2))
+    with pytest.raises(ValueError):
+        conic._upper_solve(np.diag([1.0, np.nan]), np.ones(2))

@@ -364,6 +364,12 @@ def _least_distance_map(prog: ConicProgram) -> tuple[np.ndarray, np.ndarray]:
 IMPLIED_ROW_RTOL = 1e-12
 
 
+def _row_norms(M: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(M, axis=1)`` of a real matrix, bit for bit (the same squares and the same reduction:
+    ``sqrt(add.reduce(M * M, axis=1))``, which ``norm`` computes as ``(M.conj() * M).real``), without its copies."""
+    return np.sqrt(np.add.reduce(M * M, axis=1))
+
+
 def _reduced_rows(prog: ConicProgram, G: np.ndarray, xq: np.ndarray):
     """The inequality rows and finite variable bounds of ``prog`` in ``w`` of ``x = xq + G w``, each row
     divided by its 2-norm, with bounds clipped to +-1e30: ``(C, lo, hi)``; None when a row that no
@@ -375,11 +381,11 @@ def _reduced_rows(prog: ConicProgram, G: np.ndarray, xq: np.ndarray):
     C = np.vstack([Ai @ G, G[bounded]])
     lo = np.concatenate([prog.lba[ineq] - Ai @ xq, prog.lbx[bounded] - xq[bounded]])
     hi = np.concatenate([prog.uba[ineq] - Ai @ xq, prog.ubx[bounded] - xq[bounded]])
-    nrm = np.linalg.norm(C, axis=1)
+    nrm = _row_norms(C)
     # a row the equalities already fix is round-off in w (norm ~1e-16 of the original row's): constant,
     # checked against its bounds to the substitution's rounding instead of normalised into a spurious
     # unit-norm constraint
-    orig = np.concatenate([np.linalg.norm(Ai, axis=1), np.ones(int(np.count_nonzero(bounded)))])
+    orig = np.concatenate([_row_norms(Ai), np.ones(int(np.count_nonzero(bounded)))])
     scale = orig * max(1.0, float(np.linalg.norm(xq)))
     empty = ~(nrm > IMPLIED_ROW_RTOL * orig)
     tol = 1e-9 * scale

@@ -166,12 +166,28 @@ def _legendre_derivative_powers(p: int) -> tuple[np.ndarray, ...]:
         # legder(I, r) runs its one-derivative step r times on the same array: one step on the previous
         # order's result is the same arithmetic (bit for bit), in p steps instead of p (p - 1) / 2
         if r:
-            dr = npleg.legder(dr, 1, scl=2.0, axis=0)
+            dr = _legder_step(dr, 2.0)
         d = np.zeros((p, p))
         d[: dr.shape[0]] = dr
         d.setflags(write=False)
         out.append(d)
     return tuple(out)
+
+
+def _legder_step(c: np.ndarray, scl: float) -> np.ndarray:
+    """``legder(c, 1, scl, axis=0)`` of a 2-D ``c`` with at least 2 rows, bit for bit, in whole-array operations.
+
+    ``legder`` scales ``c``, then for ``j = n .. 3`` sets ``der[j - 1] = (2j - 1) c[j]`` and adds ``c[j]`` into
+    ``c[j - 2]`` (``n`` = rows - 1), then ``der[1] = 3 c[2]``, ``der[0] = c[1]``: each row of one parity from
+    ``n`` or ``n - 1`` down to 1 becomes the running sum of those above it, added in the same order as a
+    cumulative sum of the reversed rows (sequential; ``a + b == b + a`` exactly), and ``der[i] = (2i + 1) c[i + 1]``
+    of those sums (``1 * x == x``)."""
+    c = c * scl
+    n = c.shape[0] - 1
+    for top in (n, n - 1):
+        if top >= 1:
+            c[top:0:-2] = np.cumsum(c[top:0:-2], axis=0)
+    return np.arange(1, 2 * n, 2, dtype=float)[:, None] * c[1:]
 
 
 def _legval(x: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -526,10 +542,10 @@ class InversionProgram:
             R = np.sqrt(tf) * (Rv @ T)
         else:
             Ew = sw[:, None] * np.column_stack(cols)
-            norms = np.linalg.norm(Ew, axis=0)
+            norms2 = np.einsum("ij,ij->j", Ew, Ew)  # squared column norms (only compared below)
             C = Q.T @ Ew
             Ew -= Q @ C
-            if np.any(np.linalg.norm(Ew, axis=0) < 0.5 * norms):
+            if np.any(np.einsum("ij,ij->j", Ew, Ew) < 0.25 * norms2):
                 # much of a column was in the polynomials' span: project once more ("twice is enough"; one
                 # pass already leaves only O(u) of the span when a column keeps half its norm or more)
                 C2 = Q.T @ Ew
