@@ -235,18 +235,23 @@ def test_dense_grid_in_normalised_time_is_shared_over_tf_and_within_an_ulp_of_li
 
 
 def test_finite_form_keeps_only_the_rows_before_tf_with_the_same_values():
-    """The finite form's grid runs past tf: its matrix keeps the rows before tf (C-ordered, what on_grid's
-    ``V[t < tf]`` copied per call); the values equal the whole matrix's bit for bit."""
+    """The finite form's grid runs past tf: its matrix keeps the rows before tf (what on_grid's ``V[t < tf]``
+    copied per call), bit for bit; the values equal the whole matrix's bit for bit given C-ordered, and to the
+    rounding of the products (a few u of the largest value; 64 u with margin) as kept, Fortran-ordered."""
     prog = make_program(InversionSpec(TransferFunctionPlant(NUM, DEN), OutputPlan(tf=2.2, yf=-0.35, coefficients=20,
                                                                                   cancellation="finite")))
     prep = limited._Prepared(prog, 300)
     t = prep.t_dense
     full = npleg.legvander(2.0 * t / prog.tf - 1.0, prog.p - 1)
-    assert prep.vander.shape == (int(np.sum(t < prog.tf)), prog.p) and prep.vander.flags.c_contiguous
+    assert prep.vander.shape == (int(np.sum(t < prog.tf)), prog.p)
+    np.testing.assert_array_equal(prep.vander, full[t < prog.tf])
     c = np.random.default_rng(2).standard_normal(prog.p)
     for k in (0, 1):
         f = TorqueFunction(prog, c, derivative=k)
-        np.testing.assert_array_equal(f.on_grid(t, prep.vander), f.on_grid(t, full))
+        np.testing.assert_array_equal(f.on_grid(t, np.ascontiguousarray(prep.vander)), f.on_grid(t, full))
+        # Fortran-ordered (as kept): the products summed in another order, within their rounding
+        got, want = f.on_grid(t, prep.vander), f.on_grid(t, full)
+        assert np.max(np.abs(got - want)) <= 64 * EPS * np.max(np.abs(want))
     with pytest.raises(ValueError):
         f.on_grid(t, full[:10])
 

@@ -179,8 +179,8 @@ class _Prepared:
     def vander(self):
         """``legvander(2 t/tf - 1, p - 1)`` on the dense grid (polynomial programs of moderate size), or None.
 
-        A grid that runs past tf (the finite form's tails) keeps only the rows of its times before tf, C-ordered:
-        the rows :meth:`TorqueFunction.on_grid` takes (``V[t < tf]``, a copy it made per evaluation before)."""
+        A grid that runs past tf (the finite form's tails) keeps only the rows of its times before tf: the rows
+        :meth:`TorqueFunction.on_grid` takes (``V[t < tf]``, a copy it made per evaluation before)."""
         prog = self.prog
         if self._vander is None and isinstance(prog, InversionProgram) and self.t_dense.size * prog.p <= 4_000_000:
             t = self.t_dense
@@ -188,7 +188,7 @@ class _Prepared:
             if inside.all():
                 self._vander = npleg.legvander(2.0 * t / prog.tf - 1.0, prog.p - 1)
             else:  # legvander is elementwise in t: these rows are those of the whole grid's matrix, bit for bit
-                self._vander = np.ascontiguousarray(npleg.legvander(2.0 * t[inside] / prog.tf - 1.0, prog.p - 1))
+                self._vander = npleg.legvander(2.0 * t[inside] / prog.tf - 1.0, prog.p - 1)
             self._vander.setflags(write=False)
         return self._vander
 

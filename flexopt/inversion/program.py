@@ -232,6 +232,7 @@ class _ZeroData:
     dN: complex
     F: np.ndarray  # Form I transform row (complex, length p)
     Stf: np.ndarray  # series at tf: sum_m y^(m)(tf) z^(-m-1), per basis function
+    Dz: complex = None  # D(z) (plant.D(z), kept: the forms' rows and torques use it many times)
 
 
 class InversionProgram:
@@ -276,11 +277,12 @@ class InversionProgram:
         dN = pl.dN(pl.zeros)  # N'(z) at every zero in one evaluation
         powers = np.arange(p) + 1.0
         for z, dNz in zip(pl.zeros, dN):
-            Dle = self._d_partial(z)
+            Dz = pl.D(complex(z))  # the value every pl.D(zd.z) below computed again
+            Dle = self._d_partial(z, Dz)
             zinv = z ** -powers
             F = (self.D0 * (zinv * Dle)[:, None]).sum(axis=0)
             Stf = (self.D1 * zinv[:, None]).sum(axis=0)
-            self.zero_data.append(_ZeroData(z=complex(z), dN=complex(dNz), F=F, Stf=Stf))
+            self.zero_data.append(_ZeroData(z=complex(z), dN=complex(dNz), F=F, Stf=Stf, Dz=Dz))
 
     def _cancel_rows(self, zd: _ZeroData) -> tuple[np.ndarray, complex]:
         """Complex cancellation row and its yf-coefficient for one cancelled zero.
@@ -298,7 +300,7 @@ class InversionProgram:
             fact = np.array([float(factorial(k)) for k in m])
             return (np.where(keep, self.D0, 0.0) / fact[:, None] * (z ** -(m + 1.0))[:, None]).sum(axis=0), 0.0
         # finite: F(z) + e^{-z tf} G(z) = 0 with G = D(z) [yf/z - Stf]
-        Dz = self.plant.D(z)
+        Dz = zd.Dz
         ez = np.exp(-z * tf)
         if abs(z * tf) > 2.0 * self.p:
             return self._series_row(zd, keep) - Dz * ez * zd.Stf, Dz * ez / z
@@ -306,28 +308,28 @@ class InversionProgram:
         x, w = composite_gauss_legendre(0.0, 1.0, intervals=max(4, int(np.ceil(abs(z * tf)))), nodes=24)
         V = npleg.legvander(2 * x - 1, self.p - 1)
         fin = tf * (V * (w * np.exp(-z * tf * x))[:, None]).sum(axis=0)
-        d_gt = Dz - self._d_partial(z)  # D_{>m}(z): the initial-condition terms (0 at rest)
+        d_gt = Dz - self._d_partial(z, Dz)  # D_{>m}(z): the initial-condition terms (0 at rest)
         ic0 = (self.D0 * (z ** -(np.arange(self.p) + 1.0) * d_gt)[:, None]).sum(axis=0)
         return Dz * fin - ic0, Dz * ez / z
 
-    def _d_partial(self, z) -> np.ndarray:
+    def _d_partial(self, z, Dz=None) -> np.ndarray:
         """``D_{<=m}(z)`` for m = 0..p-1 (initial conditions "torque"), or ``D(z)`` for all m ("rest").
 
         With the torque's initial conditions imposed (``tau^(i)(0) = 0``) the transform of
         ``D(d/dt) y`` carries the initial-condition terms of ``y``: ``D(z) Y(z) - IC(z)``, whose
         coefficient of ``y^(m)(0) z^(-m-1)`` is ``D_{<=m}(z)``. With the plant at rest the relation
-        is ``N T = D Y`` exactly and the coefficient is ``D(z)``.
+        is ``N T = D Y`` exactly and the coefficient is ``D(z)`` (``Dz`` when given: ``plant.D(z)``).
         """
         d_low = self.plant.den[::-1]
         if self.plan.initial_conditions == "rest":
-            return np.full(self.p, np.polyval(self.plant.den, z), dtype=complex)
+            return np.full(self.p, np.polyval(self.plant.den, z) if Dz is None else Dz, dtype=complex)
         partial = np.cumsum(d_low * z ** np.arange(d_low.size))
         return partial[np.minimum(np.arange(self.p), d_low.size - 1)].astype(complex)
 
     def _series_row(self, zd: _ZeroData, keep) -> np.ndarray:
         """Form I transform row restricted to the derivative orders in ``keep``."""
         z = zd.z
-        Dle = self._d_partial(z)
+        Dle = self._d_partial(z, zd.Dz)
         zinv = z ** -(np.arange(self.p) + 1.0)
         return (np.where(keep, self.D0, 0.0) * (zinv * Dle)[:, None]).sum(axis=0)
 
@@ -421,7 +423,7 @@ class InversionProgram:
                 if self.form == "printed" and not bounded:
                     modes.append((zd.z**k * np.exp(zd.z * ti), zd.F / zd.dN, 0.0))
                 elif self.form == "finite":
-                    Dz = self.plant.D(zd.z)
+                    Dz = zd.Dz
                     modes.append((zd.z**k * np.exp(zd.z * (ti - tf)), Dz * zd.Stf / zd.dN,  # -beta_z
                                   -Dz / (zd.z * zd.dN)))
             _add_modes(P_in, p_in, modes)
@@ -436,7 +438,7 @@ class InversionProgram:
             p_af = np.full(ta.size, pl.den[-1] / pl.num[-1] if k == 0 else 0.0)
             modes = []
             for zd in self.stable:
-                Dz = pl.D(zd.z)
+                Dz = zd.Dz
                 amp_c = zd.F / zd.dN * np.exp(zd.z * tf) - Dz * zd.Stf / zd.dN  # alpha e^{z tf} + beta
                 modes.append((zd.z**k * np.exp(zd.z * (ta - tf)), amp_c, Dz / (zd.z * zd.dN)))
             _add_modes(P_af, p_af, modes)
@@ -670,7 +672,7 @@ class TorqueFunction:
             if prog.form == "printed" and not bounded:
                 inside.append((zd.z, complex(zd.z**k * (zd.F @ c / zd.dN)) if k else complex(zd.F @ c / zd.dN), 0.0))
             elif prog.form == "finite":
-                Dz = prog.plant.D(zd.z)
+                Dz = zd.Dz
                 amp = (Dz * (zd.Stf @ c) - Dz * prog.yf / zd.z) / zd.dN
                 inside.append((zd.z, complex(zd.z**k * amp) if k else complex(amp), prog.tf))
         self.const_after = 0.0
@@ -678,7 +680,7 @@ class TorqueFunction:
             pl = prog.plant
             self.const_after = float(pl.den[-1] / pl.num[-1] * prog.yf) if k == 0 else 0.0
             for zd in prog.stable:
-                Dz = pl.D(zd.z)
+                Dz = zd.Dz
                 amp = zd.F @ c / zd.dN * np.exp(zd.z * prog.tf) - Dz * (zd.Stf @ c) / zd.dN + Dz * prog.yf / (zd.z * zd.dN)
                 after.append((zd.z, complex(zd.z**k * amp) if k else complex(amp), prog.tf))
         self.inside, self.after = inside, after
@@ -765,7 +767,8 @@ class TorqueFunction:
         len(poly)`` (a grid's Vandermonde matrix, built once by the caller for many coefficient vectors):
         the polynomial part is one product instead of a recurrence over the grid. ``V`` may instead hold only
         the rows of the times before tf (as many rows as those times, fewer than ``t``; a grid that runs past tf),
-        used as ``V[t < tf]`` is (give them C-ordered, as that copy is, for the same products bit for bit)."""
+        used as ``V[t < tf]`` is (C-ordered as that copy, the same products bit for bit; Fortran-ordered, as
+        ``legvander`` returns them, the same to the rounding of the products' summation order)."""
         t = np.asarray(t, dtype=float)
         poly = np.zeros(V.shape[1])
         poly[: self.poly.size] = self.poly
