@@ -108,16 +108,18 @@ def limited(repeat: int) -> None:
             design_with_limits(PLANT, plan(tf + 1e-9 * i), lim, "energy", method)
             ts.append(time.perf_counter() - t0)
         t_tf = statistics.median(ts)
-        line = (f"  {method:7s} limited design p = 20: cold {t_cold * 1e3:7.2f} ms (x{t_coll / t_cold:6.0f} faster than "
-                f"collocation), one new plan {t_one * 1e3:7.2f} ms (x{t_coll / t_one:6.0f}), tf sweep ({len(sweep)} "
-                f"values in [1.9, 3.0] s) median {t_tf * 1e3:7.2f} ms (x{t_coll / t_tf:6.0f}), max {max(ts) * 1e3:.2f} ms")
+        line = (f"  {method:7s} limited design p = 20: cold {t_cold * 1e3:7.2f} ms (x{t_coll / t_cold:6.0f} faster "
+                f"than collocation), one new plan {t_one * 1e3:7.2f} ms (x{t_coll / t_one:6.0f}), tf sweep "
+                f"({len(sweep)} values in [1.9, 3.0] s) median {t_tf * 1e3:7.2f} ms (x{t_coll / t_tf:6.0f}), "
+                f"max {max(ts) * 1e3:.2f} ms")
         if method == "dense":
             design_with_limits(PLANT, plan(2.2), lim, "energy", method)
             t_lim, _ = _median(lambda k: design_with_limits(PLANT, plan(2.2), Limits(torque=6.139e-3 * (1 + 0.01 * (k + 1))),
                                                             "energy", method), max(repeat, 5))
             line += f", limit sweep {t_lim * 1e3:6.2f} ms (x{t_coll / t_lim:6.0f})"
         print(line + f"; {d.solves} solves")
-        t_min, m = _median(lambda k: minimum_time(PLANT, search, lim, method=method), repeat if method == "dense" else 1)
+        t_min, m = _median(lambda k: minimum_time(PLANT, search, lim, method=method),
+                           repeat if method == "dense" else 1)
         print(f"          minimum-time search p = 24: {t_min * 1e3:8.1f} ms (x{t_coll / t_min:.0f}), {m.solves} solves "
               f"({len(m.history)} times tried), tf = {m.tf:.5f} s, bracket [{m.bracket[0]:.5f}, {m.bracket[1]:.5f}]"
               + (f" (median of {repeat})" if method == "dense" else ""))

@@ -208,7 +208,8 @@ def test_energy_node_counts_form_a_ladder_at_least_as_fine_as_the_quadrature():
     progs = [make_program(InversionSpec(TransferFunctionPlant(NUM, DEN), _plan(tf=tf))) for tf in (2.21, 2.22)]
     assert len({program_module.energy_intervals(pr.quadrature_intervals) for pr in progs}) == 1
     a = program_module._unit_energy_basis(256, 20)
-    assert program_module._unit_energy_basis(256, 20) is a and program_module._unit_energy_basis(256, 24)[2].shape[1] == 24
+    assert program_module._unit_energy_basis(256, 20) is a
+    assert program_module._unit_energy_basis(256, 24)[2].shape[1] == 24
     fresh = program_module._unit_energy_basis.__wrapped__(256, 20)  # the same computation, not cached
     for x, y in zip(a, fresh):
         np.testing.assert_array_equal(x, y)
@@ -267,7 +268,8 @@ def test_cached_limited_design_is_bit_identical_to_one_with_every_cache_cleared(
         return OutputPlan(tf=tf, yf=-0.35, coefficients=p, initial_conditions="rest", cancellation=form)
 
     cases = [(pl, plan(2.2), Limits(torque=TAU)), (pl, plan(2.35), Limits(torque=TAU)),
-             (pl, plan(2.35), Limits(torque=1.02 * TAU)), (TransferFunctionPlant(NUM, DEN), plan(2.35), Limits(torque=TAU)),
+             (pl, plan(2.35), Limits(torque=1.02 * TAU)),
+             (TransferFunctionPlant(NUM, DEN), plan(2.35), Limits(torque=TAU)),
              (pl, plan(2.35, p=22), Limits(torque=TAU))]
     warm = [design_with_limits(*case, "energy", "dense") for case in cases]
     for case, w in zip(cases, warm):

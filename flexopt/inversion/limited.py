@@ -201,7 +201,7 @@ class _Prepared:
 
     @property
     def energy_rows(self):
-        """``(R, r)``: the unscaled p + 1-row factor with ``||R c + r||^2`` the energy of ``c`` (:func:`_energy_factor`)."""
+        """``(R, r)``: the unscaled p + 1-row factor, ``||R c + r||^2`` the energy of ``c`` (:func:`_energy_factor`)."""
         if self._energy_rows is None:
             self._energy, self._energy_rows = _energy_factor(self.prog)
         return self._energy_rows
@@ -573,7 +573,7 @@ def design_with_limits(plant, plan: OutputPlan, limits: Limits, objective: str =
                           "method", backend=method, backend_status=ex.backend_status, status=ex.status)
     res = make_result(prog, ex.c, method, ex.status, ex.backend_status, ex.solve_time_s,
                       prog.conditions_condition, grid=(prep.t_dense, prep.vander),
-                      energy_operator=prep.energy_rows if objective == "energy" else True, grid_values=ex.torque_values)
+                      energy_operator=prep.energy_rows, grid_values=ex.torque_values)
     return LimitedDesign(result=res, limits=limits, objective=objective, worst=ex.worst, violations=ex.violations,
                          iterations=ex.rounds, constraint_points=ex.constraint_points, solve_time_s=ex.solve_time_s,
                          history=ex.history, limit_report=ex.report, solves=ex.rounds)

@@ -35,8 +35,7 @@ from flexopt.inversion.backends import matrix_condition
 from flexopt.inversion.spec import InversionSpec
 
 __all__ = ["InversionProgram", "legendre_endpoint_derivatives", "composite_gauss_legendre", "unit_grid",
-           "UNIT_GRID_MAX",
-           "energy_intervals"]
+           "UNIT_GRID_MAX", "UNIT_GRID_MIN_COLUMNS", "energy_intervals"]
 
 
 @lru_cache(maxsize=16)
@@ -232,7 +231,7 @@ class _ZeroData:
     dN: complex
     F: np.ndarray  # Form I transform row (complex, length p)
     Stf: np.ndarray  # series at tf: sum_m y^(m)(tf) z^(-m-1), per basis function
-    Dz: complex = None  # D(z) (plant.D(z), kept: the forms' rows and torques use it many times)
+    Dz: complex | None = None  # D(z) (plant.D(z), kept: the forms' rows and torques use it many times)
 
 
 class InversionProgram:
@@ -519,11 +518,12 @@ class InversionProgram:
         ``K = [tau_p coefficients; Re W; -Im W]``, ``W = F / N'(z)``; with the quadrature in normalised time
         ``t = u tf``, ``sqrt(w) B = sqrt(tf) [sqrt(w_u) V, sqrt(w_u) E]``, whose polynomial block and its QR
         factors ``Q R_v`` do not depend on tf (:func:`_unit_energy_basis`, kept per node count and ``p``). Per tf
-        only the modes' columns are projected out of ``Q`` (classical Gram-Schmidt, with a second pass
-        when a column loses more than half its norm, ``C``) and their remainder factored (``R_e``): ``sqrt(w) B = sqrt(tf) [Q, Q_e]
-        [[R_v, C], [0, R_e]]``, so ``R = sqrt(tf) [[R_v, C], [0, R_e]] K`` and ``r = 0`` (no term in ``yf``
-        inside ``[0, tf)``). Both factorisations are backward stable: ``R`` and the operator's own QR factor agree
-        to ``O(u)`` of ``||R_q||``. Nodes: :func:`energy_intervals` of :attr:`quadrature_intervals` pieces.
+        only the modes' columns are projected out of ``Q`` (classical Gram-Schmidt, with a second pass when a
+        column loses more than half its norm, ``C``) and their remainder factored (``R_e``):
+        ``sqrt(w) B = sqrt(tf) [Q, Q_e] [[R_v, C], [0, R_e]]``, so ``R = sqrt(tf) [[R_v, C], [0, R_e]] K`` and
+        ``r = 0`` (no term in ``yf`` inside ``[0, tf)``). Both factorisations are backward stable: ``R`` and the
+        operator's own QR factor agree to ``O(u)`` of ``||R_q||``. Nodes: :func:`energy_intervals` of
+        :attr:`quadrature_intervals` pieces.
         """
         if self.form == "finite":
             return None
@@ -717,9 +717,11 @@ class TorqueFunction:
     def on_grid_together(funcs, t: np.ndarray, V: np.ndarray) -> list:
         """``[f.on_grid(t, V) for f in funcs]`` for functions of one program (e.g. the torque and its rate of one
         plan), bit for bit, with each mode's exponential on the grid computed once for all of them."""
-        same = all(len(f.inside) == len(funcs[0].inside) and len(f.after) == len(funcs[0].after)
-                   and all(a[0] == b[0] and a[2] == b[2] for a, b in zip(f.inside + f.after, funcs[0].inside + funcs[0].after))
-                   and f.tf == funcs[0].tf and f.finite == funcs[0].finite for f in funcs)
+        f0 = funcs[0]
+        same = all(len(f.inside) == len(f0.inside) and len(f.after) == len(f0.after) and f.tf == f0.tf
+                   and f.finite == f0.finite
+                   and all(a[0] == b[0] and a[2] == b[2] for a, b in zip(f.inside + f.after, f0.inside + f0.after))
+                   for f in funcs)
         if not same:
             return [f.on_grid(t, V) for f in funcs]
         t = np.asarray(t, dtype=float)
@@ -728,7 +730,6 @@ class TorqueFunction:
             poly = np.zeros(V.shape[1])
             poly[: f.poly.size] = f.poly
             polys.append(poly)
-        f0 = funcs[0]
         m = t < f0.tf
         if m.all():
             return TorqueFunction._modes_together([V @ poly for poly in polys], [f.inside for f in funcs], t)
