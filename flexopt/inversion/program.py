@@ -119,11 +119,12 @@ def _unit_energy_basis(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, 
     checked (``|Q^T Q - I| <= 64 p u``), else ``Q R`` is a Householder QR."""
     u, w = composite_gauss_legendre(0.0, 1.0, intervals)
     sw = np.sqrt(w)
-    B = sw[:, None] * npleg.legvander(2.0 * u - 1.0, p - 1)
+    B = npleg.legvander(2.0 * u - 1.0, p - 1)
+    B *= sw[:, None]  # in place: one matrix of nodes x p allocated (its pages are the build's cost), not three
     d = np.sqrt(2.0 * np.arange(p) + 1.0)
-    Q = B * d
-    if np.max(np.abs(Q.T @ Q - np.eye(p))) <= 64 * p * np.finfo(float).eps:
-        R = np.diag(1.0 / d)
+    if np.max(np.abs((B.T @ B) * np.outer(d, d) - np.eye(p))) <= 64 * p * np.finfo(float).eps:  # Q^T Q - I
+        B *= d
+        Q, R = B, np.diag(1.0 / d)
     else:
         Q, R = np.linalg.qr(B)
     for a in (u, sw, Q, R):
