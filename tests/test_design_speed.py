@@ -336,3 +336,14 @@ def test_unit_grid_serves_every_p_from_one_matrix_with_legvanders_values():
     big = program_module.UNIT_GRID_MAX // 12
     assert program_module.unit_grid(big, 12)[1].base.shape == (12, big)  # p columns only: within the cap
     program_module._unit_grid.cache_clear()
+
+
+def test_limited_result_reads_the_verification_grid_to_the_rounding_of_the_closed_form():
+    """The limited design's result takes its peak search's values, tau(tf-) and the torque's term sizes from
+    what the design computed already: tau(tf-) equal to the closed form's own evaluation to its rounding
+    (u times the terms' sizes, a few units; 64 with margin), the amplification the program's bit for bit."""
+    d = design_with_limits(TransferFunctionPlant(NUM, DEN), _plan(), Limits(torque=TAU), "energy", "dense")
+    res, prog = d.result, d.result.program
+    direct = float(prog.torque(res.basis_coefficients, np.array([np.nextafter(res.tf, 0)]))[0])
+    assert abs(res.torque_at_tf - direct) <= 64 * EPS * prog.term_size(res.basis_coefficients)
+    assert res.torque_amplification == prog.term_size(res.basis_coefficients) / res.peak_torque

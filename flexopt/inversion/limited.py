@@ -334,9 +334,9 @@ class _LimitedProgram:
     def verify(self, c):
         """Worst values on the dense grids, the report per given limit, and where limits are exceeded."""
         lim = self.limits
-        tau, rate = (np.abs(v) for v in self.prep.values_together(c))
-        self.last_torque = (c, tau)  # |tau| of the last c verified: the result's peak search reuses it
-        values = {"torque": (tau, self.t_dense), "torque_rate": (rate, self.t_dense)}
+        signed, rate = self.prep.values_together(c)
+        self.last_torque = (c, signed)  # tau of the last c verified: the result's peak search reuses it
+        values = {"torque": (np.abs(signed), self.t_dense), "torque_rate": (np.abs(rate), self.t_dense)}
         if self.sim is not None:
             cc = np.concatenate([c, [1.0]])
             values.update({name: (np.abs(self.sim[name] @ cc), self.t_sim) for name in ("tip_deflection", "joint_speed")})
@@ -439,7 +439,7 @@ class _Exchange:
     report: dict | None
     constraint_points: int
     history: list
-    torque_values: np.ndarray | None = None  # |tau| of c on the dense grid (its last verification)
+    torque_values: np.ndarray | None = None  # tau of c on the dense grid (its last verification)
 
 
 def _design(prep, limits, arm, objective, method, options, max_rounds) -> _Exchange:

@@ -457,8 +457,7 @@ class InversionProgram:
         """Sum of the sizes of the torque's closed-form terms (Legendre coefficients of the
         polynomial part, amplitudes of the modes) [N m]: evaluating the torque loses
         log10(term_size / peak) digits to cancellation."""
-        f = TorqueFunction(self, c, bounded=True)
-        return float(np.sum(np.abs(f.poly)) + sum(abs(a) for _, a, _ in f.inside))
+        return TorqueFunction(self, c, bounded=True).term_size()
 
     def torque_function(self, c, bounded: bool = False) -> "TorqueFunction":
         """Fast closed-form evaluator of the torque for coefficients ``c``."""
@@ -698,6 +697,11 @@ class TorqueFunction:
             else:
                 val += (a * np.exp(z * (t - t0))).real
         return val
+
+    def term_size(self) -> float:
+        """Sum of the sizes of the terms inside ``[0, tf)``: the Legendre coefficients of the polynomial part and
+        the amplitudes of the modes (:meth:`InversionProgram.term_size`)."""
+        return float(np.sum(np.abs(self.poly)) + sum(abs(a) for _, a, _ in self.inside))
 
     @staticmethod
     def _modes_together(vals, modes_of, t):

@@ -125,8 +125,9 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
     ``energy_operator``: the energy as ``||R c + r||^2`` from the program's ``energy_operator`` (the same
     quadrature, one product; for programs that hold it already) instead of evaluating the torque there, or a
     factor ``(R, r)`` given with the same norm (e.g. its compressed p + 1 rows).
-    ``grid_values``: ``|tau|`` of ``c`` on ``grid``'s times when the caller has them (a limited design's last
-    verification, the same evaluation :meth:`TorqueFunction.on_grid` makes here), used with ``grid``.
+    ``grid_values``: ``tau`` of ``c`` on ``grid``'s times when the caller has them (a limited design's last
+    verification, the same evaluation :meth:`TorqueFunction.on_grid` makes here), used with ``grid``; on
+    such a grid, ending at ``tf`` less an ulp, ``torque_at_tf`` is its last value.
     """
     plan, plant = prog.plan, prog.plant
     tf = plan.tf
@@ -136,11 +137,13 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
 
     fun = prog.torque_function(c)  # the closed form for these coefficients, built once (vector and scalar routes)
     t1 = min(end, np.nextafter(tf, 0)) if prog.form != "finite" else end
-    values = None
+    values = tau_end = None
     if grid is not None and grid[1] is not None and grid[0].size == n and grid[0][0] == 0.0 and grid[0][-1] == t1 \
             and isinstance(fun, TorqueFunction):
         # the same grid as linspace(0, t1, n): its matrix is built already (and the values, when given)
         values = fun.on_grid(grid[0], grid[1]) if grid_values is None else grid_values
+        if prog.form != "finite":  # the grid ends at tf less an ulp: tau(tf-) is its last value
+            tau_end = float(values[-1])
     elif isinstance(fun, TorqueFunction) and prog.form != "finite" and n * prog.p <= UNIT_GRID_MAX:
         # the grid in normalised time, x = 2 j / (n - 1) - 1, whose Vandermonde matrix is the same for every
         # tf: the samples sit within an ulp of linspace(0, t1, n) (t1 = tf less an ulp), and the peak is
@@ -166,7 +169,9 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         with np.errstate(over="ignore"):
             energy = float(np.sum(w * fun(x) ** 2))  # inf for the printed form's divergence
     viol = float(np.max(np.abs(prog.A_eq @ c - prog.b_eq))) if prog.A_eq.size else 0.0
-    amplification = prog.term_size(c) / bounded_peak if bounded_peak > 0 else 0.0
+    # the bounded torque's terms: fun's own unless the printed form's divergent modes are in it
+    terms = fun.term_size() if isinstance(fun, TorqueFunction) and prog.form != "printed" else prog.term_size(c)
+    amplification = terms / bounded_peak if bounded_peak > 0 else 0.0
     cond_a = _conditions_condition(prog)
     if cond_a > INACCURATE_CONDITION and status == Status.OPTIMAL:
         # the same data gets the same status whichever backend solved it (the analytic backend
@@ -180,6 +185,7 @@ def make_result(prog: InversionProgram, c, method: str, status, backend_status: 
         spec=prog.spec, method=method, status=status, basis_coefficients=c,
         coefficients=prog.monomial_coefficients(c), condition_number=condition_number,
         cancellation_residual=residual, peak_torque=peak, peak_time=peak_t, energy=energy,
-        torque_at_tf=float(fun(np.array([np.nextafter(tf, 0)]))[0]), solve_time_s=solve_time_s,
+        torque_at_tf=tau_end if tau_end is not None else float(fun(np.array([np.nextafter(tf, 0)]))[0]),
+        solve_time_s=solve_time_s,
         backend_status=backend_status, constraint_violation=viol, torque_amplification=amplification,
         program=prog)
