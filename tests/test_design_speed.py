@@ -4,8 +4,11 @@ minimum-time searches' solve counts. Nothing here is timed (the times are in ben
 
 import numpy as np
 import pytest
+from numpy.polynomial import legendre as npleg
 
 from flexopt import plant as plant_module
+from flexopt.engine import conic
+from flexopt.inversion import program as program_module
 from flexopt.inversion import OutputPlan, stable_inversion
 from flexopt.inversion import limited
 from flexopt.inversion.factory import make_program
@@ -142,10 +145,6 @@ def test_direct_dense_method_matches_cvxpy():
 
 
 # --- the tf-independent factors of the limited design (normalised time) -----------------------------------
-
-from flexopt.engine import conic  # noqa: E402
-from flexopt.inversion import program as program_module  # noqa: E402
-from numpy.polynomial import legendre as npleg  # noqa: E402
 
 #: a plant with a complex pair of stable zeros (-3 +- 40j) besides a real one on each side: the energy
 #: factor's real and imaginary mode columns

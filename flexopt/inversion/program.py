@@ -106,7 +106,7 @@ def energy_intervals(needed: int) -> int:
         k += 1
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=4)  # each nodes x p doubles (~1 MB on the paper's plant; at most 64 000 x p)
 def _unit_energy_basis(intervals: int, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(u, sqrt(w), Q, R)``: the composite Gauss-Legendre nodes and root weights on ``[0, 1]``
     (:func:`composite_gauss_legendre`) and factors ``Q R = sqrt(w) legvander(2 u - 1, p - 1)``, ``Q`` with
