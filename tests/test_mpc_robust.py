@@ -60,6 +60,7 @@ def test_problem_keys_named(tmp_path):
     doc = tomllib.loads(Path(__file__).parents[1].joinpath("problems", "mpc_path_following.toml").read_text())
     doc.pop("evaluate", None)
     doc["mpc"]["compare_robust"] = False  # (the showcase compares with the robust form; not with robust itself)
+    doc["mpc"].pop("compare_lag_aware", None)  # (a run of that comparison on the [evaluate] plant)
     assert read_mpc_problem({**doc, "mpc": {**doc["mpc"], "robust": "disturbance"}})[1].robust == "disturbance"
     for key, value in (("robust", "scenario"), ("robust_margin", 0.7), ("robust_rate", -1.0)):
         with pytest.raises(InvalidInputError) as exc:

@@ -139,7 +139,8 @@ def test_problem_summary_reports_the_targets(tmp_path):
     v_d, from its own plan at rest (the same run as the robust design at v_d, rebuilt here)."""
     from flexopt.mpc.problem import run
 
-    doc = _doc(speed_target=2.2, reference=False, both_models=False, baselines=False, compare_robust=True)
+    doc = _doc(speed_target=2.2, reference=False, both_models=False, baselines=False, compare_robust=True,
+               compare_lag_aware=False)  # (it needs the [evaluate] plant, popped here)
     doc["path"]["model"] = "linear"
     doc.pop("evaluate", None)
     s = run(doc, tmp_path / "m.toml").summary
@@ -166,7 +167,8 @@ def test_baselines_at_a_target_between_v_d_and_vmax(tmp_path):
     gains the variant gamma_dot <= target, between the optimum (<= vmax) and the v_d variant."""
     from flexopt.mpc.problem import run
 
-    doc = _doc(speed_target=2.1, reference=False, both_models=False, baselines=True, compare_robust=False)
+    doc = _doc(speed_target=2.1, reference=False, both_models=False, baselines=True, compare_robust=False,
+               compare_lag_aware=False)  # (it needs the [evaluate] plant, popped here)
     doc["path"]["model"] = "linear"
     doc["path"]["duration"] = 0.6
     doc.pop("evaluate", None)

@@ -33,6 +33,9 @@ MPC's sample intervals included) and an ``[mpc]`` table (every key checked, erro
                             # (flexopt.mpc.baselines; summary key "baselines"; a few s more)
     compare_robust = false  # also run the robust fast form (robust = "disturbance", the robust_* keys
                             # above) on every model and the [evaluate] plant (summary "robust_comparison")
+    compare_lag_aware = false  # with compare_robust and an [evaluate] amplifier bandwidth: also the robust
+                            # fast form predicting through that lag, on the [evaluate] plant with
+                            # observer "kalman_lag" (robust_comparison.evaluation_lag_aware)
     [mpc.weights]           # error = 100.0, speed = 1.0, accel = 1e-3
     [mpc.daqp]              # DAQP settings passed through (iter_limit, primal_tol, ...; names checked)
     [mpc.osqp]              # OSQP settings passed through (eps_abs, eps_rel, max_iter, ...)
@@ -74,10 +77,23 @@ robust option's margins are measured at ``v_d``, :func:`robust_speed_target`), r
 run: ``status`` and ``message``) and, with an ``[evaluate]`` table, on the evaluation plant
 (``evaluation``: ``peak_command``, ``saturated_time_s``, ``path_end_time_s``, ``mpc_n_softened``,
 ``status``).
+
+With ``compare_lag_aware = true`` too (it needs ``compare_robust = true`` and an ``[evaluate]`` table whose
+actuator has a ``bandwidth_hz``), ``robust_comparison`` gains ``evaluation_lag_aware``: the robust fast
+form predicting the inner law held at the control rate through the amplifier's lag
+(``actuator_lag_hz`` = ``[evaluate.actuator] bandwidth_hz``, ``inner_rate_hz`` = ``[evaluate.sensing]
+rate_hz``) with the margins of :data:`LAG_AWARE_ROBUST_MARGINS`, on the same evaluation plant with
+``observer = "kalman_lag"`` (the filter that knows the lag, whose lag state the MPC starts from): the
+keys of ``evaluation`` plus ``loop_spectral_radius`` (the linear sampled loop with that filter), and the
+choices (``observer``, ``actuator_lag_hz``, ``inner_rate_hz``, ``robust_margin``, ``robust_growth``).
+A key rather than automatic with ``compare_robust``: the run uses another observer than the file's
+``[evaluate.sensing]`` asks for, which a file should say, and files without the key keep their summaries
+(it adds a second prediction model and evaluation run: ~0.6 s on the showcase).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -85,6 +101,7 @@ import numpy as np
 
 from flexopt.errors import InvalidInputError, SimulationDivergedError, SolverError
 from flexopt.evaluate.design import run_design
+from flexopt.evaluate.observer import sampled_loop_spectral_radius
 from flexopt.evaluate.problem import run_evaluation
 from flexopt.io.problem import TableReader
 from flexopt.io.results import SolveOutput, diverged_output
@@ -103,11 +120,21 @@ from flexopt.status import Status
 from flexopt.validity import add_warning
 
 __all__ = ["run", "read_mpc_problem", "baselines_summary", "robust_comparison", "robust_speed_target",
-           "add_robust_gaps"]
+           "add_robust_gaps", "LAG_AWARE_ROBUST_MARGINS"]
 
 #: length of the offline optimum's plan beyond the MPC's path end (it must contain the optimum's
 #: path end; the torque is constrained over all of it, the plan's last sample is 0)
 OFFLINE_PLAN_MARGIN_S = 0.09
+
+#: the robust option's margins with the lag-aware prediction (``compare_lag_aware``): ``robust_margin``
+#: 0.03 and ``robust_growth`` 0.1 instead of the defaults (0.06 / 0.25, measured for the lag-blind
+#: prediction). With ``"kalman_lag"`` they hold umax on the 64 draws of ``draw_samples(64, 0)`` and the
+#: nominal arm (0 of 65 over 1.001 umax, worst 0.9851 on the 1 % damping plant, 0.9930 on the Monte
+#: Carlo lab; ``draw_samples(64, 1)``: 0 of 65, worst 0.9551 / 0.9617; the showcase's plant with its
+#: noise: 0 of 65, worst 0.9858) and end the path at 0.3334 s on the nominal arm, earlier than the
+#: lag-free robust MPC with ``"kalman"`` (0.3356 s); the defaults with the lag-aware prediction end at
+#: 0.3479 s; docs/design-notes.md §9
+LAG_AWARE_ROBUST_MARGINS = {"robust_margin": 0.03, "robust_growth": 0.1}
 
 _SPEC_FIELDS = {"umax", "vmax", "amax", "horizon", "sample_time", "subdivisions", "torque_margin",
                 "singular_margin", "weights", "osqp", "ipopt", "qp_solver", "daqp", "robust", "robust_margin",
@@ -189,7 +216,8 @@ def read_mpc_problem(doc: dict):
                 "reference": t.boolean("reference", True),
                 "both_models": t.boolean("both_models", True),
                 "baselines": t.boolean("baselines", False),
-                "compare_robust": t.boolean("compare_robust", False)}
+                "compare_robust": t.boolean("compare_robust", False),
+                "compare_lag_aware": t.boolean("compare_lag_aware", False)}
         t.finish()
     except InvalidInputError as exc:
         raise _prefixed(exc) from None
@@ -205,7 +233,33 @@ def read_mpc_problem(doc: dict):
             raise InvalidInputError("evaluate.sensing.rate_hz", f"must make mpc.sample_time = {spec.sample_time:g} s a "
                                     f"whole number of control periods, got {req.plant.sensing.rate_hz:g} Hz "
                                     f"({periods:.6g} periods)")
+    opts["lag_aware"] = _lag_aware_fields(spec, opts, req)
     return path_spec, spec, arm, model, opts
+
+
+def _lag_aware_fields(spec: MPCSpec, opts: dict, req) -> dict | None:
+    """The spec fields of the lag-aware robust run (``compare_lag_aware``), checked; None when it is off."""
+    if not opts["compare_lag_aware"]:
+        return None
+    field = "mpc.compare_lag_aware"
+    if not opts["compare_robust"]:
+        raise InvalidInputError(field, "adds a run to the robust comparison: set compare_robust = true too, or "
+                                       "compare_lag_aware = false")
+    if req is None or req.plant.actuator.bandwidth_hz is None:
+        raise InvalidInputError(field, "predicts through the evaluation plant's amplifier lag: it needs an "
+                                       "[evaluate] table with [evaluate.actuator] bandwidth_hz (got "
+                                       f"{'no [evaluate] table' if req is None else 'no bandwidth_hz'}); add it, "
+                                       "or set compare_lag_aware = false")
+    fields = {"actuator_lag_hz": float(req.plant.actuator.bandwidth_hz),
+              "inner_rate_hz": float(req.plant.sensing.rate_hz), **LAG_AWARE_ROBUST_MARGINS}
+    try:
+        dataclasses.replace(spec, robust="disturbance", **fields)
+    except InvalidInputError as exc:
+        raise InvalidInputError(field, f"the lag-aware prediction at the evaluation plant's bandwidth "
+                                       f"{fields['actuator_lag_hz']:g} Hz and control rate "
+                                       f"{fields['inner_rate_hz']:g} Hz is refused ({exc.field}: {exc.message}); "
+                                       "change [evaluate], or set compare_lag_aware = false") from None
+    return fields
 
 
 def run(doc: dict, source: Path) -> SolveOutput:
@@ -413,7 +467,34 @@ def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, 
         else:
             out["evaluation"] = {k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s",
                                                                "mpc_n_softened", "status")}
+        if opts.get("lag_aware"):
+            out["evaluation_lag_aware"] = _lag_aware_evaluation(design, initial_plan, y_final, opts, arm)
     return out
+
+
+def _lag_aware_evaluation(design, initial_plan, y_final: float, opts: dict, arm) -> dict:
+    """The robust fast form predicting through the amplifier lag (``opts["lag_aware"]``) on the
+    ``[evaluate]`` plant with ``observer = "kalman_lag"`` (``robust_comparison.evaluation_lag_aware``).
+
+    The plan at rest is ``initial_plan``: it comes from the reference (IPOPT) form, which is lag-free
+    and has no robust margins, so the lag and margin fields do not change it."""
+    fields, req = opts["lag_aware"], opts["evaluate"]
+    lag_design = design_mpc(design.path_spec, dataclasses.replace(design.spec, **fields), design.arm)
+    plant = dataclasses.replace(req.plant, sensing=dataclasses.replace(req.plant.sensing, observer="kalman_lag"))
+    entry = {"observer": "kalman_lag", **fields}
+    entry["loop_spectral_radius"] = sampled_loop_spectral_radius(plant.arm, arm, lag_design.K, plant.sensing,
+                                                                 plant.actuator)
+    sampled = MPCSampled(lag_design, FastMPC(lag_design, robust="disturbance"), initial_plan, y_final=y_final,
+                         path_end_tol=opts["path_end_tol"])
+    try:
+        ev = run_design(sampled, plant, req.duration, window_s=req.window_s, settle_band_m=req.settle_band_m,
+                        planning_arm=arm)
+    except SimulationDivergedError as exc:
+        entry.update({"status": exc.status, "message": str(exc)})
+        return entry
+    entry.update({k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s",
+                                                 "mpc_n_softened", "status")})
+    return entry
 
 
 def add_robust_gaps(baselines: dict, comparison: dict) -> None:
