@@ -118,6 +118,13 @@ def _mpc_table(summary: dict, directory: Path) -> Path:
             rows.append((f"robust MPC on the evaluation plant ({ev['observer']} observer, inner law at "
                          f"{ev['rate_hz']:g} Hz): the command before the amplifier's saturation", rev["peak_command"],
                          rev["saturated_time_s"], rev.get("path_end_time_s")))
+        lag = rc.get("evaluation_lag_aware")  # compare_lag_aware: absent from older summaries
+        if isinstance(lag, dict) and lag.get("peak_command") is not None:
+            rows.append((f"robust MPC, lag-aware prediction (amplifier {lag['actuator_lag_hz']:g} Hz, inner law at "
+                         f"{lag['inner_rate_hz']:g} Hz, margins {lag['robust_margin']:g} / {lag['robust_growth']:g}), "
+                         f"{lag.get('observer', 'kalman_lag')} observer, evaluation plant: the command before the "
+                         "amplifier's saturation", lag["peak_command"], lag["saturated_time_s"],
+                         lag.get("path_end_time_s")))
     bl = summary.get("baselines")
     if isinstance(bl, dict) and isinstance(bl.get("models"), dict) and primary in bl["models"]:
         # fair baselines on the primary model (flexopt.mpc.baselines)
