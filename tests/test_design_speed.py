@@ -15,7 +15,7 @@ from flexopt.inversion.factory import make_program
 from flexopt.inversion.limited import design_with_limits, minimum_time
 from flexopt.inversion.program import TorqueFunction
 from flexopt.inversion.spec import InversionSpec
-from flexopt.limits import Limits
+from flexopt.limits import LIMIT_TOLERANCE, Limits
 from flexopt.plant import TransferFunctionPlant
 
 NUM, DEN = [92.5, 0.0, -4.924e6, 0.0, 1.163e10], [1.0, 0.0, 56780.0, 0.0, 1.307e8, 0.0, 0.0]  # eq. (17) as printed
@@ -185,6 +185,7 @@ def test_energy_factor_has_the_quadrature_operators_norm(num, den, form, tf, p):
                                                      initial_conditions="rest")))
     R, r = prog.energy_operator
     Rf, rf = prog.energy_factor
+    assert not Rf.flags.writeable and not rf.flags.writeable  # cached on a program designs share
     assert Rf.shape == (p + sum(1 if zd.z.imag == 0 else 2 for zd in prog.stable), p) and not rf.any()
     scale = np.linalg.norm(R, 2)
     rng = np.random.default_rng(1)
@@ -266,10 +267,11 @@ def test_cached_limited_design_is_bit_identical_to_one_with_every_cache_cleared(
     def plan(tf, p=20):
         return OutputPlan(tf=tf, yf=-0.35, coefficients=p, initial_conditions="rest", cancellation=form)
 
-    cases = [(pl, plan(2.2), Limits(torque=TAU)), (pl, plan(2.35), Limits(torque=TAU)),
-             (pl, plan(2.35), Limits(torque=1.02 * TAU)),
-             (TransferFunctionPlant(NUM, DEN), plan(2.35), Limits(torque=TAU)),
-             (pl, plan(2.35, p=22), Limits(torque=TAU))]
+    # at tf = 2.35 the free design peaks at ~0.934 TAU (both forms): 0.92 and 0.90 TAU are active limits
+    cases = [(pl, plan(2.2), Limits(torque=TAU)), (pl, plan(2.35), Limits(torque=0.92 * TAU)),
+             (pl, plan(2.35), Limits(torque=0.90 * TAU)),
+             (TransferFunctionPlant(NUM, DEN), plan(2.35), Limits(torque=0.92 * TAU)),
+             (pl, plan(2.35, p=22), Limits(torque=0.92 * TAU))]
     warm = [design_with_limits(*case, "energy", "dense") for case in cases]
     for case, w in zip(cases, warm):
         _clear_design_caches()
@@ -279,7 +281,9 @@ def test_cached_limited_design_is_bit_identical_to_one_with_every_cache_cleared(
             (cold.worst, cold.violations, cold.result.energy, cold.result.peak_torque)
     coeffs = [w.result.basis_coefficients for w in warm]
     assert np.max(np.abs(coeffs[1] - coeffs[0])) > 1e-6  # a new tf
-    assert np.max(np.abs(coeffs[2] - coeffs[1])) > 1e-9 or form == "finite" or warm[1].violations["torque"] == 0
+    assert np.max(np.abs(coeffs[2] - coeffs[1])) > 1e-6 * np.max(np.abs(coeffs[1]))  # a new (active) limit
+    tol = 1.0 + LIMIT_TOLERANCE  # the verification's own acceptance of a met limit
+    assert warm[1].result.peak_torque <= 0.92 * TAU * tol and warm[2].result.peak_torque <= 0.90 * TAU * tol
     np.testing.assert_array_equal(coeffs[3], coeffs[1])  # a new plant object with equal coefficients
     assert coeffs[4].size == 22
 

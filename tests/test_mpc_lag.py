@@ -54,8 +54,9 @@ def designs():
 
 def test_default_off_is_the_lag_free_mpc(designs):
     """Without the option nothing changes: no correction, the one-call kernel route, the runner hands no
-    lag state to the law, and a lag state passed to the step is ignored bit for bit (the whole loop
-    against the code before the option, both routes and observers: a one-off check)."""
+    lag state to the law, and a lag state passed to the step is ignored bit for bit. (The whole loop against
+    the code before the option, both routes and observers, was compared once, bit for bit, by hand; this
+    test checks the step, not that history.)"""
     off = designs[0]
     assert off.spec.actuator_lag_hz is None and off.spec.inner_rate_hz is None and off.model.lag is None
     a, b = FastMPC(off), FastMPC(off)
@@ -153,6 +154,13 @@ def test_step_linearises_the_corrected_command(designs):
         fd = (cmd(a + d) - cmd(a - d)) / (2 * e)
         # central difference: O(e^2) truncation of the smooth path terms, rounding ~1e-16 / e
         assert np.allclose(lin.du_da[:, i], fd, rtol=0, atol=1e-6 * np.max(np.abs(fd)) + 1e-9), i
+    # one_call is a public switch: set on a lag-aware solver it must not bypass the correction (the fused
+    # kernel would overwrite the corrected linearisation)
+    forced = FastMPC(on, robust="none")
+    forced.one_call = True
+    forced._tau0 = tau0
+    forced._qp(x, g, v, om, a)
+    assert np.array_equal(forced._lin.u, lin.u) and np.array_equal(forced._lin.du_da, lin.du_da)
 
 
 @pytest.mark.parametrize("index", WORST)

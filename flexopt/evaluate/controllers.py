@@ -145,7 +145,7 @@ def compiled_law_of(controller, ts: np.ndarray) -> CompiledLaw | None:
     if law_owner is None:
         return None
     for name in getattr(controller, "COMPILED_MIRRORS", ("command",)):
-        if name in vars(controller) or next((c for c in cls.__mro__ if name in vars(c)), None) not in law_owner.__mro__:
+        if name in getattr(controller, "__dict__", {}) or next((c for c in cls.__mro__ if name in vars(c)), None) not in law_owner.__mro__:
             return None
     return controller.compiled_law(np.asarray(ts, float))
 

@@ -371,7 +371,10 @@ def _energy_factor(prog):
     # the (p + 1)-row system without the analytic method's preconditioning and refinement steps
     c = solve_qp(small, "analytic", {"precondition": False}).c
     scale = max(float(np.linalg.norm(small.R @ c + small.r)), 1e-300)
-    return (small.R / scale, small.r / scale), (small.R, small.r)
+    out = ((small.R / scale, small.r / scale), (small.R, small.r))
+    for a in (*out[0], *out[1]):  # cached on the prepared plan, shared by every design on it
+        a.setflags(write=False)
+    return out
 
 
 #: family method -> (engine backend, default options; the caller's options update them). Not

@@ -556,7 +556,10 @@ class InversionProgram:
             Re = np.linalg.qr(Ew, mode="r")
             Km = np.array(rows)
             R = np.sqrt(tf) * np.vstack([Rv @ T + C @ Km, Re @ Km])
-        return R, np.zeros(R.shape[0])
+        r = np.zeros(R.shape[0])
+        for a in (R, r):  # cached on the program, which every design on a cached plan shares
+            a.setflags(write=False)
+        return R, r
 
     # ---------------------------------------------------------------- reports
     def polish(self, c, digits: int = 60, steps: int = 2) -> np.ndarray:

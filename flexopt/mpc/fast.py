@@ -131,7 +131,8 @@ class StepResult:
     info : dict
         ``torque_slack`` (largest slack used [N m]) and ``softened`` (a slack above
         :data:`SLACK_REPORT` ``* umax``), ``linearise_time_s`` (time in the prediction's linearisation
-        [s]; with ``one_call``, the default, the one compiled call that also builds the QP data); with ``sqp_iterations > 1`` also ``sqp_converged``; with ``spec.robust = "disturbance"``
+        [s]; with ``one_call``, the default, the one compiled call that also builds the QP data); with
+        ``sqp_iterations > 1`` also ``sqp_converged``; with ``spec.robust = "disturbance"``
         also ``disturbance`` (smallest and largest ``du_j`` [N m], the disturbance's torque the bounds were
         shifted by) and ``predicted_max_torque_with_disturbance`` (``max |u_j + du_j|`` of the plan [N m]).
     """
@@ -334,7 +335,8 @@ class FastMPC:
         """The scaled QP data ``(P, q, A, l, u, finite)`` linearised around ``a_bar`` (buffers reused)."""
         m = self.model
         t0 = time.perf_counter()
-        one = self.one_call and m.kernel == "numba"
+        # the lag correction needs the two-call route (it corrects the linearisation before the QP data)
+        one = self.one_call and m.kernel == "numba" and m.lag is None
         if one:  # linearised below, with the QP data
             lin = self._linbuf
         elif m.kernel == "numba":

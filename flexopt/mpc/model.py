@@ -148,7 +148,8 @@ class LagCorrection:
     (``T_1`` the columns of ``j >= 1``; exact, no further linearisation). Inside each MPC sample
     ``u_c`` is the degree-``subdivisions`` polynomial through its ``subdivisions + 1`` points (``u_c``
     is smooth within a sample; its slope jumps where ``gamma_ddot`` does, at the samples); the
-    integral of each period is a 12-point Gauss-Legendre rule (exact for that polynomial). The
+    integral of each period is a 12-point Gauss-Legendre rule (the integrand is the polynomial times
+    a matrix exponential: not exact, but its error at a 1 kHz period is far below the interpolation's). The
     interpolation is the only approximation: its error is that of interpolating the continuous
     loop's torque (fastest pole ~ -416 rad/s on the IST arm) on ``Ts / subdivisions`` spacing.
 

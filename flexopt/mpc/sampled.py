@@ -102,7 +102,7 @@ class MPCSampled:
             raise InvalidInputError("mpc.sample_time", f"must be a whole number of control periods: {Ts:g} s at "
                                                        f"{1.0 / dt:g} Hz is {ratio:.6g} periods; choose a sample time "
                                                        "or a rate_hz that divide")
-        rate = self.design.spec.inner_rate_hz
+        rate = self.fast.design.spec.inner_rate_hz  # the solver's own spec: it is the one that predicts the lag
         if self._lag_aware and abs(rate * dt - 1.0) > 1e-9:
             raise InvalidInputError("mpc.inner_rate_hz", f"the MPC predicts an inner law at {rate:g} Hz, but the "
                                                          f"plant's control rate is {1.0 / dt:g} Hz: set inner_rate_hz "
