@@ -321,8 +321,6 @@ class StateFeedback(OpenLoop):
 
     def compiled_law(self, ts: np.ndarray) -> CompiledLaw:
         """:meth:`command` for the runner's fused route (:class:`CompiledLaw`): ``p_k = x_ref(t_k)``."""
-        import casadi as ca  # deferred: CasADi costs ~0.5 s to import
-
         n = self.K.size
         table = np.zeros((ts.size, 0)) if self._x_ref is None else \
             np.array([np.asarray(self._x_ref(float(v)), float).reshape(n) for v in ts])
