@@ -9,7 +9,11 @@ machine and the ratios measured in the same run (no timed assertions):
   plan, tf = 2.7 s, yf = -0.35 m, feedforward + joint PD (22) on its joint reference; the Monte
   Carlo study's run), the compiled time including building the expression and the integrators;
   it raises if the two tips differ by more than ``2 * 100 * (rtol * 0.35 m + atol)``
-  (``tests/test_simcore.py``).
+  (``tests/test_simcore.py``);
+* the same tracking run on the linear model: scipy, compiled, and the exact route
+  (``simulate_tracking(..., method="expm")``: matrix exponentials, no integrator); it raises if the
+  exact tip differs from either integrator's by more than that integrator's own bound
+  ``100 * (rtol * 0.35 m + atol)`` (``tests/test_simcore_exact.py``).
 """
 
 from __future__ import annotations
@@ -76,6 +80,33 @@ def main() -> None:
     print(f"  scipy solve_ivp[DOP853], Python RHS ({a.nfev} evaluations) {sc * 1e3:8.1f} ms")
     print(f"  compiled, {b.backend} (build included)       {co * 1e3:8.1f} ms; max tip difference {diff:.2g} m")
     print(f"  ratio scipy/compiled = {sc / co:.0f}")
+
+    # the same run on the linear model: scipy, compiled (CVODES) and the exact route (matrix exponentials)
+    routes = {"scipy": [], "compiled": [], "exact": []}
+    for _ in range(max(1, args.repeat // 2)):
+        t0 = time.perf_counter()
+        a = simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="linear", breakpoints=[plan.tf],
+                     rtol=rtol, atol=atol)
+        routes["scipy"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        b = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="linear", rtol=rtol, atol=atol)
+        routes["compiled"].append(time.perf_counter() - t0)
+        for _ in range(5):  # it is fast: five calls per round, each timed
+            t0 = time.perf_counter()
+            e = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="linear", method="expm")
+            routes["exact"].append(time.perf_counter() - t0)
+        for other, name in ((a, "scipy"), (b, "compiled")):
+            diff = float(np.max(np.abs(e.tip - other.tip)))
+            if not diff <= 100 * (rtol * 0.35 + atol):  # the other route's global error bound alone
+                raise AssertionError(f"exact and {name} tips differ by {diff:.3g} m")
+    sc, co, ex = (statistics.median(routes[k]) for k in ("scipy", "compiled", "exact"))
+    print(f"5 s linear reference tracking (plan + joint PD), median of {len(routes['scipy'])} "
+          f"({len(routes['exact'])} for the exact route):")
+    print(f"  scipy solve_ivp[DOP853], Python RHS ({a.nfev} evaluations) {sc * 1e3:8.1f} ms")
+    print(f"  compiled, {b.backend} (build included)       {co * 1e3:8.1f} ms")
+    print(f"  exact, {e.backend} ({e.nfev} augmented exponentials)     {ex * 1e3:8.1f} ms; "
+          f"max tip difference to scipy {float(np.max(np.abs(e.tip - a.tip))):.2g} m")
+    print(f"  ratio scipy/exact = {sc / ex:.0f}, compiled/exact = {co / ex:.1f}, scipy/compiled = {sc / co:.0f}")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,19 @@ tolerances*). Two closed loops:
   ``gamma_ddot`` and the exosystem's ``omega`` integrated as states (``d omega / dt = gamma_dot S
   omega``, exact for every exosystem).
 
+*The exact linear route* (``simulate_tracking(..., model="linear", method="expm")``). On the linear
+model the whole tracking loop is linear time-invariant, ``s' = M s + N u_ff(t)`` with ``s`` the plant
+and the reference states, and the feedforward is, on each piece between breakpoints (``tf``), a
+polynomial plus exponentials: the output of an autonomous linear generator. Per run of equal output
+steps ``h`` one matrix exponential of the loop augmented with the generator (the polynomial's scaled
+Taylor coefficients ``p^(j)(t) h^j``, a nilpotent shift, and the modes ``diag(z)``, in real form) gives
+``s(t + h) = Phi s(t) + Gamma g(t)``, the generator's state ``g`` taken from the closed form at each
+output time (so the shift is never propagated over a segment, only over one step); the recurrence is a
+prefix scan. Exact to round-off: the exponential in extended precision (``numpy.longdouble``), as its
+rounding is reused by every step (scipy's double-precision ``expm`` left ~6e-14 m in a 5 s tip). No
+integrator, no tolerances; ``nfev`` counts the augmented exponentials. A torque without that closed form,
+or a run that does not stay finite, takes the CVODES route.
+
 The shared CVODES core is :mod:`flexopt.cvodes`; the path-following loop lives in
 :mod:`flexopt.pathfollow.compiled` (re-exported here), so the ``[path]`` problems can run it.
 
@@ -185,20 +198,33 @@ class _Generator:
         return g
 
 
+def _balance(E):
+    """The diagonal of a similarity ``D`` that balances ``E`` (LAPACK ``gebal``; powers of 2, so exact)."""
+    from scipy.linalg import matrix_balance
+
+    with np.errstate(invalid="ignore"):  # scipy casts its unused permutation (permute=False) to int
+        return np.diag(matrix_balance(E, permute=False)[1])
+
+
+def _balanced_expm(E):
+    """``scipy.linalg.expm(E)`` on ``E`` balanced: its rounding is relative to the balanced norm, so the
+    small blocks (the loop's response to the generator, ``Gamma``) keep their own relative accuracy."""
+    from scipy.linalg import expm
+
+    scale = _balance(E)
+    return expm(E / scale[:, None] * scale[None, :]) * scale[:, None] / scale[None, :]
+
+
 def _extended_expm(E):
     """``expm(E)`` in extended precision, as a ``numpy.longdouble`` array (64-bit significand on x86): the
     balanced matrix scaled by ``2^-s`` to a 1-norm of at most 1/2, its Taylor series summed to the
     extended precision's rounding and squared ``s`` times.
 
-    The one-step map of the loop is reused for every step of a run, so its rounding adds up coherently
-    over thousands of steps: scipy's double-precision ``expm`` (balanced or not) leaves relative errors
-    up to ~1e-9 in the small entries of ``Gamma`` and, on the powers ``expm(2^m h M)``, ~6e-14 m in the
-    2-element arm's tip over 5 s (against the loop's map computed by mpmath at 34 digits); this one, and
-    the powers squared from it in extended precision, none that the oracle can see."""
-    from scipy.linalg import matrix_balance
-
-    with np.errstate(invalid="ignore"):  # scipy casts its unused permutation (permute=False) to int
-        scale = np.diag(matrix_balance(E, permute=False)[1])
+    The loop's ``Phi^(2^m)`` of the prefix scan multiply the states of every output: computed by scipy's
+    double-precision ``expm(2^m h M)`` (norms up to ~2600 on the 2-element arm), they left ~6e-14 m in
+    its tip over 5 s, against the same route with every exponential computed by mpmath at 34 digits; the
+    powers squared in extended precision from this ``Phi`` leave none that the oracle can see."""
+    scale = _balance(E)
     X = (E / scale[:, None] * scale[None, :]).astype(np.longdouble)
     norm = float(np.max(np.sum(np.abs(X), axis=0)))
     s = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
@@ -221,10 +247,11 @@ def _exact_linear_loop(M, N, pieces, s0, t_eval):
     Per run of equal steps ``h`` between breakpoints: one matrix exponential of the loop augmented with the
     piece's generator gives ``s(t + h) = Phi s(t) + Gamma g(t)`` (``g`` the generator's state, from the
     closed form); the recurrence ``s_(k+1) = Phi s_k + w_k`` is summed as a prefix scan in ``log2`` levels,
-    each a product with ``Phi^(2^m) = expm(2^m h M)`` (computed directly, not by squaring). A grid whose
-    steps are not equal to a few ulps is stepped one interval at a time (one exponential per distinct
-    step). Returns the states on ``t_eval`` (shape ``(n_s, N)``), the torque ``u_ff`` there and the number
-    of matrix exponentials.
+    each a product with ``Phi^(2^m)`` (squared in extended precision from the extended-precision ``Phi``).
+    A run is a maximal sequence of steps equal to a few ulps of the times, taken as the uniform grid
+    between its ends when no time is further than that from it (the state's time offset is then rounding);
+    otherwise one step. Returns the states on ``t_eval`` (shape ``(n_s, N)``), the torque ``u_ff`` there
+    and the number of (augmented) matrix exponentials.
     """
     ns = M.shape[0]
     states = np.empty((ns, t_eval.size))
@@ -251,9 +278,8 @@ def _exact_linear_loop(M, N, pieces, s0, t_eval):
         tol = 8 * np.finfo(float).eps * max(abs(nodes[0]), abs(nodes[-1]))
         i = 0
         while i < steps.size:  # maximal runs of equal steps (to a few ulps of the times)
-            j = i + 1
-            while j < steps.size and abs(steps[j] - steps[i]) <= 2 * tol:
-                j += 1
+            off = np.nonzero(np.abs(steps[i + 1:] - steps[i]) > 2 * tol)[0]
+            j = i + 1 + int(off[0]) if off.size else steps.size
             L = j - i
             h = (nodes[j] - nodes[i]) / L
             tk = nodes[i] + h * np.arange(L)
@@ -264,15 +290,15 @@ def _exact_linear_loop(M, N, pieces, s0, t_eval):
             E[:ns, :ns] = M * h
             E[:ns, ns:] = h * np.outer(N, c)
             E[ns:, ns:] = G
-            F_ext = _extended_expm(E)
-            F = F_ext.astype(float)
+            F = _balanced_expm(E)  # Gamma: used once per step, in double
+            Phi = _extended_expm(M * h)  # Phi: raised to the scan's powers, in extended precision
             n_expm += 1
             g = gen.state(tk, h)
             forcing[i:j] = c @ g
             S = np.empty((ns, L + 1))
             S[:, 0] = traj[:, i]
             S[:, 1:] = F[:ns, ns:] @ g
-            d, P = 1, F_ext[:ns, :ns]
+            d, P = 1, Phi
             while d <= L:  # S_k <- sum_(m <= k) Phi^(k-m) S_m: a Hillis-Steele scan
                 S[:, d:] += P.astype(float) @ S[:, :-d]
                 d *= 2
@@ -338,9 +364,8 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
     SimulationDivergedError
         The run diverges or leaves the nonlinear model's domain.
     """
-    import casadi as ca  # deferred: casadi only on the compiled route
-
     JointPD(kp, kv)  # validates the gains
+    validate.string("method", method, TRACKING_METHODS)
     x0 = check_common(arm, model, x0)
     t_eval = output_times(t_eval)
     ref_arm = FlexibleArm() if reference_arm is None else reference_arm
@@ -350,7 +375,7 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
         raise InvalidInputError("plan", f"must be a plan with torque_function() and tf (a stable-inversion plan), "
                                         f"got {type(plan).__name__}")
     f = plan.torque_function()
-    if validate.string("method", method, TRACKING_METHODS) == "expm":
+    if method == "expm":
         if model != "linear":
             raise InvalidInputError("method", f"'expm' solves the linear model only, got model={model!r}; use "
                                               "method='cvodes' for the nonlinear one")
@@ -359,6 +384,8 @@ def simulate_tracking(arm: FlexibleArm, plan, t_eval, *, kp: float = 4.0, kv: fl
             exact = _exact_tracking(arm, ref_arm, pieces, t_eval, kp, kv, x0)
             if exact is not None:
                 return exact
+    import casadi as ca  # deferred: casadi only on the compiled route
+
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", arm.n_x)
     xr = ca.SX.sym("x_ref", ref_arm.n_x)
