@@ -61,20 +61,10 @@ def main() -> None:
                             OutputPlan(tf=2.7, yf=-0.35, cancellation="finite", initial_conditions="rest"))
     t = np.linspace(0.0, 5.0, 5001)
     ref, _ = joint_reference(plan, arm, t)
-    f = plan.torque_function()
     rtol, atol = 1e-10, 1e-13
-    routes = {"scipy": [], "compiled": []}
-    for _ in range(max(1, args.repeat // 2)):
-        t0 = time.perf_counter()
-        a = simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="nonlinear", breakpoints=[plan.tf],
-                     rtol=rtol, atol=atol)
-        routes["scipy"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        b = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="nonlinear", rtol=rtol, atol=atol)
-        routes["compiled"].append(time.perf_counter() - t0)
-        diff = float(np.max(np.abs(a.tip - b.tip)))
-        if not diff <= 2 * 100 * (rtol * 0.35 + atol):
-            raise AssertionError(f"compiled and scipy tips differ by {diff:.3g} m")
+    rounds = max(1, args.repeat // 2)
+    a, b, routes = _tracking_routes(arm, plan, t, ref, "nonlinear", rounds, rtol, atol)
+    diff = float(np.max(np.abs(a.tip - b.tip)))
     sc, co = (statistics.median(routes[k]) for k in ("scipy", "compiled"))
     print(f"5 s nonlinear reference tracking (plan + joint PD), median of {len(routes['scipy'])}:")
     print(f"  scipy solve_ivp[DOP853], Python RHS ({a.nfev} evaluations) {sc * 1e3:8.1f} ms")
@@ -82,23 +72,16 @@ def main() -> None:
     print(f"  ratio scipy/compiled = {sc / co:.0f}")
 
     # the same run on the linear model: scipy, compiled (CVODES) and the exact route (matrix exponentials)
-    routes = {"scipy": [], "compiled": [], "exact": []}
-    for _ in range(max(1, args.repeat // 2)):
+    a, b, routes = _tracking_routes(arm, plan, t, ref, "linear", rounds, rtol, atol)
+    routes["exact"] = []
+    for _ in range(5 * rounds):  # it is fast: five calls per round of the others, each timed
         t0 = time.perf_counter()
-        a = simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model="linear", breakpoints=[plan.tf],
-                     rtol=rtol, atol=atol)
-        routes["scipy"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        b = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="linear", rtol=rtol, atol=atol)
-        routes["compiled"].append(time.perf_counter() - t0)
-        for _ in range(5):  # it is fast: five calls per round, each timed
-            t0 = time.perf_counter()
-            e = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="linear", method="expm")
-            routes["exact"].append(time.perf_counter() - t0)
-        for other, name in ((a, "scipy"), (b, "compiled")):
-            diff = float(np.max(np.abs(e.tip - other.tip)))
-            if not diff <= 100 * (rtol * 0.35 + atol):  # the other route's global error bound alone
-                raise AssertionError(f"exact and {name} tips differ by {diff:.3g} m")
+        e = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model="linear", method="expm")
+        routes["exact"].append(time.perf_counter() - t0)
+    for other, name in ((a, "scipy"), (b, "compiled")):
+        diff = float(np.max(np.abs(e.tip - other.tip)))
+        if not diff <= 100 * (rtol * 0.35 + atol):  # the other route's global error bound alone
+            raise AssertionError(f"exact and {name} tips differ by {diff:.3g} m")
     sc, co, ex = (statistics.median(routes[k]) for k in ("scipy", "compiled", "exact"))
     print(f"5 s linear reference tracking (plan + joint PD), median of {len(routes['scipy'])} "
           f"({len(routes['exact'])} for the exact route):")
@@ -108,6 +91,24 @@ def main() -> None:
           f"max tip difference to scipy {float(np.max(np.abs(e.tip - a.tip))):.2g} m")
     print(f"  ratio scipy/exact = {sc / ex:.0f}, compiled/exact = {co / ex:.1f}, scipy/compiled = {sc / co:.0f}")
 
+
+def _tracking_routes(arm, plan, t, ref, model, rounds, rtol, atol):
+    """The scipy and compiled tracking runs, ``rounds`` times each (timed); raises if their tips differ by
+    more than ``2 * 100 * (rtol * 0.35 m + atol)``."""
+    f = plan.torque_function()
+    routes = {"scipy": [], "compiled": []}
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        a = simulate(arm, t, f.scalar, JointPD(4.0, 0.33, ref), model=model, breakpoints=[plan.tf],
+                     rtol=rtol, atol=atol)
+        routes["scipy"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        b = simcore.simulate_tracking(arm, plan, t, kp=4.0, kv=0.33, model=model, rtol=rtol, atol=atol)
+        routes["compiled"].append(time.perf_counter() - t0)
+        diff = float(np.max(np.abs(a.tip - b.tip)))
+        if not diff <= 2 * 100 * (rtol * 0.35 + atol):
+            raise AssertionError(f"compiled and scipy tips differ by {diff:.3g} m ({model})")
+    return a, b, routes
 
 if __name__ == "__main__":
     main()

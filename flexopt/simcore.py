@@ -30,10 +30,12 @@ steps ``h`` one matrix exponential of the loop augmented with the generator (the
 Taylor coefficients ``p^(j)(t) h^j``, a nilpotent shift, and the modes ``diag(z)``, in real form) gives
 ``s(t + h) = Phi s(t) + Gamma g(t)``, the generator's state ``g`` taken from the closed form at each
 output time (so the shift is never propagated over a segment, only over one step); the recurrence is a
-prefix scan. Exact to round-off: the exponential in extended precision (``numpy.longdouble``), as its
-rounding is reused by every step (scipy's double-precision ``expm`` left ~6e-14 m in a 5 s tip). No
-integrator, no tolerances; ``nfev`` counts the augmented exponentials. A torque without that closed form,
-or a run that does not stay finite, takes the CVODES route.
+prefix scan over the powers ``Phi^(2^m)``. Exact to round-off: ``Gamma`` from scipy's ``expm`` of the
+balanced augmented matrix, ``Phi`` and its powers in extended precision (``numpy.longdouble``), as they
+multiply every output's state (scipy's double-precision powers left ~6e-14 m in a 5 s tip of the
+2-element arm). No integrator, no tolerances; ``nfev`` counts the augmented exponentials (one per run of
+equal steps). A torque without that closed form, or a run that does not stay finite, takes the CVODES
+route.
 
 The shared CVODES core is :mod:`flexopt.cvodes`; the path-following loop lives in
 :mod:`flexopt.pathfollow.compiled` (re-exported here), so the ``[path]`` problems can run it.

@@ -144,3 +144,26 @@ def test_a_non_finite_closed_form_is_no_generator():
     f = plan.torque_function()
     bad = plan_with(plan, inside=[(f.inside[0][0], complex(np.nan), 0.0), *f.inside[1:]])
     assert simcore._torque_pieces(bad.torque_function()) is None
+
+
+def test_initial_state_and_a_mismatched_plant_against_the_compiled_route():
+    """``x0`` and ``reference_arm`` enter as on the compiled route: a perturbed arm started deflected, its
+    reference planned on the nominal arm, against CVODES at rtol 1e-10, atol 1e-13 (tests/test_simcore.py's
+    bound for that route, ``2 * 100 * (rtol max|tip| + atol)``: the exact route's error is far below it)."""
+    from flexopt.arm import IST_ARM
+
+    nominal = FlexibleArm()
+    arm = FlexibleArm(IST_ARM.scaled(link_length=0.95))
+    plan = stable_inversion(TransferFunctionPlant.from_arm(nominal),
+                            OutputPlan(tf=TF, yf=-0.35, cancellation="finite", initial_conditions="rest"))
+    x0 = np.zeros(arm.n_x)
+    x0[0], x0[arm.n_q + 1] = 0.1, 0.002
+    kw = dict(model="linear", reference_arm=nominal, x0=x0)
+    a = simcore.simulate_tracking(arm, plan, T, rtol=1e-10, atol=1e-13, **kw)
+    b = simcore.simulate_tracking(arm, plan, T, method="expm", **kw)
+    assert a.backend == simcore.BACKEND and b.backend == simcore.EXACT_BACKEND
+    assert np.max(np.abs(b.tip - a.tip)) <= 2 * 100 * (1e-10 * np.max(np.abs(a.tip)) + 1e-13)
+    assert np.max(np.abs(b.tau - a.tau)) <= 2 * 100 * (1e-10 * np.max(np.abs(a.tau)) + 1e-13)
+    # the perturbation matters at that bound: without x0 the tips differ by far more
+    c = simcore.simulate_tracking(arm, plan, T, method="expm", model="linear", reference_arm=nominal)
+    assert np.max(np.abs(c.tip - a.tip)) > 1e3 * 2 * 100 * (1e-10 * np.max(np.abs(a.tip)) + 1e-13)
