@@ -225,7 +225,8 @@ def _extended_expm(E):
     The loop's ``Phi^(2^m)`` of the prefix scan multiply the states of every output: computed by scipy's
     double-precision ``expm(2^m h M)`` (norms up to ~2600 on the 2-element arm), they left ~6e-14 m in
     its tip over 5 s, against the same route with every exponential computed by mpmath at 34 digits; the
-    powers squared in extended precision from this ``Phi`` leave none that the oracle can see."""
+    powers squared in extended precision from this ``Phi`` leave none that the oracle can see. Where
+    ``longdouble`` is double (Windows, macOS on arm64) this is double precision (unmeasured there)."""
     scale = _balance(E)
     X = (E / scale[:, None] * scale[None, :]).astype(np.longdouble)
     norm = float(np.max(np.sum(np.abs(X), axis=0)))
