@@ -14,7 +14,7 @@ from flexopt.errors import InvalidInputError, SolverError
 from flexopt.evaluate.controllers import ordered_dot
 from flexopt.evaluate.spec import Actuator, Sensing
 
-__all__ = ["zoh", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius", "state_feedback_loop_matrix",
+__all__ = ["zoh", "with_lag", "KalmanObserver", "kalman_observer", "sampled_loop_spectral_radius", "state_feedback_loop_matrix",
            "joint_pd_loop_matrix", "least_stable_mode", "ENCODER_FLOOR_RAD", "TIP_FLOOR_M"]
 
 #: Measurement standard deviations the filter assumes at least, where the sensing is exact
@@ -30,6 +30,17 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     E[:n, :n], E[:n, n:] = A, B
     F = expm(E * dt)
     return F[:n, :n], F[:n, n:]
+
+
+def with_lag(A: np.ndarray, B: np.ndarray, bandwidth_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """``x' = A x + B u`` driven through the amplifier's first-order lag ``tau_a' = w (u - tau_a)``,
+    ``w = 2 pi bandwidth_hz``: ``(Aw, Bw)`` of the state ``[x; tau_a]`` (the lag's torque the last entry;
+    ``B`` one column)."""
+    n = A.shape[0]
+    w = 2.0 * np.pi * bandwidth_hz
+    Aw = np.block([[A, B], [np.zeros((1, n)), -w * np.ones((1, 1))]])
+    Bw = np.vstack([np.zeros((n, 1)), [[w]]])
+    return Aw, Bw
 
 
 @dataclass(frozen=True)
@@ -131,10 +142,7 @@ def kalman_observer(design: FlexibleArm, sensing: Sensing, actuator: Actuator | 
     lag = None
     if sensing.observer == "kalman_lag" and actuator is not None and actuator.bandwidth_hz is not None:
         lag = float(actuator.bandwidth_hz)
-        w = 2.0 * np.pi * lag
-        A = np.block([[design.A, design.B], [np.zeros((1, n)), -w * np.ones((1, 1))]])
-        B = np.vstack([np.zeros((n, 1)), [[w]]])
-        Ad, Bd = zoh(A, B, sensing.dt)
+        Ad, Bd = zoh(*with_lag(design.A, design.B, lag), sensing.dt)
         Cm = np.hstack([Cm, design.D[[1, 0]]])
         Q = np.block([[Q, np.zeros((n, 1))], [np.zeros((1, n + 1))]])
     else:
@@ -185,10 +193,7 @@ def _actuated_plant(plant: FlexibleArm, actuator, dt: float):
     if not lag:
         Phi, Gam = zoh(A, plant.B, dt)
         return Phi, Gam, C, D
-    w = 2.0 * np.pi * actuator.bandwidth_hz
-    Aw = np.block([[A, plant.B], [np.zeros((1, n)), -w * np.ones((1, 1))]])
-    Bw = np.vstack([np.zeros((n, 1)), [[w]]])
-    Phi, Gam = zoh(Aw, Bw, dt)
+    Phi, Gam = zoh(*with_lag(A, plant.B, actuator.bandwidth_hz), dt)
     return Phi, Gam, np.hstack([C, D]), np.zeros_like(D)
 
 

@@ -44,6 +44,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from flexopt import chebyshev
+from flexopt.evaluate.observer import with_lag, zoh
 from flexopt.mpc.kernels import KERNEL_AVAILABLE, linearise_fused_kernel, linearise_kernel
 from flexopt.mpc.spec import MPCSpec
 from flexopt.pathfollow.exosystem import Exosystem
@@ -180,15 +181,10 @@ class LagCorrection:
         R = r * M  # per MPC sample
         w = 2.0 * np.pi * spec.actuator_lag_hz
         self.w, self.h, self.r = w, h, r
-        Aa = np.zeros((n + 1, n + 1))
-        Aa[:n, :n], Aa[:n, n] = A, B[:, 0]
-        Aa[n, n] = -w
-        # exact ZOH of the command c_i: [z; c]' with c constant
-        aug = np.zeros((n + 2, n + 2))
-        aug[:n + 1, :n + 1] = Aa * h
-        aug[n, n + 1] = w * h
-        E = expm(aug)
-        Phi, Gam = E[:n + 1, :n + 1], E[:n + 1, n + 1]
+        Aa, Ba = with_lag(A, B, spec.actuator_lag_hz)  # the state [z; tau_a]
+        # exact ZOH of the command c_i (held over the inner period)
+        Phi, Gam = zoh(Aa, Ba, h)
+        Gam = Gam[:, 0]
         # the period's integral of exp(Aa (h - s)) [B; 0] u_c(t_i + s) ds by Gauss-Legendre
         xg, wg = np.polynomial.legendre.leggauss(self.NODES)
         sg = 0.5 * h * (xg + 1.0)
