@@ -297,6 +297,34 @@ def _diverged(info: np.ndarray, t: float, nx: int):
         backend_status="left_domain")
 
 
+def _check_sample(info: np.ndarray, t: float, nx: int) -> None:
+    """Raise (:func:`_diverged`) when the sample's ``info`` is not finite or outside the domain."""
+    if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
+        _diverged(info, t, nx)
+
+
+def _read_sample(info, noise_k, xp, observer, state_idx, enc, nx, lag):
+    """What a law reads at a sample, in numpy: ``(theta_m, y_m, xh, x, lag_m)``: the encoder and tip
+    readings, the filter's whole estimate (None without a filter), the design state (the estimate's
+    design part, or the true state for ``full_state``; None for neither) and the lag state
+    (:attr:`Measurement.lag`: the ``kalman_lag`` estimate's, or the true applied torque for
+    ``full_state`` with a lagged actuator; else None)."""
+    theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
+    y_m = info[0] + noise_k
+    xh = x = lag_m = None
+    if observer is not None:  # the law reads the design model's part (with a lag state, the rest)
+        n_d = observer.n_design
+        xh = observer.correct(xp, np.array([theta_m, y_m]))
+        x = xh if n_d == xh.size else xh[:n_d]
+        if xh.size > n_d:
+            lag_m = float(xh[n_d])
+    elif state_idx is not None:
+        x = info[5:5 + nx][state_idx]
+        if lag:
+            lag_m = float(info[3])
+    return theta_m, y_m, xh, x, lag_m
+
+
 def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act, enc, noise, ts, FF, ff_mean,
                  ff_samples, nx, lag):
     """The per-sample route: ``controller.command()`` at every sample, one CasADi call per interval
@@ -307,24 +335,12 @@ def _python_loop(controller, step_fn, s, info, observer, state_idx, design, act,
     tau_cmd = np.empty(n_samples + 1)
     theta_meas = np.empty(n_samples + 1)
     xp = np.zeros(observer.Ad.shape[0]) if observer is not None else None
-    n_d = observer.n_design if observer is not None else 0
     s = _dm(s)
     for k in range(n_samples + 1):
         t = ts[k]
-        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
-            _diverged(info, t, nx)
+        _check_sample(info, t, nx)
         INFO[:, k] = info
-        theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
-        y_m = info[0] + noise[k]
-        xm = xh = None
-        if observer is not None:  # the law reads the design model's part (with a lag state, the rest)
-            xh = observer.correct(xp, np.array([theta_m, y_m]))
-            xm = xh if n_d == xh.size else xh[:n_d]
-        elif state_idx is not None:
-            xm = info[5:5 + nx][state_idx]
-        # the lag state: the filter's ("kalman_lag"), or the true applied torque ("full_state", a lagged actuator)
-        lag_m = float(xh[n_d]) if xh is not None and xh.size > n_d else \
-            (float(info[3]) if state_idx is not None and lag else None)
+        theta_m, y_m, xh, xm, lag_m = _read_sample(info, noise[k], xp, observer, state_idx, enc, nx, lag)
         u_fb = float(controller.command(Measurement(t=t, theta=theta_m, y=y_m, x=xm, lag=lag_m)))
         tau_cmd[k], theta_meas[k] = ff_samples[k] + u_fb, theta_m
         if k == n_samples:
@@ -404,20 +420,11 @@ def _compiled_loop(law: CompiledLaw, controller, step_fn, s, info, observer, sta
     k = 0
     while True:
         info = acc[i_info:]
-        if not (np.all(np.isfinite(info)) and info[4] > DOMAIN_MARGIN):
-            _diverged(info, ts[k], nx)
+        _check_sample(info, ts[k], nx)
         n = min(block, n_samples - k)
         xm = lag_m = None
         if law.block is not None:  # the design state at sample k as command() reads it
-            theta_m = info[1] if enc is None else enc * np.round(info[1] / enc)
-            if observer is not None:
-                xm = observer.correct(acc[i_xp:i_xp + n_xp], np.array([theta_m, info[0] + noise[k]]))
-                if observer.n_design < n_xp:  # the lag state (Measurement.lag)
-                    lag_m = float(xm[observer.n_design])
-                xm = xm if observer.n_design == n_xp else xm[:observer.n_design]
-            elif state_idx is not None:
-                xm = info[5:5 + nx][state_idx]
-                lag_m = float(info[3]) if lag else None  # the true applied torque (Measurement.lag)
+            xm, lag_m = _read_sample(info, noise[k], acc[i_xp:i_xp + n_xp], observer, state_idx, enc, nx, lag)[3:]
         rows = law.rows(k, max(n, 1), xm, lag_m) if law.lag_state else law.rows(k, max(n, 1), xm)
         P = np.asarray(rows, float).reshape(max(n, 1), law.n_p)
         if n == 0:
