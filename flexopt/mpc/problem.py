@@ -458,15 +458,7 @@ def robust_comparison(design, models, initial_plan, y_final: float, opts: dict, 
                   "n_softened": rm["n_softened"], "n_fallback": rm["n_fallback"], "status": r.status}
     req = opts["evaluate"]
     if req is not None:
-        sampled = MPCSampled(design, robust, initial_plan, y_final=y_final, path_end_tol=opts["path_end_tol"])
-        try:
-            ev = run_design(sampled, req.plant, req.duration, window_s=req.window_s,
-                            settle_band_m=req.settle_band_m, planning_arm=arm)
-        except SimulationDivergedError as exc:
-            out["evaluation"] = {"status": exc.status, "message": str(exc)}
-        else:
-            out["evaluation"] = {k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s",
-                                                               "mpc_n_softened", "status")}
+        out["evaluation"] = _sampled_evaluation(design, robust, initial_plan, req.plant, y_final, opts, arm)
         if opts.get("lag_aware"):
             out["evaluation_lag_aware"] = _lag_aware_evaluation(design, initial_plan, y_final, opts, arm)
     return out
@@ -484,17 +476,24 @@ def _lag_aware_evaluation(design, initial_plan, y_final: float, opts: dict, arm)
     entry = {"observer": "kalman_lag", **fields}
     entry["loop_spectral_radius"] = sampled_loop_spectral_radius(plant.arm, arm, lag_design.K, plant.sensing,
                                                                  plant.actuator)
-    sampled = MPCSampled(lag_design, FastMPC(lag_design, robust="disturbance"), initial_plan, y_final=y_final,
-                         path_end_tol=opts["path_end_tol"])
+    entry.update(_sampled_evaluation(lag_design, FastMPC(lag_design, robust="disturbance"), initial_plan, plant,
+                                     y_final, opts, arm))
+    return entry
+
+
+def _sampled_evaluation(design, fast, initial_plan, plant, y_final: float, opts: dict, arm) -> dict:
+    """The MPC ``fast`` sampled on ``plant`` over the ``[evaluate]`` request's duration and windows:
+    ``peak_command``, ``saturated_time_s``, ``path_end_time_s``, ``mpc_n_softened``, ``status``
+    (a diverging run: ``status`` and ``message``)."""
+    req = opts["evaluate"]
+    sampled = MPCSampled(design, fast, initial_plan, y_final=y_final, path_end_tol=opts["path_end_tol"])
     try:
         ev = run_design(sampled, plant, req.duration, window_s=req.window_s, settle_band_m=req.settle_band_m,
                         planning_arm=arm)
     except SimulationDivergedError as exc:
-        entry.update({"status": exc.status, "message": str(exc)})
-        return entry
-    entry.update({k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s",
-                                                 "mpc_n_softened", "status")})
-    return entry
+        return {"status": exc.status, "message": str(exc)}
+    return {k: ev.metrics.get(k) for k in ("peak_command", "saturated_time_s", "path_end_time_s", "mpc_n_softened",
+                                           "status")}
 
 
 def add_robust_gaps(baselines: dict, comparison: dict) -> None:
